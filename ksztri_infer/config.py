@@ -124,7 +124,33 @@ def merge(base: dict, override: dict) -> dict:
     return out
 
 
-def config_hash(cfg: dict) -> str:
-    """Stable short hash of a (JSON-serialisable) config, for cache keys."""
-    blob = json.dumps(cfg, sort_keys=True, default=str).encode()
+def _canonical(obj):
+    """A JSON-able form of ``obj`` in which arrays are represented by a digest of their
+    bytes, dtype and shape (never by numpy's abbreviated printing)."""
+    import numpy as np
+
+    if isinstance(obj, dict):
+        return {str(k): _canonical(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_canonical(v) for v in obj]
+    if isinstance(obj, np.ndarray) or isinstance(obj, np.generic) and not isinstance(obj, np.bool_):
+        a = np.ascontiguousarray(obj)
+        h = hashlib.sha256()
+        h.update(str(a.dtype.str).encode())
+        h.update(str(a.shape).encode())
+        h.update(a.tobytes())
+        return {"__array__": h.hexdigest()}
+    if isinstance(obj, np.bool_):
+        return bool(obj)
+    if isinstance(obj, Path):
+        return str(obj)
+    if obj is None or isinstance(obj, (bool, int, float, str)):
+        return obj
+    raise TypeError(f"cannot hash a config value of type {type(obj).__name__}: {obj!r}")
+
+
+def config_hash(cfg) -> str:
+    """Stable short hash of a config (nested dicts/lists of scalars, strings, paths and
+    numpy arrays), for cache keys. Arrays are hashed by their bytes, dtype and shape."""
+    blob = json.dumps(_canonical(cfg), sort_keys=True).encode()
     return hashlib.sha256(blob).hexdigest()[:16]

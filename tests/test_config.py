@@ -1,5 +1,6 @@
 """Config loading and validation."""
 
+import numpy as np
 import pytest
 
 from ksztri_infer.config import ConfigError, Field, config_hash, load_yaml, merge, validate
@@ -56,3 +57,20 @@ def test_hash_and_merge():
     assert config_hash(a) != config_hash({"x": 2, "y": {"z": 2}})
     assert merge(a, {"y": {"w": 3}}) == {"x": 1, "y": {"z": 2, "w": 3}}
     assert a == {"x": 1, "y": {"z": 2}}
+
+
+def test_config_hash_long_arrays_differing_in_the_middle():
+    # numpy abbreviates long arrays when printed: the hash must see every byte
+    a = np.zeros(5000)
+    b = a.copy()
+    b[2500] = 1e-12
+    assert config_hash({"cl": a}) != config_hash({"cl": b})
+    assert config_hash({"cl": a}) == config_hash({"cl": a.copy()})
+    # dtype and shape are part of the key
+    assert config_hash({"cl": a}) != config_hash({"cl": a.astype(np.float32)})
+    assert config_hash({"cl": a}) != config_hash({"cl": a.reshape(50, 100)})
+
+
+def test_config_hash_refuses_unhashable_objects():
+    with pytest.raises(TypeError, match="cannot hash"):
+        config_hash({"x": object()})

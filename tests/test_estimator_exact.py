@@ -272,10 +272,10 @@ def test_conventions():
     np.testing.assert_allclose(got, expect, rtol=0.03)
     # r24: c = 1/(N Fbar), Fbar = ∫ W² dl/l with unit beam and F
     fbar = np.trapezoid(w**2 / ell, ell)
-    np.testing.assert_allclose(k.convention_factor("r24")[sel], 1 / (k.norm[sel] * fbar), rtol=1e-10)
+    np.testing.assert_allclose(k.convention_factor("r24_act")[sel], 1 / (k.norm[sel] * fbar), rtol=1e-10)
     beam = np.full(3000, 0.5)
     np.testing.assert_allclose(
-        k.convention_factor("r24", beam=beam)[sel], 4 / (k.norm[sel] * fbar), rtol=1e-10
+        k.convention_factor("r24_act", beam=beam)[sel], 4 / (k.norm[sel] * fbar), rtol=1e-10
     )
     assert np.all(k.convention_factor("unit")[sel] == 1)
     with pytest.raises(ValueError, match="convention"):

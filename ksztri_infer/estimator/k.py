@@ -16,15 +16,12 @@ from functools import cached_property
 import numpy as np
 from scipy.integrate import trapezoid
 
+from ..conventions import CONVENTIONS, check_convention
 from ..flatsky.spectra import check_spectrum, spectrum_to_grid
 from . import kernels as kn
 from .base import QuadraticEstimator, _token
 
 __all__ = ["KEstimator", "CONVENTIONS"]
-
-#: normalisation conventions (paper appendix C): the package's unit-response one, the
-#: filter-normalised one and the Raghunathan et al. (2024) one
-CONVENTIONS = ("unit", "filter", "r24")
 
 
 class KEstimator(QuadraticEstimator):
@@ -94,13 +91,13 @@ class KEstimator(QuadraticEstimator):
     def convention_factor(self, convention: str = "unit", beam=None, f_ell=None) -> np.ndarray:
         """Per-L factor c_L with K_convention = c_L K_unit (C^KK converts by c_L²).
 
-        ``filter``: K divided by ∫ d²l/(2π)² W^A_l W^B_{L−l} (exact convolution), i.e.
-        c = 1/(N F). ``r24``: K divided by F̄ = ∫ W_l² B_l² F_l d ln l (Raghunathan et al.
-        2024; W of leg A, B_ℓ = ``beam`` and F_ℓ = ``f_ell``, both ℓ-indexed, default 1),
-        i.e. c = 1/(N F̄). Returned on the input grid, 0 beyond Lmax.
+        Conventions are those of :mod:`ksztri_infer.conventions`. ``filter``: K divided by
+        ∫ d²l/(2π)² W^A_l W^B_{L−l} (exact convolution), i.e. c = 1/(N F). ``r24_act``: K
+        divided by F̄ = ∫ W_l² B_l² F_l d ln l; ``r24_spt``: by F̄ = ∫ l dl/2π W_l² B_l² F_l
+        (W of leg A, B_ℓ = ``beam`` and F_ℓ = ``f_ell``, both ℓ-indexed, default 1), i.e.
+        c = 1/(N F̄). Returned on the input grid, 0 beyond Lmax.
         """
-        if convention not in CONVENTIONS:
-            raise ValueError(f"convention must be one of {CONVENTIONS}, got {convention!r}")
+        check_convention(convention)
         norm = self.norm
         if convention == "unit":
             return np.where(norm != 0, 1.0, 0.0)
@@ -114,7 +111,8 @@ class KEstimator(QuadraticEstimator):
             w = np.sqrt(self.cl_pksz[lo : hi + 1]) / self.legs.cl_tot_a[lo : hi + 1]
             b = np.ones_like(ell) if beam is None else check_spectrum(beam, "beam", hi)[lo : hi + 1]
             fl = np.ones_like(ell) if f_ell is None else check_spectrum(f_ell, "f_ell", hi)[lo : hi + 1]
-            fbar = trapezoid(w**2 * b**2 * fl / ell, ell)
+            measure = 1.0 / ell if convention == "r24_act" else ell / (2 * np.pi)
+            fbar = trapezoid(w**2 * b**2 * fl * measure, ell)
             denom = norm * fbar
         out = np.zeros_like(norm)
         ok = denom != 0

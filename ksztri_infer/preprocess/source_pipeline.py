@@ -41,6 +41,7 @@ import numpy as np
 
 from ..config import ConfigError, Field, load_yaml, validate
 from ..flatsky import ARCMIN, read_map, write_map
+from ..seeding import stream
 from .clusters import cluster_model_harm, cluster_table, find_clusters
 from .inpaint import hole_weight, inpaint_splits
 from .sources import (
@@ -263,8 +264,7 @@ def run_sources(cfg, maps_dir, out_dir, plots: bool = False) -> dict:
             hy, hx = _unique_positions(np.concatenate(ys), np.concatenate(xs),
                                        h["radius_arcmin"] * ARCMIN / min(geom.res_yx))
         weight = hole_weight(geom, hy, hx, h["radius_arcmin"], h["apod_arcmin"])
-    hole_rngs = [np.random.default_rng(child)
-                 for child in np.random.SeedSequence(h["seed"]).spawn(len(names))]
+    # one named stream per channel and split: independent of channel count and order
 
     summary = {
         "channels": {c: specs[c] for c in names},
@@ -286,11 +286,12 @@ def run_sources(cfg, maps_dir, out_dir, plots: bool = False) -> dict:
     try:
         (tmp / "maps").mkdir()
         # subtraction (and inpainting), one channel's splits at a time
-        for c, rng in zip(names, hole_rngs):
+        for c in names:
             mod = geom.harm2map(models.pop(c))
             out = [split_set.read(c, k) - mod for k in range(n_splits)]
             del mod
             if h["enabled"]:
+                rng = stream(h["seed"], "inpaint", c)
                 out = inpaint_splits(geom, out, hy, hx, h["radius_arcmin"], h["context_arcmin"], rng,
                                      f["smooth_window"])
             for k, m in enumerate(out):
