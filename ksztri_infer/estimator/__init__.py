@@ -1,6 +1,6 @@
 """Quadratic estimators: K (kSZ trispectrum), lensing, sources, hardening, split combinations."""
 
-from .base import QuadraticEstimator
+from .base import Estimator, QuadraticEstimator
 from .hardening import HardenedEstimator, harden_k
 from .k import CONVENTIONS, KEstimator
 from .lensing import LensingEstimator, SourceEstimator
@@ -8,6 +8,7 @@ from .splits import SplitKSet, cross_split_power, cross_split_spectrum, filter_s
 
 __all__ = [
     "QuadraticEstimator",
+    "Estimator",
     "KEstimator",
     "CONVENTIONS",
     "LensingEstimator",

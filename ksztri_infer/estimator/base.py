@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import hashlib
 from functools import cached_property
+from typing import Protocol, runtime_checkable
 
 import numpy as np
 
@@ -24,7 +25,7 @@ from ..flatsky.geometry import FlatSkyGeometry
 from ..flatsky.spectra import check_spectrum, spectrum_to_grid
 from . import kernels as kn
 
-__all__ = ["QuadraticEstimator", "Legs"]
+__all__ = ["QuadraticEstimator", "Legs", "Estimator"]
 
 
 def _token(*arrays) -> str:
@@ -34,6 +35,53 @@ def _token(*arrays) -> str:
         h.update(str(a.shape).encode())
         h.update(a.tobytes())
     return h.hexdigest()[:10]
+
+
+@runtime_checkable
+class Estimator(Protocol):
+    """The interface every estimator of the package offers (plain and hardened).
+
+    Spectra of :meth:`n0_work` are keyword-only, so an estimator passed by position is
+    never mistaken for a spectrum. :meth:`fingerprint` identifies everything that changes
+    the estimate (kind, filters, ℓ range, Fourier mask, Lmax, hardening, input and
+    working grids): cache keys and template matching use it.
+    """
+
+    kind: str
+
+    @property
+    def geometry(self) -> FlatSkyGeometry: ...
+
+    @property
+    def work(self) -> FlatSkyGeometry: ...
+
+    @property
+    def norm_work(self) -> np.ndarray: ...
+
+    def filter_leg(self, t_harm, leg: str = "a", name: str = "map", cache=None) -> dict: ...
+
+    def combine(self, maps_a: dict, maps_b: dict) -> np.ndarray: ...
+
+    def reconstruct_work(self, ta, tb=None) -> np.ndarray: ...
+
+    def reconstruct(self, ta, tb=None) -> np.ndarray: ...
+
+    def n0_work(self, other=None, *, cl_ac=None, cl_bd=None, cl_ad=None, cl_bc=None) -> np.ndarray: ...
+
+    def n0(self, other=None, *, cl_ac=None, cl_bd=None, cl_ad=None, cl_bc=None) -> np.ndarray: ...
+
+    def fingerprint(self) -> str: ...
+
+
+def grid_token(geometry: FlatSkyGeometry) -> str:
+    """Shape and pixel size of a grid, for fingerprints."""
+    return f"{geometry.shape[0]}x{geometry.shape[1]}@{geometry.res_yx[0]:.12g},{geometry.res_yx[1]:.12g}"
+
+
+def kernel_token(kernel) -> str:
+    """Content of a kernel (factor names, monomials, weights), for fingerprints."""
+    parts = [f"{t.left.name}{t.left.mono}|{t.right.name}{t.right.mono}|{t.lmono}|{t.weight!r}" for t in kernel]
+    return ";".join(parts)
 
 
 class Legs:
@@ -257,7 +305,17 @@ class QuadraticEstimator:
         cross = kn.product(self.weight_kernel, kn.scaled(kn.swapped(other.weight_kernel), s["ad"], s["bc"]))
         return kn.integrate(self.work, direct + cross)
 
-    def n0_work(self, other=None, cl_ac=None, cl_bd=None, cl_ad=None, cl_bc=None) -> np.ndarray:
+    def fingerprint(self) -> str:
+        """Hash of everything that defines the estimate (see :class:`Estimator`)."""
+        lg = self.legs
+        blob = "|".join([
+            self.kind, grid_token(self.geometry), grid_token(self.work),
+            f"{lg.lmin:g}-{lg.lmax:g}-{lg.Lmax:g}", lg.tok_a, lg.tok_b,
+            kernel_token(self.weight_kernel), kernel_token(self.coupling_kernel),
+        ])
+        return hashlib.sha256(blob.encode()).hexdigest()[:16]
+
+    def n0_work(self, other=None, *, cl_ac=None, cl_bd=None, cl_ad=None, cl_bc=None) -> np.ndarray:
         """Gaussian (disconnected) N0 of ⟨x̂^{AB} ŷ^{CD*}⟩ on the working grid.
 
         ``other`` is the CD estimator (default: this one). The four spectra are the true
@@ -267,6 +325,11 @@ class QuadraticEstimator:
         differ need ``cl_ad``/``cl_bc`` (the A×B cross spectrum) to be given.
         """
         other = self if other is None else other
+        if not isinstance(other, Estimator):
+            raise TypeError(f"other must be an estimator (spectra are keyword-only), got {type(other).__name__}")
+        if not isinstance(other, QuadraticEstimator):
+            # a hardened CD estimator: ⟨x y*⟩ with the roles of AD and BC exchanged
+            return other.n0_work(self, cl_ac=cl_ac, cl_bd=cl_bd, cl_ad=cl_bc, cl_bc=cl_ad)
         self._check_compatible(other)
         lg = self.legs
         if cl_ac is None:
@@ -284,6 +347,7 @@ class QuadraticEstimator:
         spectra = {"ac": cl_ac, "bd": cl_bd, "ad": cl_ad, "bc": cl_bc}
         return self.norm_work * other.norm_work * self._cov_integral(other, spectra)
 
-    def n0(self, other=None, cl_ac=None, cl_bd=None, cl_ad=None, cl_bc=None) -> np.ndarray:
+    def n0(self, other=None, *, cl_ac=None, cl_bd=None, cl_ad=None, cl_bc=None) -> np.ndarray:
         """Gaussian N0 on the input grid (see :meth:`n0_work`)."""
-        return self.legs.to_input(self.n0_work(other, cl_ac, cl_bd, cl_ad, cl_bc)).real
+        return self.legs.to_input(
+            self.n0_work(other, cl_ac=cl_ac, cl_bd=cl_bd, cl_ad=cl_ad, cl_bc=cl_bc)).real

@@ -116,22 +116,47 @@ class HardenedEstimator:
         """The primary's normalisation (the hardened estimate keeps unit response)."""
         return self.primary.norm_work
 
-    def n0_work(self, cl_ac=None, cl_bd=None, cl_ad=None, cl_bc=None) -> np.ndarray:
-        """Gaussian noise N^{BH} of the hardened estimate, (M^{-1} C M^{-T})_{00}."""
-        ests = self.estimators
-        c = self._coeffs
+    def fingerprint(self) -> str:
+        """Hash of the primary's and every contaminant's fingerprint (order matters)."""
+        import hashlib
+
+        blob = "BH|" + "|".join(e.fingerprint() for e in self.estimators)
+        return hashlib.sha256(blob.encode()).hexdigest()[:16]
+
+    def _terms(self):
+        """(coefficient map, estimator) pairs whose sum is the hardened estimate."""
+        return list(zip(self._coeffs, self.estimators))
+
+    def n0_work(self, other=None, *, cl_ac=None, cl_bd=None, cl_ad=None, cl_bc=None) -> np.ndarray:
+        """Gaussian N0 of ⟨x̂^{BH} ŷ^*⟩, Σ_ij c^x_i c^y_j N0(x̂_i, ŷ_j) on the working grid.
+
+        ``other`` is the CD estimator, hardened or plain (default: this one, giving
+        N^{BH} = (M^{-1} C M^{-T})_{00}); spectra as :meth:`QuadraticEstimator.n0_work`.
+        """
+        spectra = dict(cl_ac=cl_ac, cl_bd=cl_bd, cl_ad=cl_ad, cl_bc=cl_bc)
+        if other is not None and not hasattr(other, "n0_work"):
+            raise TypeError(f"other must be an estimator (spectra are keyword-only), got {type(other).__name__}")
+        if other is None or other is self:
+            ests, c = self.estimators, self._coeffs
+            total = np.zeros(self.work.hshape)
+            for i, ei in enumerate(ests):
+                for j, ej in enumerate(ests):
+                    if j < i:
+                        continue
+                    cov = ei.n0_work(ej, **spectra)
+                    total += (1 if i == j else 2) * (c[i] * c[j] * cov)
+            return total
+        other_terms = other._terms() if isinstance(other, HardenedEstimator) else [(1.0, other)]
         total = np.zeros(self.work.hshape)
-        for i, ei in enumerate(ests):
-            for j, ej in enumerate(ests):
-                if j < i:
-                    continue
-                cov = ei.n0_work(ej, cl_ac, cl_bd, cl_ad, cl_bc)
-                total += (1 if i == j else 2) * (c[i] * c[j] * cov)
+        for ci, ei in self._terms():
+            for cj, ej in other_terms:
+                total += ci * cj * ei.n0_work(ej, **spectra)
         return total
 
-    def n0(self, cl_ac=None, cl_bd=None, cl_ad=None, cl_bc=None) -> np.ndarray:
-        """N^{BH} on the input grid."""
-        return self.legs.to_input(self.n0_work(cl_ac, cl_bd, cl_ad, cl_bc)).real
+    def n0(self, other=None, *, cl_ac=None, cl_bd=None, cl_ad=None, cl_bc=None) -> np.ndarray:
+        """Gaussian N0 on the input grid (see :meth:`n0_work`; N^{BH} by default)."""
+        return self.legs.to_input(
+            self.n0_work(other, cl_ac=cl_ac, cl_bd=cl_bd, cl_ad=cl_ad, cl_bc=cl_bc)).real
 
     def analytic_noise_optimal(self) -> np.ndarray:
         """(R^{-1})_{00} with R^{ij} = ∫ f^i f^j/(2 C^A C^B): N^{BH} for optimal estimators.
