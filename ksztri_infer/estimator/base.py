@@ -80,7 +80,8 @@ def grid_token(geometry: FlatSkyGeometry) -> str:
 
 def kernel_token(kernel) -> str:
     """Content of a kernel (factor names, monomials, weights), for fingerprints."""
-    parts = [f"{t.left.name}{t.left.mono}|{t.right.name}{t.right.mono}|{t.lmono}|{t.weight!r}" for t in kernel]
+    parts = [f"{t.left.name}{t.left.mono}|{t.right.name}{t.right.mono}|{t.lmono}|{t.weight!r}"
+             for t in kernel]
     return ";".join(parts)
 
 
@@ -326,7 +327,8 @@ class QuadraticEstimator:
         """
         other = self if other is None else other
         if not isinstance(other, Estimator):
-            raise TypeError(f"other must be an estimator (spectra are keyword-only), got {type(other).__name__}")
+            raise TypeError(f"other must be an estimator "
+                            f"(spectra are keyword-only), got {type(other).__name__}")
         if not isinstance(other, QuadraticEstimator):
             # a hardened CD estimator: ⟨x y*⟩ with the roles of AD and BC exchanged
             return other.n0_work(self, cl_ac=cl_ac, cl_bd=cl_bd, cl_ad=cl_bc, cl_bc=cl_ad)

@@ -135,7 +135,8 @@ class HardenedEstimator:
         """
         spectra = dict(cl_ac=cl_ac, cl_bd=cl_bd, cl_ad=cl_ad, cl_bc=cl_bc)
         if other is not None and not hasattr(other, "n0_work"):
-            raise TypeError(f"other must be an estimator (spectra are keyword-only), got {type(other).__name__}")
+            raise TypeError(f"other must be an estimator "
+                            f"(spectra are keyword-only), got {type(other).__name__}")
         if other is None or other is self:
             ests, c = self.estimators, self._coeffs
             total = np.zeros(self.work.hshape)
