@@ -1,0 +1,366 @@
+"""``ksztri measure``: ILC split maps → debiased C_L^KK with every bias term and a covariance.
+
+    C_L^KK = [ C[K̂_AB − K̄₁, K̂_CD − K̄₂] − RDN0_L (− N1_L, hardened) ] / (w4 T_L)
+
+(``docs/measurement.md``). Steps, each streamed one simulation at a time through the
+result cache (resumable; ``OUT/cache``): read and crop the data (:mod:`.inputs`); tune
+Gaussian simulations to the data (:mod:`.simsets`); mean field, MCN0 and RDN0 from
+simulation pairs; the transfer T_L from simulations carrying an injected patchy-kSZ
+field of known C^ττ; MC-N1 from lensed pairs (hardened estimators); the covariance from
+simulations carrying the fiducial kSZ, debiased with MCN0. The semi-analytic RDN0 is
+computed alongside for comparison.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .. import __version__
+from ..conventions import check_convention
+from ..estimator import KEstimator, harden_k
+from ..flatsky.masks import fourier_mask as make_fourier_mask
+from ..flatsky.spectra import spectrum_to_grid
+from ..parallel import run_indices
+from .cache import ResultCache
+from .config import HARDENING, validate_measure_config
+from .inputs import LegData, read_leg_data
+from .kspectra import KPair
+from .semianalytic import semi_analytic_rdn0
+from .simsets import GaussianSimSet, LensingPairSet, measure_split_spectra
+from .terms import LensingN1, MeanField, MeanFieldSubtractedSpectrum, SimTerms, TransferInjection
+
+__all__ = ["Measurement", "prepare", "run_measurement"]
+
+
+def filter_pksz(kind: str, lmax: int) -> np.ndarray:
+    """C^pkSZ_ℓ (μK², ℓ ≤ lmax) of the filter u = sqrt(C^pkSZ): the theory fiducial
+    (extended beyond its table at constant D_ℓ) or a flat D_ℓ = 1 μK²."""
+    ell = np.arange(lmax + 1, dtype=float)
+    dfac = np.maximum(ell * (ell + 1), 1.0) / (2 * np.pi)
+    if kind == "flat":
+        out = 1.0 / dfac
+    else:
+        from ..theory.templates import KSZTemplateModel  # noqa: PLC0415
+
+        fid = KSZTemplateModel().cl_pksz_fiducial
+        n = min(fid.size, lmax + 1)
+        out = np.empty(lmax + 1)
+        out[:n] = fid[:n]
+        if n < lmax + 1:
+            out[n:] = fid[n - 1] * dfac[n - 1] / dfac[n:]
+    out[0] = 0.0
+    return out
+
+
+@dataclass
+class Setup:
+    """Everything the simulation loops need, built once (picklable)."""
+
+    cfg: dict
+    data: LegData
+    pair: KPair
+    sims: GaussianSimSet
+    cl_pksz: np.ndarray
+    fmask: np.ndarray | None
+    w2: float
+    w4: float
+    spectra: object
+
+
+def _estimator(geom, cl_pksz, cl_tot, a, b, cfg, fmask, cl_grad):
+    same = a == b
+    k = KEstimator(
+        geom,
+        cl_pksz,
+        cl_tot[a],
+        cfg["lmin"],
+        cfg["lmax"],
+        cl_tot_b=None if same else cl_tot[b],
+        Lmax=cfg["L_edges"][-1],
+        fourier_mask=fmask,
+        crop=False,
+    )
+    against = HARDENING[cfg["hardening"]]
+    return harden_k(k, against, cl_grad=cl_grad) if against else k
+
+
+def prepare(maps_dir, mask_path, config: dict | None = None) -> Setup:
+    """Validate the config and inputs, read the data, build estimators and simulations."""
+    cfg = validate_measure_config(config)
+    A, B, C, D = cfg["legs"]
+    Lmax = float(cfg["L_edges"][-1])
+    data = read_leg_data(
+        maps_dir,
+        [A, B, C, D],
+        mask_path,
+        cfg["lmax"],
+        Lmax,
+        cfg["band"],
+        n_splits=4 if cfg["cross_only"] else 1,
+    )
+    geom = data.geometry
+    fm = cfg["fourier_mask"]
+    fmask = make_fourier_mask(geom, fm["lx"], fm["ly"]) if fm["enabled"] else None
+    lmax_grid = int(np.ceil(geom.lmap.max())) + 1
+    cl_pksz = filter_pksz(cfg["filter"]["pksz"], lmax_grid)
+    cl_grad = None
+    if "lensing" in HARDENING[cfg["hardening"]]:
+        from ..sky.cmb import cmb_spectra  # noqa: PLC0415
+
+        cl_grad = np.array(cmb_spectra().tt_grad)
+    cl_tot = {}
+    for v, cl in data.cl_tot.items():
+        if cl.size < cfg["lmax"] + 1:
+            raise ValueError(f"cl_tot_{v} covers ℓ ≤ {cl.size - 1}, the filter needs ℓ ≤ {cfg['lmax']}")
+        cl_tot[v] = cl
+    est_ab = _estimator(geom, cl_pksz, cl_tot, A, B, cfg, fmask, cl_grad)
+    est_cd = est_ab if (C, D) == (A, B) else _estimator(geom, cl_pksz, cl_tot, C, D, cfg, fmask, cl_grad)
+    pair = KPair(est_ab, est_cd, (A, B, C, D), cfg["L_edges"], mode_mask=None)
+    w2, w4 = data.w(2), data.w(4)
+    if not cfg["filter"]["maps_masked"]:
+        g = data.geometry
+        data.splits = {
+            v: [g.map2harm(g.harm2map(h) * data.mask) for h in hs] for v, hs in data.splits.items()
+        }
+    spectra = measure_split_spectra(geom, data.splits, w2, cfg["sims"]["smooth_window"], mode_mask=fmask)
+    sims = GaussianSimSet(
+        "gauss",
+        geom,
+        data.mask,
+        spectra,
+        cfg["sims"]["seed"],
+        cfg["sims"]["n_calibration"],
+        cfg["sims"]["smooth_window"],
+        fmask,
+    )
+    return Setup(cfg, data, pair, sims, cl_pksz, fmask, w2, w4, spectra)
+
+
+def _records(cache: ResultCache, n: int) -> list:
+    return [cache.load(i) for i in range(n)]
+
+
+def _flat_tautau(setup: Setup) -> tuple[np.ndarray, float]:
+    """Flat injected C^ττ band-limited to 1.5 L_max at the level where rms τ equals
+    ``transfer.max_tau_rms``; returns (ℓ-indexed C^ττ, its level)."""
+    t = setup.cfg["transfer"]
+    geom = setup.data.geometry
+    lcut = 1.5 * setup.cfg["L_edges"][-1]
+    n_modes = float(np.sum(geom.multiplicity[(geom.lmap <= lcut) & (geom.lmap > 0)]))
+    level = t["max_tau_rms"] ** 2 * geom.area / n_modes
+    cl = np.zeros(int(np.ceil(geom.lmap.max())) + 2)
+    cl[1 : int(lcut) + 1] = level
+    return cl, level
+
+
+def _fiducial_tautau(setup: Setup) -> np.ndarray:
+    from ..theory.templates import fiducial_template  # noqa: PLC0415
+
+    geom = setup.data.geometry
+    n = int(np.ceil(geom.lmap.max())) + 2
+    t = fiducial_template()
+    ell = np.arange(n, dtype=float)
+    cl = np.zeros(n)
+    top = min(n - 1, int(np.max(t.L)))
+    cl[2 : top + 1] = np.clip(t.at(ell[2 : top + 1]), 0.0, None)
+    return cl
+
+
+def _binned_spectrum(pair: KPair, cl) -> np.ndarray:
+    return pair.binner.bin(spectrum_to_grid(cl, pair.work.lmap))
+
+
+def run_measurement(
+    maps_dir,
+    mask_path,
+    out_dir,
+    config: dict | None = None,
+    progress: bool = False,
+    setup: Setup | None = None,
+) -> dict:
+    """Run the whole measurement (module doc); returns the ``measurement.json`` content."""
+    t0 = time.time()
+    setup = prepare(maps_dir, mask_path, config) if setup is None else setup
+    cfg, pair, data = setup.cfg, setup.pair, setup.data
+    ex = dict(executor=cfg["executor"]["kind"], processes=cfg["executor"]["processes"], progress=progress)
+    out_dir = Path(out_dir)
+    cache_root = out_dir / "cache"
+    fps = {"ab": pair.est["ab"].fingerprint(), "cd": pair.est["cd"].fingerprint()}
+    base_key = {"est": fps, "legs": list(pair.legs), "L_edges": list(cfg["L_edges"]), "version": __version__}
+    cross_only = cfg["cross_only"]
+    kind = "cross" if cross_only else "auto"
+    nr = cfg["sims"]["n_rdn0"]
+
+    # ---- mean field, MCN0, RDN0
+    fdata = pair.filter(data.splits, "data")
+    c_sims = ResultCache(
+        cache_root, "sims", {**base_key, "sims": setup.sims.fingerprint(), "data": data.checksum}
+    )
+    run_indices(SimTerms(pair, setup.sims, c_sims, fdata), range(nr), desc="mean field / RDN0", **ex)
+    recs = _records(c_sims, nr)
+    mf = MeanField(pair, recs)
+    mcn0 = {k: np.mean([r[f"mcn0_{k}"] for r in recs], axis=0) for k in ("cross", "auto")}
+    rdn0 = {k: np.mean([r[f"rdn0_{k}"] for r in recs], axis=0) for k in ("cross", "auto")}
+    spec = mf.spectra(fdata)
+
+    # ---- semi-analytic RDN0 (for comparison, or in use)
+    model = {}
+    vs = pair.variants
+    for a, va in enumerate(setup.spectra.variants):
+        for b, vb in enumerate(setup.spectra.variants):
+            if va in vs and vb in vs:
+                sig = setup.spectra.signal[a, b]
+                if cross_only:
+                    model[(va, vb)] = sig
+                else:
+                    m = len(setup.spectra.noise)
+                    model[(va, vb)] = sig + sum(n[a, b] for n in setup.spectra.noise) / m**2
+    rdn0_sa = semi_analytic_rdn0(
+        pair, data.splits, model, setup.w2, setup.w4, cross_only, cfg["rdn0"]["smooth_2d_pixels"]
+    )
+    use = cfg["rdn0"]["use"]
+    n0_used = {"mc": rdn0[kind], "semi_analytic": rdn0_sa, "mcn0": mcn0[kind]}[use]
+
+    # ---- transfer from injection simulations
+    transfer = np.ones(pair.binner.nbins)
+    inj = None
+    if cfg["transfer"]["enabled"] and cfg["sims"]["n_transfer"] > 0:
+        cl_tt, level = _flat_tautau(setup)
+        task = TransferInjection(
+            pair, data.geometry, data.mask, setup.cl_pksz, cl_tt, cfg["sims"]["seed"], None
+        )
+        task.cache = ResultCache(cache_root, "transfer", {**base_key, "sims": task.fingerprint()})
+        nt = cfg["sims"]["n_transfer"]
+        run_indices(task, range(nt), desc="transfer", **ex)
+        resp = np.array([r["response"] for r in _records(task.cache, nt)]) / (
+            setup.w4 * _binned_spectrum(pair, cl_tt)
+        )
+        transfer = resp.mean(axis=0)
+        inj = {
+            "level": level,
+            "raw": resp,
+            "transfer_err": resp.std(axis=0, ddof=1) / np.sqrt(nt)
+            if nt > 1
+            else np.full(transfer.size, np.nan),
+        }
+
+    # ---- MC-N1 (hardened estimators)
+    n1 = None
+    if cfg["hardening"] != "none" and cfg["sims"]["n_n1"] > 0:
+        from ..sky.cmb import cmb_spectra  # noqa: PLC0415
+
+        cs = cmb_spectra()
+        lens = LensingPairSet(
+            "n1",
+            data.geometry,
+            data.mask,
+            np.array(cs.tt_unlensed),
+            np.array(cs.pp),
+            pair.variants,
+            cfg["sims"]["seed"],
+        )
+        c_n1 = ResultCache(cache_root, "n1", {**base_key, "sims": lens.fingerprint()})
+        nn = cfg["sims"]["n_n1"]
+        run_indices(LensingN1(pair, lens, c_n1), range(nn), desc="N1", **ex)
+        n1 = np.mean([r["n1"] for r in _records(c_n1, nn)], axis=0)
+    n1_used = np.zeros(pair.binner.nbins) if n1 is None else n1
+
+    # ---- covariance
+    cl_cov = _fiducial_tautau(setup) if cfg["covariance"]["signal"] == "fiducial" else None
+    s_cov = setup.sims if cl_cov is None else setup.sims.with_ksz("cov", setup.cl_pksz, cl_cov)
+    if cl_cov is None:
+        s_cov = GaussianSimSet(
+            "cov",
+            s_cov.geometry,
+            s_cov.mask,
+            s_cov.spectra,
+            s_cov.seed,
+            s_cov.n_cal,
+            s_cov.window,
+            s_cov.mode_mask,
+            transfer_v=s_cov.transfer_v,
+        )
+    c_cov = ResultCache(
+        cache_root, "covariance", {**base_key, "sims": s_cov.fingerprint(), "mf": c_sims.hash}
+    )
+    nc = cfg["sims"]["n_cov"]
+    run_indices(MeanFieldSubtractedSpectrum(mf, s_cov, c_cov), range(nc), desc="covariance", **ex)
+    cov_raw = np.array([r[kind] for r in _records(c_cov, nc)])
+    norm = setup.w4 * transfer
+    cov_debiased = (cov_raw - mcn0[kind] - n1_used) / norm
+    cov = np.cov(cov_debiased, rowvar=False)
+
+    clkk_raw = spec[kind]
+    clkk = (clkk_raw - n0_used - n1_used) / norm
+    convention = check_convention(cfg["convention"])
+    factor = _convention_factor(pair, convention)
+    result = {
+        "L_edges": list(map(float, cfg["L_edges"])),
+        "L_centers": list(map(float, pair.binner.centers)),
+        "clkk": _l(clkk * factor),
+        "clkk_err": _l(np.sqrt(np.diag(cov)) * factor),
+        "cov": [_l(row) for row in cov * np.outer(factor, factor)],
+        "clkk_raw": _l(clkk_raw),
+        "meanfield_correction": _l(spec[f"{kind}_nomf"] - spec[kind]),
+        "rdn0": _l(rdn0[kind]),
+        "rdn0_semi_analytic": _l(rdn0_sa),
+        "mcn0": _l(mcn0[kind]),
+        "n1": None if n1 is None else _l(n1),
+        "w4": float(setup.w4),
+        "w2": float(setup.w2),
+        "transfer": _l(transfer),
+        "transfer_err": None if inj is None else _l(inj["transfer_err"]),
+        "estimator": pair.est["ab"].kind,
+        "hardening": cfg["hardening"],
+        "legs": list(pair.legs),
+        "cross_only": cross_only,
+        "rdn0_used": use,
+        "n_sims": int(nc),
+        "n_sims_terms": {
+            "rdn0": nr,
+            "covariance": nc,
+            "transfer": cfg["sims"]["n_transfer"] if inj else 0,
+            "n1": cfg["sims"]["n_n1"] if n1 is not None else 0,
+        },
+        "convention": convention,
+        "fingerprint": fps["ab"] if fps["ab"] == fps["cd"] else f"{fps['ab']}+{fps['cd']}",
+        "analysis_grid": {
+            "shape": list(data.geometry.shape),
+            "res_arcmin": list(map(float, np.atleast_1d(data.geometry.res_arcmin))),
+        },
+        "data_checksum": data.checksum,
+        "config": cfg,
+        "version": __version__,
+        "elapsed_s": round(time.time() - t0, 2),
+    }
+    arrays = {
+        "cov_sims_debiased": cov_debiased,
+        "mcn0_sims": np.array([r[f"mcn0_{kind}"] for r in recs]),
+        "rdn0_sims": np.array([r[f"rdn0_{kind}"] for r in recs]),
+        "clkk_raw_other": spec["auto" if cross_only else "cross"],
+        "rdn0_other": rdn0["auto" if cross_only else "cross"],
+    }
+    if inj is not None:
+        arrays["transfer_sims_raw"] = inj["raw"]
+    return {"measurement": result, "arrays": arrays}
+
+
+def _convention_factor(pair: KPair, convention: str) -> np.ndarray:
+    """Binned c_L² converting the unit-convention C^KK to ``convention``."""
+    if convention == "unit":
+        return np.ones(pair.binner.nbins)
+    est = pair.est["ab"]
+    k = est.primary if hasattr(est, "primary") else est
+    c = k.convention_factor(convention)
+    return pair.binner.bin(c**2)
+
+
+def _l(a) -> list:
+    return [None if not np.isfinite(x) else float(x) for x in np.asarray(a, dtype=float)]
+
+
+Measurement = dict

@@ -1,0 +1,57 @@
+"""Semi-analytic RDN0 from the data's smoothed 2D power (``docs/measurement.md``).
+
+The analytic Gaussian N0 of ⟨K^{AB} K^{CD}⟩ is bilinear in the pairs (C^{AC}, C^{BD}) and
+(C^{AD}, C^{BC}); the realisation-dependent combination replaces one spectrum of each
+product by the data's:
+
+    RDN0 = N0[C^d_AC, C^s_BD; C^d_AD, C^s_BC] + N0[C^s_AC, C^d_BD; C^s_AD, C^d_BC] − N0[C^s; C^s]
+
+with C^d the data's measured 2D power (divided by w2, Gaussian-smoothed on the grid) and
+C^s the simulations' model. For the cross-split estimator both are cross-split (signal)
+spectra; for the coadd estimator, the coadd's power. The result is multiplied by w4 to
+compare with spectra of masked maps. Cost: three N0 evaluations, no simulations.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.ndimage import gaussian_filter
+
+__all__ = ["data_power_2d", "semi_analytic_rdn0"]
+
+
+def data_power_2d(
+    geom, splits: dict, a: str, b: str, w2: float, cross_only: bool, sigma_pix: float = 2.0
+) -> np.ndarray:
+    """Smoothed 2D (cross-split or coadd) power of variants a, b on the half plane."""
+    xa, xb = splits[a], splits[b]
+    m = len(xa)
+    ca, cb = sum(xa), sum(xb)
+    if cross_only:
+        tot = (ca * np.conj(cb)).real - sum((xa[i] * np.conj(xb[i])).real for i in range(m))
+        p = tot / (m * (m - 1))
+    else:
+        p = (ca * np.conj(cb)).real / m**2
+    p = p / (geom.area * w2)
+    # wrap along ly (periodic rows), nearest at the kx = 0 and Nyquist columns
+    return gaussian_filter(p, sigma_pix, mode=("wrap", "nearest"))
+
+
+def semi_analytic_rdn0(
+    pair, data_splits: dict, model: dict, w2: float, w4: float, cross_only: bool, sigma_pix: float = 2.0
+) -> np.ndarray:
+    """Binned semi-analytic RDN0 (module doc). ``model[(a, b)]``: ℓ-indexed sim spectra."""
+    A, B, C, D = pair.legs
+    geom = pair.work
+
+    def d(a, b):
+        return data_power_2d(geom, data_splits, a, b, w2, cross_only, sigma_pix)
+
+    def s(a, b):
+        return model[(a, b)] if (a, b) in model else model[(b, a)]
+
+    ab, cd = pair.est["ab"], pair.est["cd"]
+    n_ds = ab.n0_work(cd, cl_ac=d(A, C), cl_bd=s(B, D), cl_ad=d(A, D), cl_bc=s(B, C))
+    n_sd = ab.n0_work(cd, cl_ac=s(A, C), cl_bd=d(B, D), cl_ad=s(A, D), cl_bc=d(B, C))
+    n_ss = ab.n0_work(cd, cl_ac=s(A, C), cl_bd=s(B, D), cl_ad=s(A, D), cl_bc=s(B, C))
+    return w4 * pair.binner.bin(n_ds + n_sd - n_ss)

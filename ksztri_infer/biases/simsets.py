@@ -1,0 +1,294 @@
+"""Simulation sets for the bias terms: one object per kind, ``splits(idx)`` → leg maps.
+
+Every set has a :meth:`fingerprint` (what it draws: spectra, mask, seed, kind) and
+``splits(idx, part)``, the harmonic split maps ``{variant: [m maps]}`` of simulation
+``idx`` on the analysis grid, masked like the data. ``part`` names independent
+realisations of the same index (``"a"``, ``"b"``: the s, s' of MCN0/RDN0). Draws come from
+named streams (:func:`ksztri_infer.seeding.stream`) keyed by (set name, idx, part,
+component, split), so simulation ``idx`` is the same on any process or MPI rank.
+
+* :class:`GaussianSimSet` — data-tuned Gaussian simulations (``docs/measurement.md``,
+  "Data-tuned simulations"): a signal common to all splits and a noise per split, jointly
+  Gaussian over the leg map types (variants) with the measured (cross-)spectra, corrected
+  by the mask transfer T_v; optionally carrying a patchy-kSZ field T = g·sqrt(1+τ) with
+  known C^ττ (injection and covariance simulations).
+* :class:`LensingPairSet` — CMB-only first-order lensed maps S = T̃ + ∇φ·∇T̃ for MC-N1:
+  two CMB realisations sharing one φ, and a third with an independent φ'.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..flatsky.geometry import FlatSkyGeometry
+from ..flatsky.random import correlated_gaussian_harm, gaussian_harm
+from ..flatsky.spectra import Binner, smooth_binned
+from ..seeding import stream
+
+__all__ = ["SplitSpectra", "measure_split_spectra", "GaussianSimSet", "LensingPairSet", "power_binner"]
+
+
+def _digest(*items) -> str:
+    h = hashlib.sha256()
+    for it in items:
+        if isinstance(it, np.ndarray):
+            a = np.ascontiguousarray(it)
+            h.update(f"{a.dtype.str}{a.shape}".encode())
+            h.update(a.tobytes())
+        else:
+            h.update(repr(it).encode())
+    return h.hexdigest()[:16]
+
+
+def power_binner(geom: FlatSkyGeometry, mode_mask=None) -> Binner:
+    """Bins one fundamental mode wide up to the grid's corner, for spectra to smooth."""
+    dl = min(geom.fundamental)
+    edges = np.arange(0.5 * dl, geom.lmap.max() + dl, dl)
+    return Binner(geom, edges, mode_mask)
+
+
+@dataclass
+class SplitSpectra:
+    """ℓ-indexed spectra of the leg maps, divided by w2 and smoothed.
+
+    ``signal[a, b]``: the split-independent part (cross-split average); ``noise[i][a, b]``:
+    split i's noise (its auto minus ``signal``); shapes (n_v, n_v, lmax+1), μK².
+    """
+
+    variants: list
+    signal: np.ndarray
+    noise: list
+    lmax: int
+
+    def total(self, i: int) -> np.ndarray:
+        return self.signal + self.noise[i]
+
+    def scaled(self, t: np.ndarray) -> SplitSpectra:
+        """Spectra divided by sqrt(T_a T_b) (t: (n_v, lmax+1))."""
+        r = 1.0 / np.sqrt(t[:, None, :] * t[None, :, :])
+        return SplitSpectra(self.variants, self.signal * r, [n * r for n in self.noise], self.lmax)
+
+
+def _psd(c: np.ndarray) -> np.ndarray:
+    """Symmetrise and clip negative eigenvalues per ℓ (smoothed estimates can overshoot)."""
+    c = 0.5 * (c + np.transpose(c, (1, 0, 2)))
+    mats = np.moveaxis(c, -1, 0)
+    w, v = np.linalg.eigh(mats)
+    w = np.clip(w, 0.0, None)
+    return np.moveaxis(np.einsum("lij,lj,lkj->lik", v, w, v), 0, -1)
+
+
+def measure_split_spectra(geom, splits: dict, w2: float, window: int = 101, mode_mask=None) -> SplitSpectra:
+    """Signal and per-split noise spectra of harmonic split maps ``{variant: [m maps]}``."""
+    variants = list(splits)
+    nv = len(variants)
+    m = len(splits[variants[0]])
+    binner = power_binner(geom, mode_mask)
+    lmax = int(np.ceil(geom.lmap.max()))
+    ok = np.isfinite(binner.mode_centers) & (binner.counts > 0)
+    centres = binner.mode_centers[ok]
+
+    def smooth(values):
+        return smooth_binned(centres, values[ok], lmax, window=window)
+
+    sig = np.zeros((nv, nv, lmax + 1))
+    noise = [np.zeros((nv, nv, lmax + 1)) for _ in range(m)]
+    coadd = {v: sum(splits[v]) for v in variants}
+    for a in range(nv):
+        for b in range(a, nv):
+            va, vb = variants[a], variants[b]
+            autos = [binner.spectrum(splits[va][i], splits[vb][i]) / w2 for i in range(m)]
+            # Σ_{i≠j} T_i T_j* = coadd·coadd* − Σ_i T_i T_i*
+            tot = binner.spectrum(coadd[va], coadd[vb]) / w2
+            cross = (tot - sum(autos)) / (m * (m - 1))
+            s = smooth(cross)
+            sig[a, b] = sig[b, a] = s
+            for i in range(m):
+                n = smooth(autos[i] - cross)
+                noise[i][a, b] = noise[i][b, a] = n
+    sig = _psd(sig)
+    noise = [_psd(n) for n in noise]
+    return SplitSpectra(variants, sig, noise, lmax)
+
+
+@dataclass
+class GaussianSimSet:
+    """Data-tuned Gaussian simulations on the analysis grid (module doc).
+
+    ``spectra``: the target (w2-corrected) spectra; the set draws with spectra divided by
+    the mask transfer ``T_v`` measured at construction (``n_cal`` draws) so that its
+    masked maps have the target power. ``cl_pksz`` and ``cl_tautau`` (ℓ-indexed) make it
+    carry the patchy-kSZ field g·sqrt(1+τ) in every variant (the Gaussian part then has
+    the signal power minus C^pkSZ, so the total power is unchanged).
+    """
+
+    name: str
+    geometry: FlatSkyGeometry
+    mask: np.ndarray
+    spectra: SplitSpectra
+    seed: int
+    n_cal: int = 2
+    window: int = 101
+    mode_mask: np.ndarray | None = None
+    cl_pksz: np.ndarray | None = None
+    cl_tautau: np.ndarray | None = None
+    transfer_v: np.ndarray | None = field(default=None, repr=False)
+
+    def __post_init__(self):
+        if self.transfer_v is None:
+            self.transfer_v = self._calibrate()
+        self._draw_spectra = self.spectra.scaled(self.transfer_v)
+        if self.cl_pksz is not None:
+            sig = self._draw_spectra.signal.copy()
+            n = min(self.cl_pksz.size, sig.shape[-1])
+            sig[:, :, :n] -= self.cl_pksz[None, None, :n]
+            self._gauss_signal = _psd(sig)
+        else:
+            self._gauss_signal = self._draw_spectra.signal
+
+    @property
+    def variants(self) -> list:
+        return self.spectra.variants
+
+    @property
+    def m(self) -> int:
+        return len(self.spectra.noise)
+
+    def with_ksz(self, name: str, cl_pksz, cl_tautau) -> GaussianSimSet:
+        """The same set (same calibration) carrying a patchy-kSZ field with C^ττ."""
+        return GaussianSimSet(
+            name,
+            self.geometry,
+            self.mask,
+            self.spectra,
+            self.seed,
+            self.n_cal,
+            self.window,
+            self.mode_mask,
+            np.asarray(cl_pksz, float),
+            np.asarray(cl_tautau, float),
+            self.transfer_v,
+        )
+
+    def fingerprint(self) -> str:
+        parts = [
+            self.name,
+            self.seed,
+            self.geometry.shape,
+            self.geometry.res_yx,
+            self.mask,
+            self.spectra.signal,
+            *self.spectra.noise,
+            self.transfer_v,
+            self.variants,
+        ]
+        if self.cl_pksz is not None:
+            parts += [self.cl_pksz, self.cl_tautau]
+        return _digest(*parts)
+
+    # ---------------------------------------------------------------- drawing
+    def _maps(self, spectra_signal, noise, rng_key) -> dict:
+        g = self.geometry
+        sig = correlated_gaussian_harm(g, spectra_signal, stream(self.seed, *rng_key, "signal"))
+        extra = None
+        if self.cl_pksz is not None:
+            gk = g.harm2map(gaussian_harm(g, self.cl_pksz, stream(self.seed, *rng_key, "pksz_g"), "cl_pksz"))
+            tau = g.harm2map(
+                gaussian_harm(g, self.cl_tautau, stream(self.seed, *rng_key, "tau"), "cl_tautau")
+            )
+            extra = gk * np.sqrt(np.clip(1.0 + tau, 0.0, None))
+        out = {v: [] for v in self.variants}
+        for i, n_i in enumerate(noise):
+            nz = correlated_gaussian_harm(g, n_i, stream(self.seed, *rng_key, "noise", i))
+            for a, v in enumerate(self.variants):
+                mp = g.harm2map(sig[a] + nz[a])
+                if extra is not None:
+                    mp += extra
+                mp *= self.mask
+                out[v].append(g.map2harm(mp))
+        return out
+
+    def splits(self, idx: int, part: str = "a") -> dict:
+        """Harmonic masked split maps ``{variant: [m maps]}`` of simulation ``idx``."""
+        return self._maps(self._gauss_signal, self._draw_spectra.noise, (self.name, int(idx), part))
+
+    def _calibrate(self) -> np.ndarray:
+        """T_v(ℓ) = C^cal_vv / C^target_vv from ``n_cal`` masked draws at the target power."""
+        from ..flatsky.masks import wn
+
+        nv = len(self.spectra.variants)
+        if self.n_cal <= 0:
+            return np.ones((nv, self.spectra.lmax + 1))
+        w2 = wn(self.mask, 2)
+        acc = None
+        for c in range(self.n_cal):
+            maps = self._maps(self.spectra.signal, self.spectra.noise, ("calibration", c))
+            got = measure_split_spectra(self.geometry, maps, w2, self.window, self.mode_mask)
+            tot = np.array(
+                [got.signal[a, a] + np.mean([n[a, a] for n in got.noise], axis=0) for a in range(nv)]
+            )
+            acc = tot if acc is None else acc + tot
+        acc /= self.n_cal
+        target = np.array(
+            [
+                self.spectra.signal[a, a] + np.mean([n[a, a] for n in self.spectra.noise], axis=0)
+                for a in range(nv)
+            ]
+        )
+        t = np.ones_like(target)
+        ok = target > 0
+        t[ok] = acc[ok] / target[ok]
+        return np.clip(t, 0.5, 2.0)
+
+
+@dataclass
+class LensingPairSet:
+    """First-order lensed CMB-only maps for MC-N1 (module doc), masked, one per variant.
+
+    ``splits(idx, part)``: part ``"1"`` is S(T̃₁, φ), ``"2"`` is S(T̃₂, φ), ``"2'"`` is
+    S(T̃₂, φ'); each is ``{variant: [one map]}`` (the CMB has the same map in every leg).
+    """
+
+    name: str
+    geometry: FlatSkyGeometry
+    mask: np.ndarray
+    cl_unlensed: np.ndarray
+    cl_phi: np.ndarray
+    variants: list
+    seed: int
+
+    m = 1
+
+    def fingerprint(self) -> str:
+        return _digest(
+            self.name,
+            self.seed,
+            self.geometry.shape,
+            self.geometry.res_yx,
+            self.mask,
+            self.cl_unlensed,
+            self.cl_phi,
+            self.variants,
+        )
+
+    def _lensed(self, t_harm, phi_harm) -> np.ndarray:
+        g = self.geometry
+        grad_t = (g.harm2map(1j * g.lymap * t_harm), g.harm2map(1j * g.lxmap * t_harm))
+        grad_p = (g.harm2map(1j * g.lymap * phi_harm), g.harm2map(1j * g.lxmap * phi_harm))
+        mp = g.harm2map(t_harm) + grad_t[0] * grad_p[0] + grad_t[1] * grad_p[1]
+        return g.map2harm(mp * self.mask)
+
+    def splits(self, idx: int, part: str = "1") -> dict:
+        if part not in ("1", "2", "2'"):
+            raise ValueError(f"part must be '1', '2' or \"2'\", got {part!r}")
+        g = self.geometry
+        key = (self.name, int(idx))
+        cmb = "cmb1" if part == "1" else "cmb2"
+        phi = "phi2" if part == "2'" else "phi"
+        t = gaussian_harm(g, self.cl_unlensed, stream(self.seed, *key, cmb), "cl_unlensed")
+        p = gaussian_harm(g, self.cl_phi, stream(self.seed, *key, phi), "cl_phi")
+        h = self._lensed(t, p)
+        return {v: [h] for v in self.variants}

@@ -1,0 +1,223 @@
+"""One simulation of each bias term (``docs/measurement.md``, "Bias terms").
+
+Each task is a picklable callable ``task(idx)`` that draws simulation ``idx`` of its set,
+builds every K combination it needs from filtered leg maps (:class:`~.kspectra.KPair`)
+and writes one small ``.npz`` to its :class:`~.cache.ResultCache`; a finished index is
+skipped. With s, s' = parts "a", "b" of index idx and d the data:
+
+* :class:`SimTerms` — mean field samples K(s, s) (compact modes, per split pair and
+  coadd), MCN0 = C[K(s,s'),K(s,s')] + C[K(s,s'),K(s',s)], and, given the data,
+  RDN0 = C[K(d,s),K(d,s)] + C[K(s,d),K(d,s)] + C[K(d,s),K(s,d)] + C[K(s,d),K(s,d)] − MCN0,
+  each for the cross-split (C^×) and the coadd ("auto") spectra;
+* :class:`MeanFieldSubtractedSpectrum` — C[K(s,s) − K̄₁, K(s,s) − K̄₂] of an injection or
+  covariance simulation (the two mean-field halves of :class:`SimTerms`);
+* :class:`TransferInjection` — the response to an injected modulation: maps m·g·sqrt(1+τ)
+  and m·g (the same g), K difference K(x) − K(x₀) (the N0 and mean field of g cancel
+  exactly), spectrum C[ΔK^{AB}, ΔK^{CD}] → w4 T_L C^ττ_L;
+* :class:`LensingN1` — MC-N1 = C[K(S₁,S₂),K(S₁,S₂)] + C[K(S₁,S₂),K(S₂,S₁)] minus the same
+  with S₂ lensed by an independent φ' (coadd spectra of one noise-free map).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .cache import ResultCache
+from .kspectra import Filtered, KPair
+
+__all__ = ["SimTerms", "MeanFieldSubtractedSpectrum", "LensingN1", "MeanField", "TransferInjection"]
+
+
+def _mcn0(pair: KPair, x: Filtered, y: Filtered):
+    X12, X21 = pair.kset_pair("ab", x, y)
+    Y12, Y21 = (X12, X21) if pair.same_cd else pair.kset_pair("cd", x, y)
+    cross = pair.cross(X12, Y12) + pair.cross(X12, Y21)
+    k12, k21 = pair.kcoadd("ab", x, y), pair.kcoadd("ab", y, x)
+    l12, l21 = (k12, k21) if pair.same_cd else (pair.kcoadd("cd", x, y), pair.kcoadd("cd", y, x))
+    auto = pair.auto(k12, l12) + pair.auto(k12, l21)
+    return cross, auto
+
+
+def _four_terms(pair: KPair, d: Filtered, s: Filtered):
+    """C[K(d,s),K(d,s)] + C[K(s,d),K(d,s)] + C[K(d,s),K(s,d)] + C[K(s,d),K(s,d)]."""
+    Xds, Xsd = pair.kset_pair("ab", d, s)
+    Yds, Ysd = (Xds, Xsd) if pair.same_cd else pair.kset_pair("cd", d, s)
+    cross = pair.cross(Xds, Yds) + pair.cross(Xsd, Yds) + pair.cross(Xds, Ysd) + pair.cross(Xsd, Ysd)
+    kds, ksd = pair.kcoadd("ab", d, s), pair.kcoadd("ab", s, d)
+    lds, lsd = (kds, ksd) if pair.same_cd else (pair.kcoadd("cd", d, s), pair.kcoadd("cd", s, d))
+    auto = pair.auto(kds, lds) + pair.auto(ksd, lds) + pair.auto(kds, lsd) + pair.auto(ksd, lsd)
+    return cross, auto
+
+
+@dataclass
+class SimTerms:
+    """Mean-field samples, MCN0 and (with ``data``) RDN0 of one simulation pair."""
+
+    pair: KPair
+    sims: object
+    cache: ResultCache
+    data: Filtered | None = None
+
+    def __call__(self, idx: int) -> None:
+        if self.cache.has(idx):
+            return
+        p = self.pair
+        s = p.filter(self.sims.splits(idx, "a"), "s")
+        s2 = p.filter(self.sims.splits(idx, "b"), "s'")
+        out = {}
+        out["mf_ab"] = p.compact(p.kset("ab", s, s))
+        out["mfc_ab"] = p.kcoadd("ab", s, s)[p.lsel]
+        if not p.same_cd:
+            out["mf_cd"] = p.compact(p.kset("cd", s, s))
+            out["mfc_cd"] = p.kcoadd("cd", s, s)[p.lsel]
+        mc_x, mc_a = _mcn0(p, s, s2)
+        out["mcn0_cross"], out["mcn0_auto"] = mc_x, mc_a
+        if self.data is not None:
+            f_x, f_a = _four_terms(p, self.data, s)
+            out["rdn0_cross"], out["rdn0_auto"] = f_x - mc_x, f_a - mc_a
+        self.cache.save(idx, **out)
+
+
+class MeanField:
+    """Mean-field halves K̄₁ (even indices) and K̄₂ (odd) from :class:`SimTerms` results.
+
+    Subtracting independent halves from the two K's of a spectrum leaves no 1/N noise
+    bias: E C[K − K̄₁, K − K̄₂] = C[K, K] − C[⟨K⟩, ⟨K⟩].
+    """
+
+    def __init__(self, pair: KPair, records: list):
+        if len(records) < 2:
+            raise ValueError("the mean field needs at least 2 simulations")
+        self.pair = pair
+        self.halves = []
+        for half in (records[0::2], records[1::2]):
+            mf = {
+                "ab": np.mean([r["mf_ab"] for r in half], axis=0),
+                "abc": np.mean([r["mfc_ab"] for r in half], axis=0),
+            }
+            if not pair.same_cd:
+                mf["cd"] = np.mean([r["mf_cd"] for r in half], axis=0)
+                mf["cdc"] = np.mean([r["mfc_cd"] for r in half], axis=0)
+            else:
+                mf["cd"], mf["cdc"] = mf["ab"], mf["abc"]
+            self.halves.append(mf)
+
+    def subtracted(self, x: Filtered):
+        """(X − K̄₁, Y − K̄₂) split sets and (K̄ coadd-subtracted) coadd K's of map set x."""
+        p = self.pair
+        X = p.kset("ab", x, x)
+        Y = X if p.same_cd else p.kset("cd", x, x)
+        m1, m2 = self.halves
+        Xs = p.minus(X, p.expand(m1["ab"], X))
+        Ys = p.minus(Y, p.expand(m2["cd"], Y))
+        kx = p.kcoadd("ab", x, x)
+        ky = kx if p.same_cd else p.kcoadd("cd", x, x)
+        return Xs, Ys, kx - p.expand_one(m1["abc"]), ky - p.expand_one(m2["cdc"]), X, Y, kx, ky
+
+    def spectra(self, x: Filtered) -> dict:
+        """Mean-field-subtracted and raw (unsubtracted) cross and auto spectra of x."""
+        p = self.pair
+        Xs, Ys, kxs, kys, X, Y, kx, ky = self.subtracted(x)
+        return {
+            "cross": p.cross(Xs, Ys),
+            "auto": p.auto(kxs, kys),
+            "cross_nomf": p.cross(X, Y),
+            "auto_nomf": p.auto(kx, ky),
+        }
+
+
+@dataclass
+class MeanFieldSubtractedSpectrum:
+    """Cross and auto spectra of one (injection or covariance) simulation, mean field
+    removed with the two halves."""
+
+    meanfield: MeanField
+    sims: object
+    cache: ResultCache
+
+    def __call__(self, idx: int) -> None:
+        if self.cache.has(idx):
+            return
+        p = self.meanfield.pair
+        x = p.filter(self.sims.splits(idx, "a"), "sim")
+        spec = self.meanfield.spectra(x)
+        self.cache.save(idx, cross=spec["cross"], auto=spec["auto"])
+
+
+@dataclass
+class LensingN1:
+    """MC-N1 of one lensed simulation triple (module doc)."""
+
+    pair: KPair
+    sims: object
+    cache: ResultCache
+
+    def __call__(self, idx: int) -> None:
+        if self.cache.has(idx):
+            return
+        p = self.pair
+        f1 = p.filter(self.sims.splits(idx, "1"), "S1")
+        f2 = p.filter(self.sims.splits(idx, "2"), "S2")
+        f2p = p.filter(self.sims.splits(idx, "2'"), "S2'")
+
+        def both(x, y):
+            k12, k21 = p.kcoadd("ab", x, y), p.kcoadd("ab", y, x)
+            l12, l21 = (k12, k21) if p.same_cd else (p.kcoadd("cd", x, y), p.kcoadd("cd", y, x))
+            return p.auto(k12, l12) + p.auto(k12, l21)
+
+        self.cache.save(idx, n1=both(f1, f2) - both(f1, f2p))
+
+
+@dataclass
+class TransferInjection:
+    """One injection of the transfer measurement (module doc): noise-free patchy-kSZ
+    maps with and without the modulation, same g, masked like the data."""
+
+    pair: KPair
+    geometry: object
+    mask: np.ndarray
+    cl_pksz: np.ndarray
+    cl_tautau: np.ndarray
+    seed: int
+    cache: ResultCache
+
+    def fingerprint(self) -> str:
+        from .simsets import _digest  # noqa: PLC0415
+
+        return _digest(
+            "transfer",
+            self.seed,
+            self.geometry.shape,
+            self.geometry.res_yx,
+            self.mask,
+            self.cl_pksz,
+            self.cl_tautau,
+        )
+
+    def maps(self, idx: int):
+        from ..flatsky.random import gaussian_harm  # noqa: PLC0415
+        from ..seeding import stream  # noqa: PLC0415
+
+        g = self.geometry
+        gk = g.harm2map(
+            gaussian_harm(g, self.cl_pksz, stream(self.seed, "transfer", int(idx), "g"), "cl_pksz")
+        )
+        tau = g.harm2map(
+            gaussian_harm(g, self.cl_tautau, stream(self.seed, "transfer", int(idx), "tau"), "cl_tautau")
+        )
+        x = g.map2harm(gk * np.sqrt(np.clip(1.0 + tau, 0.0, None)) * self.mask)
+        x0 = g.map2harm(gk * self.mask)
+        vs = self.pair.variants
+        return {v: [x] for v in vs}, {v: [x0] for v in vs}
+
+    def __call__(self, idx: int) -> None:
+        if self.cache.has(idx):
+            return
+        p = self.pair
+        mx, mx0 = self.maps(idx)
+        fx, fx0 = p.filter(mx, "inj"), p.filter(mx0, "inj0")
+        dk = p.kcoadd("ab", fx, fx) - p.kcoadd("ab", fx0, fx0)
+        dl = dk if p.same_cd else p.kcoadd("cd", fx, fx) - p.kcoadd("cd", fx0, fx0)
+        self.cache.save(idx, response=p.auto(dk, dl))
