@@ -1,0 +1,259 @@
+"""ksztri measure on synthetic Gaussian skies: nulls, injection, robustness, resume, errors."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from measure_helpers import make_ilc_dir, noise_cl, signal_cl
+from scipy import stats
+
+from ksztri_infer.biases.pipeline import filter_pksz, prepare, run_measurement
+from ksztri_infer.biases.simsets import GaussianSimSet, SplitSpectra
+
+# L ≥ 150: on this 6.7° patch lower bins hold too few modes for a 30-simulation covariance
+BASE = {"lmin": 2000, "lmax": 3500, "L_edges": [150.0, 250.0, 350.0, 450.0, 550.0],
+        "filter": {"pksz": "flat"},
+        "sims": {"n_rdn0": 16, "n_cov": 30, "n_transfer": 4, "n_n1": 0}}
+
+
+def _cfg(**over):
+    import copy
+
+    c = copy.deepcopy(BASE)
+    for k, v in over.items():
+        if isinstance(v, dict):
+            c.setdefault(k, {}).update(v)
+        else:
+            c[k] = v
+    return c
+
+
+def _chi2_pte(m):
+    c = np.array(m["clkk"])
+    cov = np.array(m["cov"])
+    n, nb = m["n_sims"], c.size
+    hartlap = (n - nb - 2) / (n - 1)
+    chi2 = hartlap * c @ np.linalg.solve(cov, c)
+    return chi2, stats.chi2.sf(chi2, nb)
+
+
+@pytest.fixture(scope="module")
+def gauss_dir(tmp_path_factory):
+    root = tmp_path_factory.mktemp("ilc_gauss")
+    make_ilc_dir(root, seed=11)
+    return root
+
+
+@pytest.mark.parametrize("cross_only", [True, False])
+def test_gaussian_sky_is_consistent_with_zero(gauss_dir, tmp_path, cross_only):
+    res = run_measurement(gauss_dir, gauss_dir / "mask.fits", tmp_path, _cfg(cross_only=cross_only))
+    m = res["measurement"]
+    chi2, pte = _chi2_pte(m)
+    assert pte > 0.01, (chi2, m["clkk"], m["clkk_err"])
+    # the bias terms are far above the debiased spectrum: the test is not trivially passed
+    assert np.all(np.abs(np.array(m["rdn0"])) > 2 * np.array(m["clkk_err"]) * m["w4"])
+    # the semi-analytic RDN0 agrees with the Monte-Carlo one within the MC scatter
+    rd = np.array(m["rdn0"])
+    sa = np.array(m["rdn0_semi_analytic"])
+    sims = res["arrays"]["rdn0_sims"]
+    err = sims.std(axis=0, ddof=1) / np.sqrt(len(sims))
+    assert np.all(np.abs(rd - sa) < 4 * err + 0.05 * np.abs(sa)), (rd, sa, err)
+
+
+def test_measurement_json_keys_and_resume(gauss_dir, tmp_path, monkeypatch):
+    cfg = _cfg(sims={"n_rdn0": 6, "n_cov": 10, "n_transfer": 2, "n_n1": 0})
+    out = tmp_path / "out"
+    proc = subprocess.run([sys.executable, "-m", "ksztri_infer.cli", "measure", "--maps", str(gauss_dir),
+                           "--out", str(out), "--config", str(_write_yaml(tmp_path, cfg)), "--quiet"],
+                          capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    m = json.loads((out / "measurement.json").read_text())
+    for key in ("L_edges", "L_centers", "clkk", "clkk_err", "cov", "clkk_raw", "meanfield_correction", "rdn0",
+                "mcn0", "n1", "w4", "transfer", "estimator", "legs", "cross_only", "n_sims", "config", "version",
+                "convention", "fingerprint"):
+        assert key in m, key
+    assert m["convention"] == "unit" and m["n_sims"] == 10
+    for png in ("clkk.png", "rdn0_mcn0.png", "meanfield.png", "bias_budget.png"):
+        assert (out / png).stat().st_size > 1000
+    # kill mid-run: a simulation that fails after 3 finished ones; the rerun redoes only the rest
+    from ksztri_infer.biases import terms
+
+    out2 = tmp_path / "out2"
+    calls = []
+    orig = terms.SimTerms.__call__
+
+    def dying(self, idx):
+        if idx == 3:
+            raise KeyboardInterrupt("killed")
+        calls.append(idx)
+        return orig(self, idx)
+
+    monkeypatch.setattr(terms.SimTerms, "__call__", dying)
+    with pytest.raises(KeyboardInterrupt):
+        run_measurement(gauss_dir, gauss_dir / "mask.fits", out2, cfg)
+    monkeypatch.setattr(terms.SimTerms, "__call__", orig)
+    done = sorted(p.name for p in (out2 / "cache").glob("sims-*/0*.npz"))
+    assert done == ["000000.npz", "000001.npz", "000002.npz"]
+    computed = []
+
+    def counting(self, idx):
+        if not self.cache.has(idx):
+            computed.append(idx)
+        return orig(self, idx)
+
+    monkeypatch.setattr(terms.SimTerms, "__call__", counting)
+    again = run_measurement(gauss_dir, gauss_dir / "mask.fits", out2, cfg)["measurement"]
+    assert computed == [3, 4, 5]
+    np.testing.assert_allclose(again["clkk"], m["clkk"], rtol=1e-10)
+    np.testing.assert_allclose(again["cov"], m["cov"], rtol=1e-10)
+    # a changed config gets a new cache folder, never the stale one
+    run_measurement(gauss_dir, gauss_dir / "mask.fits", out2, _cfg(sims={"n_rdn0": 6, "n_cov": 10, "n_transfer": 2,
+                                                                           "n_n1": 0, "seed": 5}))
+    assert len(list((out2 / "cache").glob("sims-*"))) == 2
+
+
+def _write_yaml(tmp_path, cfg):
+    import yaml
+
+    p = tmp_path / "measure.yaml"
+    p.write_text(yaml.safe_dump(cfg))
+    return p
+
+
+def test_process_executor_matches_serial(gauss_dir, tmp_path):
+    cfg = _cfg(sims={"n_rdn0": 4, "n_cov": 8, "n_transfer": 2, "n_n1": 0}, L_edges=[150.0, 300.0, 450.0])
+    a = run_measurement(gauss_dir, gauss_dir / "mask.fits", tmp_path / "a", cfg)["measurement"]
+    cfg["executor"] = {"kind": "processes", "processes": 2}
+    b = run_measurement(gauss_dir, gauss_dir / "mask.fits", tmp_path / "b", cfg)["measurement"]
+    np.testing.assert_allclose(b["clkk"], a["clkk"], rtol=1e-9)
+    np.testing.assert_allclose(b["cov"], a["cov"], rtol=1e-9)
+
+
+def _scaled_sims(setup, sig_scale=1.0, noise_scale=1.0):
+    sp = setup.spectra
+    scaled = SplitSpectra(sp.variants, sp.signal * sig_scale, [n * noise_scale for n in sp.noise], sp.lmax)
+    s = setup.sims
+    return GaussianSimSet("gauss", s.geometry, s.mask, scaled, s.seed, s.n_cal, s.window, s.mode_mask,
+                          transfer_v=s.transfer_v)
+
+
+@pytest.mark.slow
+def test_rdn0_corrects_wrong_signal_power_and_cross_split_ignores_wrong_noise(tmp_path):
+    """The paper's two robustness claims, on 6 skies: sims with 5% too much signal power
+    (RDN0 unbiased, MCN0 biased) and 20% too much noise (cross-split unbiased, coadd not)."""
+    cfg = _cfg(sims={"n_rdn0": 8, "n_cov": 12, "n_transfer": 0, "n_n1": 0}, transfer={"enabled": False},
+               L_edges=[150.0, 300.0, 450.0, 600.0])
+    res = {k: [] for k in ("rdn0", "mcn0", "x_noise", "a_noise")}
+    for seed in range(6):
+        root = tmp_path / f"sky{seed}"
+        make_ilc_dir(root, seed=100 + seed, noise_uk=5.0)
+        out = tmp_path / f"o{seed}"
+        st = prepare(root, root / "mask.fits", cfg)
+        st.sims = _scaled_sims(st, sig_scale=1.05)
+        m = run_measurement(root, root / "mask.fits", out, cfg, setup=st)["measurement"]
+        res["rdn0"].append(np.array(m["clkk"]) / np.array(m["clkk_err"]))
+        res["mcn0"].append((np.array(m["clkk_raw"]) - np.array(m["mcn0"])) / m["w4"] / np.array(m["clkk_err"]))
+        for co, key in ((True, "x_noise"), (False, "a_noise")):
+            c2 = _cfg(**{**cfg, "cross_only": co, "rdn0": {"use": "mcn0"}})
+            root2 = tmp_path / f"nsky{seed}"
+            if not root2.exists():
+                make_ilc_dir(root2, seed=200 + seed, noise_uk=40.0)
+            st = prepare(root2, root2 / "mask.fits", c2)
+            st.sims = _scaled_sims(st, noise_scale=1.2)
+            m = run_measurement(root2, root2 / "mask.fits", tmp_path / f"n{seed}{co}", c2, setup=st)["measurement"]
+            res[key].append(np.array(m["clkk"]) / np.array(m["clkk_err"]))
+    mean = {k: np.mean(v) for k, v in res.items()}  # bias in units of σ of one sky, averaged
+    sem = {k: np.std(np.ravel(v)) / np.sqrt(np.size(v)) for k, v in res.items()}
+    assert abs(mean["rdn0"]) < 0.3 + 2 * sem["rdn0"], (mean, sem)
+    assert mean["mcn0"] < -1.0, (mean, sem)  # sims with too much power over-subtract
+    assert abs(mean["x_noise"]) < 0.3 + 2 * sem["x_noise"], (mean, sem)
+    assert mean["a_noise"] < -1.0, (mean, sem)
+
+
+@pytest.mark.slow
+def test_injected_patchy_ksz_is_recovered(tmp_path):
+    """Skies carrying g·sqrt(1+τ) with known C^ττ: the fitted amplitude over 10 skies is 1."""
+    cfg = _cfg(sims={"n_rdn0": 8, "n_cov": 16, "n_transfer": 4, "n_n1": 0}, L_edges=[150.0, 300.0, 450.0, 600.0])
+    ell = np.arange(9001.0)
+    cl_pksz = filter_pksz("flat", 9000) * 30.0  # D = 30 μK²: a kSZ-dominated test sky
+    amp = 2e-5
+    cl_tt = np.where((ell > 0) & (ell < 700), amp, 0.0)
+    fits = []
+    for seed in range(10):
+        root = tmp_path / f"k{seed}"
+        make_ilc_dir(root, seed=300 + seed, noise_uk=5.0, cl_sig=0.3 * signal_cl() + noise_cl(0.0),
+                     tau=(cl_pksz, cl_tt))
+        m = run_measurement(root, root / "mask.fits", tmp_path / f"ko{seed}", cfg)["measurement"]
+        c, cov = np.array(m["clkk"]), np.array(m["cov"])
+        t = np.full(c.size, amp)
+        icov = np.linalg.inv(cov)
+        fits.append((t @ icov @ c / (t @ icov @ t), 1 / np.sqrt(t @ icov @ t)))
+    a = np.array(fits)
+    mean, err = a[:, 0].mean(), a[:, 0].std(ddof=1) / np.sqrt(len(a))
+    assert abs(mean - 1.0) < 3 * err + 0.1, (mean, err, a)
+    assert np.median(a[:, 1]) < 0.5  # the injection is detected in one sky
+
+
+def test_bad_inputs_fail_before_work(tmp_path, gauss_dir):
+    import shutil
+
+    from ksztri_infer.cli import main
+    from ksztri_infer.flatsky import FlatSkyGeometry, write_map
+
+    def fails(maps, match, cfg=None, mask=None):
+        out = tmp_path / "never"
+        argv = ["measure", "--maps", str(maps), "--out", str(out), "--quiet"]
+        if cfg is not None:
+            argv += ["--config", str(_write_yaml(tmp_path, cfg))]
+        if mask is not None:
+            argv += ["--mask", str(mask)]
+        with pytest.raises(SystemExit) if False else _nullctx():
+            rc = main(argv)
+        assert rc == 2
+        assert not out.exists()
+
+    def copy():
+        d = tmp_path / f"c{len(list(tmp_path.iterdir()))}"
+        shutil.copytree(gauss_dir, d)
+        return d
+
+    d = copy()
+    (d / "mv" / "ilc_split2.fits").unlink()
+    fails(d, "missing split")
+    fails(gauss_dir, "variant", cfg=_cfg(legs=["mv", "tsz_cib_nulled", "mv", "mv"]))
+    d = copy()
+    write_map(d / "mv" / "ilc_split1.fits", np.zeros((100, 100)), FlatSkyGeometry((100, 100), 2.0))
+    fails(d, "geometry")
+    d = copy()
+    from astropy.io import fits
+
+    from ksztri_infer.flatsky import read_map
+
+    g, mp = read_map(d / "mv" / "ilc_split0.fits")
+    with fits.open(d / "mv" / "ilc_split0.fits", mode="update") as hdul:
+        hdul[0].data[3, 4] = np.nan
+    fails(d, "NaN")
+    d = copy()
+    write_map(d / "mask.fits", np.zeros(g.shape), g)
+    fails(d, "zero everywhere")
+    fails(gauss_dir, "n_cov", cfg=_cfg(sims={"n_cov": 5}))
+    fails(gauss_dir, "unknown", cfg={"nonsense": 1})
+
+
+class _nullctx:
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *a):
+        return False
+
+
+def test_bad_input_messages(tmp_path, gauss_dir, capsys):
+    from ksztri_infer.cli import main
+
+    rc = main(["measure", "--maps", str(gauss_dir), "--out", str(tmp_path / "o"), "--config",
+               str(_write_yaml(tmp_path, _cfg(sims={"n_cov": 5})))])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1 and "sims.n_cov" in err[0]
