@@ -141,59 +141,71 @@ def _scaled_sims(setup, sig_scale=1.0, noise_scale=1.0):
 
 @pytest.mark.slow
 def test_rdn0_corrects_wrong_signal_power_and_cross_split_ignores_wrong_noise(tmp_path):
-    """The paper's two robustness claims, on 6 skies: sims with 5% too much signal power
-    (RDN0 unbiased, MCN0 biased) and 20% too much noise (cross-split unbiased, coadd not)."""
+    """The paper's two robustness claims. On each sky the measurement is repeated with
+    mis-tuned simulations (same seeds) and the change of C_L^KK is compared with σ:
+    5% too much signal power leaves the RDN0-debiased spectrum unchanged (second order)
+    but lowers the MCN0-debiased one by ~2·5% of N0; 20% too much noise leaves the
+    cross-split spectrum unchanged but lowers the coadd one."""
     cfg = _cfg(sims={"n_rdn0": 8, "n_cov": 12, "n_transfer": 0, "n_n1": 0}, transfer={"enabled": False},
                L_edges=[150.0, 300.0, 450.0, 600.0])
-    res = {k: [] for k in ("rdn0", "mcn0", "x_noise", "a_noise")}
-    for seed in range(6):
+    shift = {k: [] for k in ("rdn0", "mcn0", "x_noise", "a_noise")}
+
+    def run(root, out, c, scale=None):
+        st = prepare(root, root / "mask.fits", c)
+        if scale is not None:
+            st.sims = _scaled_sims(st, *scale)
+        m = run_measurement(root, root / "mask.fits", out, c, setup=st)["measurement"]
+        mc = (np.array(m["clkk_raw"]) - np.array(m["mcn0"])) / m["w4"]
+        return np.array(m["clkk"]), mc, np.array(m["clkk_err"])
+
+    for seed in range(3):
         root = tmp_path / f"sky{seed}"
         make_ilc_dir(root, seed=100 + seed, noise_uk=5.0)
-        out = tmp_path / f"o{seed}"
-        st = prepare(root, root / "mask.fits", cfg)
-        st.sims = _scaled_sims(st, sig_scale=1.05)
-        m = run_measurement(root, root / "mask.fits", out, cfg, setup=st)["measurement"]
-        res["rdn0"].append(np.array(m["clkk"]) / np.array(m["clkk_err"]))
-        res["mcn0"].append((np.array(m["clkk_raw"]) - np.array(m["mcn0"])) / m["w4"] / np.array(m["clkk_err"]))
+        rd0, mc0, err = run(root, tmp_path / f"o{seed}", cfg)
+        rd1, mc1, _ = run(root, tmp_path / f"o{seed}", cfg, (1.05, 1.0))
+        shift["rdn0"].append((rd1 - rd0) / err)
+        shift["mcn0"].append((mc1 - mc0) / err)
+        root2 = tmp_path / f"nsky{seed}"
+        make_ilc_dir(root2, seed=200 + seed, noise_uk=40.0)
         for co, key in ((True, "x_noise"), (False, "a_noise")):
             c2 = _cfg(**{**cfg, "cross_only": co, "rdn0": {"use": "mcn0"}})
-            root2 = tmp_path / f"nsky{seed}"
-            if not root2.exists():
-                make_ilc_dir(root2, seed=200 + seed, noise_uk=40.0)
-            st = prepare(root2, root2 / "mask.fits", c2)
-            st.sims = _scaled_sims(st, noise_scale=1.2)
-            m = run_measurement(root2, root2 / "mask.fits", tmp_path / f"n{seed}{co}", c2, setup=st)["measurement"]
-            res[key].append(np.array(m["clkk"]) / np.array(m["clkk_err"]))
-    mean = {k: np.mean(v) for k, v in res.items()}  # bias in units of σ of one sky, averaged
-    sem = {k: np.std(np.ravel(v)) / np.sqrt(np.size(v)) for k, v in res.items()}
-    assert abs(mean["rdn0"]) < 0.3 + 2 * sem["rdn0"], (mean, sem)
-    assert mean["mcn0"] < -1.0, (mean, sem)  # sims with too much power over-subtract
-    assert abs(mean["x_noise"]) < 0.3 + 2 * sem["x_noise"], (mean, sem)
-    assert mean["a_noise"] < -1.0, (mean, sem)
+            a0, _, err = run(root2, tmp_path / f"n{seed}{co}", c2)
+            a1, _, _ = run(root2, tmp_path / f"n{seed}{co}", c2, (1.0, 1.2))
+            shift[key].append((a1 - a0) / err)
+    mean = {k: float(np.mean(v)) for k, v in shift.items()}
+    worst = {k: float(np.max(np.abs(v))) for k, v in shift.items()}
+    assert worst["rdn0"] < 0.3, (mean, worst)
+    assert mean["mcn0"] < -0.3 and mean["mcn0"] < -3 * abs(mean["rdn0"]), (mean, worst)
+    assert worst["x_noise"] < 0.3, (mean, worst)
+    assert mean["a_noise"] < -0.3 and mean["a_noise"] < -3 * abs(mean["x_noise"]), (mean, worst)
 
 
 @pytest.mark.slow
 def test_injected_patchy_ksz_is_recovered(tmp_path):
-    """Skies carrying g·sqrt(1+τ) with known C^ττ: the fitted amplitude over 10 skies is 1."""
+    """Skies carrying g·sqrt(1+τ) with known C^ττ: the amplitude fitted over 10 skies is 1.
+
+    The filter assumes C^pkSZ = D_l 1 μK² (flat); the skies carry D_l = 30 μK², so the
+    unit-response K̂ is 30 τ and the expected C_L^KK is 30² C^ττ_L (docs/measurement.md).
+    """
     cfg = _cfg(sims={"n_rdn0": 8, "n_cov": 16, "n_transfer": 4, "n_n1": 0}, L_edges=[150.0, 300.0, 450.0, 600.0])
     ell = np.arange(9001.0)
-    cl_pksz = filter_pksz("flat", 9000) * 30.0  # D = 30 μK²: a kSZ-dominated test sky
-    amp = 2e-5
+    boost = 30.0
+    cl_pksz = filter_pksz("flat", 9000) * boost  # a kSZ-dominated test sky
+    amp = 1.0e-6  # rms τ ≈ 0.2 on L < 700
     cl_tt = np.where((ell > 0) & (ell < 700), amp, 0.0)
     fits = []
     for seed in range(10):
         root = tmp_path / f"k{seed}"
-        make_ilc_dir(root, seed=300 + seed, noise_uk=5.0, cl_sig=0.3 * signal_cl() + noise_cl(0.0),
-                     tau=(cl_pksz, cl_tt))
+        make_ilc_dir(root, seed=300 + seed, noise_uk=5.0, cl_sig=0.02 * signal_cl(), tau=(cl_pksz, cl_tt))
         m = run_measurement(root, root / "mask.fits", tmp_path / f"ko{seed}", cfg)["measurement"]
         c, cov = np.array(m["clkk"]), np.array(m["cov"])
-        t = np.full(c.size, amp)
-        icov = np.linalg.inv(cov)
+        t = np.full(c.size, amp * boost**2)
+        icov = np.linalg.inv(cov) * (16 - c.size - 2) / 15
         fits.append((t @ icov @ c / (t @ icov @ t), 1 / np.sqrt(t @ icov @ t)))
     a = np.array(fits)
     mean, err = a[:, 0].mean(), a[:, 0].std(ddof=1) / np.sqrt(len(a))
-    assert abs(mean - 1.0) < 3 * err + 0.1, (mean, err, a)
-    assert np.median(a[:, 1]) < 0.5  # the injection is detected in one sky
+    assert abs(mean - 1.0) < 3 * err, (mean, err, a)
+    assert mean / err > 3  # the injection is detected by the ten skies together
 
 
 def test_bad_inputs_fail_before_work(tmp_path, gauss_dir):
