@@ -6,6 +6,7 @@ import numpy as np
 
 from ksztri_infer.flatsky import FlatSkyGeometry, gaussian_harm, patch_mask, write_map
 from ksztri_infer.seeding import stream
+from ksztri_infer.sky.cmb import lens_map
 
 
 def signal_cl(lmax=9000):
@@ -33,11 +34,14 @@ def make_ilc_dir(
     tau=None,
     lensing=None,
     noise_scale=None,
+    lensing_on=True,
 ):
     """Write ROOT/<variant>/ilc_split<k>.fits, ilc_spectra.npz, mask.fits; returns the geometry.
 
     ``tau=(cl_pksz, cl_tautau)`` adds g·sqrt(1+τ) to the signal; ``lensing=(cl_unl, cl_pp)``
-    replaces the signal's CMB by a first-order lensed one; ``noise_scale`` per split.
+    makes the signal a lensed CMB (remapped, :func:`ksztri_infer.sky.cmb.lens_map`);
+    ``lensing_on=False`` keeps the same unlensed CMB unlensed (for lensed − unlensed
+    differences); ``noise_scale`` per split.
     """
     g = FlatSkyGeometry(shape, res)
     cl_sig = signal_cl() if cl_sig is None else cl_sig
@@ -46,11 +50,7 @@ def make_ilc_dir(
         cl_unl, cl_pp = lensing
         t = gaussian_harm(g, cl_unl, stream(seed, "cmb"))
         p = gaussian_harm(g, cl_pp, stream(seed, "phi"))
-        sig = (
-            g.harm2map(t)
-            + g.harm2map(1j * g.lymap * t) * g.harm2map(1j * g.lymap * p)
-            + g.harm2map(1j * g.lxmap * t) * g.harm2map(1j * g.lxmap * p)
-        )
+        sig = lens_map(g, t, p, upsample=2) if lensing_on else g.harm2map(t)
     else:
         sig = g.harm2map(gaussian_harm(g, cl_sig, stream(seed, "signal")))
     if tau is not None:

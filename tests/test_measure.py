@@ -6,16 +6,20 @@ import sys
 
 import numpy as np
 import pytest
-from measure_helpers import make_ilc_dir, noise_cl, signal_cl
+from measure_helpers import make_ilc_dir, signal_cl
 from scipy import stats
 
 from ksztri_infer.biases.pipeline import filter_pksz, prepare, run_measurement
 from ksztri_infer.biases.simsets import GaussianSimSet, SplitSpectra
 
 # L ≥ 150: on this 6.7° patch lower bins hold too few modes for a 30-simulation covariance
-BASE = {"lmin": 2000, "lmax": 3500, "L_edges": [150.0, 250.0, 350.0, 450.0, 550.0],
-        "filter": {"pksz": "flat"},
-        "sims": {"n_rdn0": 16, "n_cov": 30, "n_transfer": 4, "n_n1": 0}}
+BASE = {
+    "lmin": 2000,
+    "lmax": 3500,
+    "L_edges": [150.0, 250.0, 350.0, 450.0, 550.0],
+    "filter": {"pksz": "flat"},
+    "sims": {"n_rdn0": 16, "n_cov": 30, "n_transfer": 4, "n_n1": 0},
+}
 
 
 def _cfg(**over):
@@ -65,14 +69,47 @@ def test_gaussian_sky_is_consistent_with_zero(gauss_dir, tmp_path, cross_only):
 def test_measurement_json_keys_and_resume(gauss_dir, tmp_path, monkeypatch):
     cfg = _cfg(sims={"n_rdn0": 6, "n_cov": 10, "n_transfer": 2, "n_n1": 0})
     out = tmp_path / "out"
-    proc = subprocess.run([sys.executable, "-m", "ksztri_infer.cli", "measure", "--maps", str(gauss_dir),
-                           "--out", str(out), "--config", str(_write_yaml(tmp_path, cfg)), "--quiet"],
-                          capture_output=True, text=True)
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "ksztri_infer.cli",
+            "measure",
+            "--maps",
+            str(gauss_dir),
+            "--out",
+            str(out),
+            "--config",
+            str(_write_yaml(tmp_path, cfg)),
+            "--quiet",
+        ],
+        capture_output=True,
+        text=True,
+    )
     assert proc.returncode == 0, proc.stderr
     m = json.loads((out / "measurement.json").read_text())
-    for key in ("L_edges", "L_centers", "clkk", "clkk_err", "cov", "clkk_raw", "meanfield_correction", "rdn0",
-                "mcn0", "n1", "w4", "transfer", "estimator", "legs", "cross_only", "n_sims", "config", "version",
-                "convention", "fingerprint"):
+    for key in (
+        "L_edges",
+        "L_centers",
+        "clkk",
+        "clkk_err",
+        "cov",
+        "clkk_raw",
+        "meanfield_correction",
+        "rdn0",
+        "mcn0",
+        "n1",
+        "w4",
+        "transfer",
+        "estimator",
+        "legs",
+        "cross_only",
+        "n_sims",
+        "config",
+        "version",
+        "convention",
+        "fingerprint",
+    ):
         assert key in m, key
     assert m["convention"] == "unit" and m["n_sims"] == 10
     for png in ("clkk.png", "rdn0_mcn0.png", "meanfield.png", "bias_budget.png"):
@@ -109,8 +146,12 @@ def test_measurement_json_keys_and_resume(gauss_dir, tmp_path, monkeypatch):
     np.testing.assert_allclose(again["clkk"], m["clkk"], rtol=1e-10)
     np.testing.assert_allclose(again["cov"], m["cov"], rtol=1e-10)
     # a changed config gets a new cache folder, never the stale one
-    run_measurement(gauss_dir, gauss_dir / "mask.fits", out2, _cfg(sims={"n_rdn0": 6, "n_cov": 10, "n_transfer": 2,
-                                                                           "n_n1": 0, "seed": 5}))
+    run_measurement(
+        gauss_dir,
+        gauss_dir / "mask.fits",
+        out2,
+        _cfg(sims={"n_rdn0": 6, "n_cov": 10, "n_transfer": 2, "n_n1": 0, "seed": 5}),
+    )
     assert len(list((out2 / "cache").glob("sims-*"))) == 2
 
 
@@ -135,8 +176,9 @@ def _scaled_sims(setup, sig_scale=1.0, noise_scale=1.0):
     sp = setup.spectra
     scaled = SplitSpectra(sp.variants, sp.signal * sig_scale, [n * noise_scale for n in sp.noise], sp.lmax)
     s = setup.sims
-    return GaussianSimSet("gauss", s.geometry, s.mask, scaled, s.seed, s.n_cal, s.window, s.mode_mask,
-                          transfer_v=s.transfer_v)
+    return GaussianSimSet(
+        "gauss", s.geometry, s.mask, scaled, s.seed, s.n_cal, s.window, s.mode_mask, transfer_v=s.transfer_v
+    )
 
 
 @pytest.mark.slow
@@ -146,8 +188,11 @@ def test_rdn0_corrects_wrong_signal_power_and_cross_split_ignores_wrong_noise(tm
     5% too much signal power leaves the RDN0-debiased spectrum unchanged (second order)
     but lowers the MCN0-debiased one by ~2·5% of N0; 20% too much noise leaves the
     cross-split spectrum unchanged but lowers the coadd one."""
-    cfg = _cfg(sims={"n_rdn0": 8, "n_cov": 12, "n_transfer": 0, "n_n1": 0}, transfer={"enabled": False},
-               L_edges=[150.0, 300.0, 450.0, 600.0])
+    cfg = _cfg(
+        sims={"n_rdn0": 8, "n_cov": 12, "n_transfer": 0, "n_n1": 0},
+        transfer={"enabled": False},
+        L_edges=[150.0, 300.0, 450.0, 600.0],
+    )
     shift = {k: [] for k in ("rdn0", "mcn0", "x_noise", "a_noise")}
 
     def run(root, out, c, scale=None):
@@ -187,7 +232,9 @@ def test_injected_patchy_ksz_is_recovered(tmp_path):
     The filter assumes C^pkSZ = D_l 1 μK² (flat); the skies carry D_l = 30 μK², so the
     unit-response K̂ is 30 τ and the expected C_L^KK is 30² C^ττ_L (docs/measurement.md).
     """
-    cfg = _cfg(sims={"n_rdn0": 8, "n_cov": 16, "n_transfer": 4, "n_n1": 0}, L_edges=[150.0, 300.0, 450.0, 600.0])
+    cfg = _cfg(
+        sims={"n_rdn0": 8, "n_cov": 16, "n_transfer": 4, "n_n1": 0}, L_edges=[150.0, 300.0, 450.0, 600.0]
+    )
     ell = np.arange(9001.0)
     boost = 30.0
     cl_pksz = filter_pksz("flat", 9000) * boost  # a kSZ-dominated test sky
@@ -265,7 +312,16 @@ class _nullctx:
 def test_bad_input_messages(tmp_path, gauss_dir, capsys):
     from ksztri_infer.cli import main
 
-    rc = main(["measure", "--maps", str(gauss_dir), "--out", str(tmp_path / "o"), "--config",
-               str(_write_yaml(tmp_path, _cfg(sims={"n_cov": 5})))])
+    rc = main(
+        [
+            "measure",
+            "--maps",
+            str(gauss_dir),
+            "--out",
+            str(tmp_path / "o"),
+            "--config",
+            str(_write_yaml(tmp_path, _cfg(sims={"n_cov": 5}))),
+        ]
+    )
     err = capsys.readouterr().err.strip().splitlines()
     assert rc == 2 and len(err) == 1 and "sims.n_cov" in err[0]

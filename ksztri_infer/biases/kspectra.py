@@ -7,7 +7,8 @@ inverse transforms per leg type, shared between legs of the same variant and
 estimator); every K(x, y) of the bias terms is then built from filtered maps only:
 
 * cross-split spectra C^×[X, Y] over sets X_ij = K(x_i, y_j), i ≠ j
-  (:func:`~ksztri_infer.estimator.cross_split_power`);
+  (:func:`~ksztri_infer.estimator.cross_split_power` on *compact* K's: only the modes
+  |L| ≤ L_edges[-1] are kept after each product's forward transform);
 * "auto" spectra of K from split-averaged (coadded) maps, C[K(x̄, ȳ), K(x̄, ȳ)].
 
 Spectra are binned 2D powers Re[K K'*]/A of the working grid (``docs/measurement.md``).
@@ -64,6 +65,17 @@ class KPair:
         self.same_cd = est_cd is est_ab and legs[:2] == legs[2:]
         self.work = est_ab.work
         self.lsel = self.work.lmap <= float(np.asarray(L_edges)[-1])
+        # the binner's modes among the compact ones
+        b = self.binner
+        in_bins = np.zeros(self.work.hshape, dtype=bool)
+        in_bins[b._sel] = True
+        idx_full = np.full(self.work.hshape, -1)
+        idx_full[b._sel] = b._idx
+        w_full = np.zeros(self.work.hshape)
+        w_full[b._sel] = b._w
+        self._csel = in_bins[self.lsel]
+        self._cidx = idx_full[self.lsel][self._csel]
+        self._cw = w_full[self.lsel][self._csel]
 
     @property
     def variants(self) -> list:
@@ -99,12 +111,25 @@ class KPair:
         return Filtered(legs, coadd, m)
 
     # ------------------------------------------------------------------ K products
+    # K's are kept *compact*: only the modes |L| ≤ L_edges[-1] that the spectra use (a few
+    # hundred of the grid's), so the split combinations and bins cost nothing next to FFTs.
+    def _k(self, est, maps_a, maps_b) -> np.ndarray:
+        return est.combine(maps_a, maps_b)[self.lsel]
+
     def kset(self, e: str, x: Filtered, y: Filtered) -> SplitKSet:
-        """X_ij = K^e(x_i, y_j) for i ≠ j (symmetric storage when x is y and K^e is)."""
+        """X_ij = K^e(x_i, y_j), i ≠ j, compact (symmetric storage when x is y and K^e is)."""
         est = self.est[e]
-        if x is y and self.symmetric(e):
-            return SplitKSet.from_maps(est, x.legs[(e, "a")], None, symmetric=True)
-        return SplitKSet.from_maps(est, x.legs[(e, "a")], y.legs[(e, "b")], symmetric=False)
+        sym = x is y and self.symmetric(e)
+        a, b = x.legs[(e, "a")], (x.legs[(e, "a")] if sym else y.legs[(e, "b")])
+        m = len(a)
+        if m < 4 or len(b) != m:
+            raise ValueError(f"the cross-split estimator needs ≥ 4 splits in both legs, got {m} and {len(b)}")
+        pairs = {}
+        for i in range(m):
+            for j in range(m):
+                if i != j and not (sym and j < i):
+                    pairs[(i, j)] = self._k(est, a[i], b[j])
+        return SplitKSet(est, pairs, m, sym)
 
     def kset_pair(self, e: str, x: Filtered, y: Filtered):
         """(K^e(x, y), K^e(y, x)) sets, the second as a transpose when K^e is symmetric."""
@@ -113,39 +138,39 @@ class KPair:
         return xy, yx
 
     def kcoadd(self, e: str, x: Filtered, y: Filtered) -> np.ndarray:
-        """K^e(x̄, ȳ) on the working grid."""
-        return self.est[e].combine(x.coadd[(e, "a")], y.coadd[(e, "b")])
+        """K^e(x̄, ȳ), compact."""
+        return self._k(self.est[e], x.coadd[(e, "a")], y.coadd[(e, "b")])
 
     # ------------------------------------------------------------------ spectra
+    def _bin(self, compact_power: np.ndarray) -> np.ndarray:
+        """Binner.bin of a compact real field (the modes outside are outside every bin)."""
+        s = np.bincount(self._cidx, weights=self._cw * compact_power[self._csel], minlength=self.binner.nbins)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return s / self.binner.counts
+
     def cross(self, X: SplitKSet, Y: SplitKSet) -> np.ndarray:
-        """Binned C^×[X, Y]."""
-        return self.binner.bin(cross_split_power(X, Y))
+        """Binned C^×[X, Y] of compact sets."""
+        return self._bin(cross_split_power(X, Y))
 
     def auto(self, kx: np.ndarray, ky: np.ndarray) -> np.ndarray:
-        """Binned Re[K_x K_y*]/A."""
-        return self.binner.bin((kx * np.conj(ky)).real / self.work.area)
+        """Binned Re[K_x K_y*]/A of compact K's."""
+        return self._bin((kx * np.conj(ky)).real / self.work.area)
 
-    # ------------------------------------------------------------------ compact K
-    def compact(self, kset: SplitKSet) -> np.ndarray:
-        """The K_ij of a set at |L| ≤ L_edges[-1], shape (n_pairs, n_modes), for caching."""
-        return np.stack([kset.pair(i, j)[self.lsel] for (i, j) in sorted(kset._pairs)])
-
-    def expand(self, compact: np.ndarray, template: SplitKSet) -> dict:
-        """Inverse of :meth:`compact`: ``{(i, j): working-grid array}`` with the keys of
-        ``template``."""
-        out = {}
-        for row, key in zip(compact, sorted(template._pairs)):
-            full = np.zeros(self.work.hshape, dtype=complex)
-            full[self.lsel] = row
-            out[key] = full
-        return out
-
-    def expand_one(self, row: np.ndarray) -> np.ndarray:
+    def expand(self, compact: np.ndarray) -> np.ndarray:
+        """A compact K on the full working grid (zero elsewhere)."""
         full = np.zeros(self.work.hshape, dtype=complex)
-        full[self.lsel] = row
+        full[self.lsel] = compact
         return full
 
     @staticmethod
-    def minus(kset: SplitKSet, pairs: dict) -> SplitKSet:
-        """The set K_ij − M_ij (mean-field subtraction)."""
-        return SplitKSet(kset.est, {k: v - pairs[k] for k, v in kset._pairs.items()}, kset.m, kset.symmetric)
+    def pairs_array(kset: SplitKSet) -> np.ndarray:
+        """The compact K_ij of a set, shape (n_pairs, n_modes), in sorted pair order."""
+        return np.stack([kset._pairs[k] for k in sorted(kset._pairs)])
+
+    @staticmethod
+    def minus(kset: SplitKSet, arr: np.ndarray) -> SplitKSet:
+        """The set K_ij − M_ij with ``arr`` from :meth:`pairs_array` (mean-field subtraction)."""
+        keys = sorted(kset._pairs)
+        return SplitKSet(
+            kset.est, {k: kset._pairs[k] - arr[n] for n, k in enumerate(keys)}, kset.m, kset.symmetric
+        )

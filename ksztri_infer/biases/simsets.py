@@ -12,8 +12,9 @@ component, split), so simulation ``idx`` is the same on any process or MPI rank.
   Gaussian over the leg map types (variants) with the measured (cross-)spectra, corrected
   by the mask transfer T_v; optionally carrying a patchy-kSZ field T = g·sqrt(1+τ) with
   known C^ττ (injection and covariance simulations).
-* :class:`LensingPairSet` — CMB-only first-order lensed maps S = T̃ + ∇φ·∇T̃ for MC-N1:
-  two CMB realisations sharing one φ, and a third with an independent φ'.
+* :class:`LensingPairSet` — CMB-only lensed maps S = T̃(x + ∇φ) (remapped on an upsampled
+  grid) for MC-N1: two CMB realisations sharing one φ, and a third with an independent φ'.
+  (First-order lensing, T̃ + ∇φ·∇T̃, is not accurate on the damping tail the filter uses.)
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..flatsky.geometry import FlatSkyGeometry
-from ..flatsky.random import correlated_gaussian_harm, gaussian_harm
+from ..flatsky.random import gaussian_harm, white_harm
 from ..flatsky.spectra import Binner, smooth_binned
 from ..seeding import stream
 
@@ -114,6 +115,33 @@ def measure_split_spectra(geom, splits: dict, w2: float, window: int = 101, mode
     return SplitSpectra(variants, sig, noise, lmax)
 
 
+class GridRoot:
+    """C = R Rᵀ per ℓ of an (n, n, nell) spectrum matrix, interpolated onto a grid once.
+
+    :meth:`draw` gives the fields of :func:`ksztri_infer.flatsky.correlated_gaussian_harm`
+    (the same numbers for the same generator) without redoing the per-ℓ factorisation
+    and the interpolation for every simulation.
+    """
+
+    def __init__(self, geometry: FlatSkyGeometry, cls: np.ndarray):
+        cls = np.asarray(cls, dtype=float)
+        mats = np.moveaxis(cls, -1, 0)
+        w, v = np.linalg.eigh(mats)
+        root = v * np.sqrt(np.clip(w, 0, None))[:, None, :]
+        ell = np.arange(cls.shape[2])
+        n = cls.shape[0]
+        self.geometry = geometry
+        scale = 1.0 / np.sqrt(geometry.pixel_area)
+        self.coef = [
+            [np.interp(geometry.lmap, ell, root[:, i, k], right=0.0) * scale for k in range(n)]
+            for i in range(n)
+        ]
+
+    def draw(self, rng: np.random.Generator) -> list:
+        whites = [white_harm(self.geometry, rng) for _ in range(len(self.coef))]
+        return [sum(c * w for c, w in zip(row, whites)) for row in self.coef]
+
+
 @dataclass
 class GaussianSimSet:
     """Data-tuned Gaussian simulations on the analysis grid (module doc).
@@ -148,6 +176,7 @@ class GaussianSimSet:
             self._gauss_signal = _psd(sig)
         else:
             self._gauss_signal = self._draw_spectra.signal
+        self._roots = None
 
     @property
     def variants(self) -> list:
@@ -192,7 +221,8 @@ class GaussianSimSet:
     # ---------------------------------------------------------------- drawing
     def _maps(self, spectra_signal, noise, rng_key) -> dict:
         g = self.geometry
-        sig = correlated_gaussian_harm(g, spectra_signal, stream(self.seed, *rng_key, "signal"))
+        roots = self._grid_roots(spectra_signal, noise)
+        sig = roots[0].draw(stream(self.seed, *rng_key, "signal"))
         extra = None
         if self.cl_pksz is not None:
             gk = g.harm2map(gaussian_harm(g, self.cl_pksz, stream(self.seed, *rng_key, "pksz_g"), "cl_pksz"))
@@ -201,8 +231,8 @@ class GaussianSimSet:
             )
             extra = gk * np.sqrt(np.clip(1.0 + tau, 0.0, None))
         out = {v: [] for v in self.variants}
-        for i, n_i in enumerate(noise):
-            nz = correlated_gaussian_harm(g, n_i, stream(self.seed, *rng_key, "noise", i))
+        for i in range(len(noise)):
+            nz = roots[1 + i].draw(stream(self.seed, *rng_key, "noise", i))
             for a, v in enumerate(self.variants):
                 mp = g.harm2map(sig[a] + nz[a])
                 if extra is not None:
@@ -210,6 +240,15 @@ class GaussianSimSet:
                 mp *= self.mask
                 out[v].append(g.map2harm(mp))
         return out
+
+    def _grid_roots(self, signal, noise) -> list:
+        """On-grid factors of the signal and noise spectra (cached for the drawing ones)."""
+        own = getattr(self, "_roots", False) is not False
+        if own and signal is self._gauss_signal and noise is self._draw_spectra.noise:
+            if self._roots is None:
+                self._roots = [GridRoot(self.geometry, signal)] + [GridRoot(self.geometry, n) for n in noise]
+            return self._roots
+        return [GridRoot(self.geometry, signal)] + [GridRoot(self.geometry, n) for n in noise]
 
     def splits(self, idx: int, part: str = "a") -> dict:
         """Harmonic masked split maps ``{variant: [m maps]}`` of simulation ``idx``."""
@@ -246,7 +285,7 @@ class GaussianSimSet:
 
 @dataclass
 class LensingPairSet:
-    """First-order lensed CMB-only maps for MC-N1 (module doc), masked, one per variant.
+    """Lensed CMB-only maps for MC-N1 (module doc), masked, one per variant.
 
     ``splits(idx, part)``: part ``"1"`` is S(T̃₁, φ), ``"2"`` is S(T̃₂, φ), ``"2'"`` is
     S(T̃₂, φ'); each is ``{variant: [one map]}`` (the CMB has the same map in every leg).
@@ -259,6 +298,7 @@ class LensingPairSet:
     cl_phi: np.ndarray
     variants: list
     seed: int
+    upsample: int = 2
 
     m = 1
 
@@ -272,14 +312,15 @@ class LensingPairSet:
             self.cl_unlensed,
             self.cl_phi,
             self.variants,
+            "remapped",
+            self.upsample,
         )
 
     def _lensed(self, t_harm, phi_harm) -> np.ndarray:
-        g = self.geometry
-        grad_t = (g.harm2map(1j * g.lymap * t_harm), g.harm2map(1j * g.lxmap * t_harm))
-        grad_p = (g.harm2map(1j * g.lymap * phi_harm), g.harm2map(1j * g.lxmap * phi_harm))
-        mp = g.harm2map(t_harm) + grad_t[0] * grad_p[0] + grad_t[1] * grad_p[1]
-        return g.map2harm(mp * self.mask)
+        from ..sky.cmb import lens_map  # noqa: PLC0415
+
+        mp = lens_map(self.geometry, t_harm, phi_harm, upsample=self.upsample)
+        return self.geometry.map2harm(mp * self.mask)
 
     def splits(self, idx: int, part: str = "1") -> dict:
         if part not in ("1", "2", "2'"):

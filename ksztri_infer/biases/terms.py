@@ -67,11 +67,11 @@ class SimTerms:
         s = p.filter(self.sims.splits(idx, "a"), "s")
         s2 = p.filter(self.sims.splits(idx, "b"), "s'")
         out = {}
-        out["mf_ab"] = p.compact(p.kset("ab", s, s))
-        out["mfc_ab"] = p.kcoadd("ab", s, s)[p.lsel]
+        out["mf_ab"] = p.pairs_array(p.kset("ab", s, s))
+        out["mfc_ab"] = p.kcoadd("ab", s, s)
         if not p.same_cd:
-            out["mf_cd"] = p.compact(p.kset("cd", s, s))
-            out["mfc_cd"] = p.kcoadd("cd", s, s)[p.lsel]
+            out["mf_cd"] = p.pairs_array(p.kset("cd", s, s))
+            out["mfc_cd"] = p.kcoadd("cd", s, s)
         mc_x, mc_a = _mcn0(p, s, s2)
         out["mcn0_cross"], out["mcn0_auto"] = mc_x, mc_a
         if self.data is not None:
@@ -110,11 +110,11 @@ class MeanField:
         X = p.kset("ab", x, x)
         Y = X if p.same_cd else p.kset("cd", x, x)
         m1, m2 = self.halves
-        Xs = p.minus(X, p.expand(m1["ab"], X))
-        Ys = p.minus(Y, p.expand(m2["cd"], Y))
+        Xs = p.minus(X, m1["ab"])
+        Ys = p.minus(Y, m2["cd"])
         kx = p.kcoadd("ab", x, x)
         ky = kx if p.same_cd else p.kcoadd("cd", x, x)
-        return Xs, Ys, kx - p.expand_one(m1["abc"]), ky - p.expand_one(m2["cdc"]), X, Y, kx, ky
+        return Xs, Ys, kx - m1["abc"], ky - m2["cdc"], X, Y, kx, ky
 
     def spectra(self, x: Filtered) -> dict:
         """Mean-field-subtracted and raw (unsubtracted) cross and auto spectra of x."""
