@@ -5,9 +5,9 @@ channel ν (μK_CMB·sr, harmonic)
 
     m_ν(l) = Y · T_CMB·10⁶ · f(ν) · u(ℓ θ500) · B_ν,ℓ · e^{−i l·x₀},
 
-with ``f`` the non-relativistic tSZ SED (:func:`ksztri_infer.sky.tsz_sed`) and ``u`` the
+with ``f`` the non-relativistic tSZ SED (:func:`ksztri_infer.seds.tsz_sed`) and ``u`` the
 normalised 2D transform of the truncated Arnaud et al. (2010) GNFW profile
-(:func:`ksztri_infer.sky.gnfw_fourier_profile`, u(0) = 1) — the simulator's model. The MMF
+(:func:`ksztri_infer.profiles.gnfw_fourier_profile`, u(0) = 1) — the simulator's model. The MMF
 (Herranz et al. 2002; Melin et al. 2006) combines all channels with their measured
 auto/cross power N_νν'(l) (CMB, noise, foregrounds; one matrix per mode) so the filtered
 map is an unbiased Y at a cluster of that size. A family of θ500 is filtered; each
@@ -20,7 +20,8 @@ from __future__ import annotations
 import numpy as np
 
 from ..flatsky import ARCMIN, FlatSkyGeometry
-from ..sky import T_CMB, gnfw_fourier_profile, tsz_sed
+from ..profiles import gnfw_fourier_profile
+from ..seds import T_CMB, tsz_sed
 from .matched_filter import (
     FieldEvaluator,
     MatchedFilter,

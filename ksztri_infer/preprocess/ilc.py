@@ -25,7 +25,7 @@ import numpy as np
 
 from ..flatsky.geometry import FlatSkyGeometry
 from ..flatsky.spectra import Binner, smooth_binned, spectrum_to_grid
-from ..sky.seds import cib_sed_cmb, tsz_sed
+from ..seds import cib_sed_cmb, tsz_sed
 
 __all__ = [
     "VARIANTS",

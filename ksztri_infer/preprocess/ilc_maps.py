@@ -79,7 +79,7 @@ ILC_SCHEMA = {
 
 
 def _channel_meta(cfg, split_set):
-    from ..sky.instruments import get_instrument  # noqa: PLC0415
+    from ..instruments import get_instrument  # noqa: PLC0415
 
     try:
         preset = {c.name: c for c in get_instrument(cfg["instrument"]).channels}

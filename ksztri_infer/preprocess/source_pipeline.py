@@ -137,7 +137,7 @@ def load_sources_config(cfg=None) -> dict:
 def _channel_specs(cfg, names, cards):
     preset = None
     if cfg["instrument"] is not None:
-        from ..sky import get_instrument  # noqa: PLC0415
+        from ..instruments import get_instrument  # noqa: PLC0415
 
         preset = get_instrument(cfg["instrument"])
     unknown = set(cfg["channels"]) - set(names)
@@ -170,7 +170,7 @@ def _select(names, wanted, key):
 
 def run_sources(cfg, maps_dir, out_dir, plots: bool = False) -> dict:
     """Run the pipeline (see module doc); returns the summary dict written to the output."""
-    from ..sky import uk_per_jy_sr  # noqa: PLC0415
+    from ..seds import uk_per_jy_sr  # noqa: PLC0415
 
     t0 = time.time()
     cfg = load_sources_config(cfg)
@@ -199,7 +199,7 @@ def run_sources(cfg, maps_dir, out_dir, plots: bool = False) -> dict:
     if cl_names is None:
         cl_names = [c for c in names if specs[c]["freq_ghz"] < 200.0]
     cl_names = _select(names, cl_names, "clusters.channels")
-    from ..sky import tsz_sed  # noqa: PLC0415
+    from ..seds import tsz_sed  # noqa: PLC0415
 
     for c in cl_names:
         if abs(float(tsz_sed(specs[c]["freq_ghz"]))) < 1e-3:

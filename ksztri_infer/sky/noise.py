@@ -19,27 +19,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..flatsky import ARCMIN, FlatSkyGeometry, spectrum_to_grid
+from ..flatsky import FlatSkyGeometry, spectrum_to_grid
+from ..instruments import noise_spectrum
 from .random import gaussian_harm
 
 __all__ = ["noise_spectrum", "hit_map", "noise_map"]
-
-
-def noise_spectrum(lmax: int, white_uk_arcmin: float, lknee: float = 0.0,
-                   alpha: float = 0.0, lmin_1f: float = 30.0) -> np.ndarray:
-    """N_ℓ (μK² sr) of white noise plus a 1/f term; ``lmin_1f`` caps the 1/f divergence."""
-    if not np.isfinite(white_uk_arcmin) or white_uk_arcmin < 0:
-        raise ValueError(f"white_uk_arcmin must be ≥ 0, got {white_uk_arcmin!r}")
-    if lknee < 0:
-        raise ValueError(f"lknee must be ≥ 0, got {lknee!r}")
-    if alpha > 0:
-        raise ValueError(f"alpha (1/f slope) must be ≤ 0, got {alpha!r}")
-    ell = np.arange(int(lmax) + 1, dtype=float)
-    nl = np.full(ell.size, (white_uk_arcmin * ARCMIN) ** 2)
-    if lknee > 0 and alpha != 0:
-        nl *= 1.0 + (np.maximum(ell, lmin_1f) / lknee) ** alpha
-    nl[0] = 0.0
-    return nl
 
 
 def hit_map(geometry: FlatSkyGeometry, rng: np.random.Generator, scatter: float = 0.3,

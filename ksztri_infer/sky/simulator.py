@@ -54,12 +54,12 @@ from ..flatsky import (
     spectrum_to_grid,
     write_map,
 )
+from ..instruments import get_instrument
+from ..seds import T_CMB, cib_sed_cmb, mbb_flux_ratio, radio_flux_ratio, tsz_sed
 from . import cmb as cmb_mod
-from .instruments import get_instrument
 from .ksz import cltautau_model, d_to_cl, late_ksz_spectrum, patchy_ksz, pksz_spectrum
 from .noise import hit_map, noise_map
 from .random import gaussian_harm, stream
-from .seds import T_CMB, cib_sed_cmb, mbb_flux_ratio, radio_flux_ratio, tsz_sed
 from .sources import DustyPopulation, RadioPopulation, paint_point_sources
 from .tsz import ClusterPopulation, paint_y
 

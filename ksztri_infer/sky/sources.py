@@ -36,7 +36,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..flatsky import FlatSkyGeometry
-from .seds import mbb_flux_ratio, radio_flux_ratio, uk_per_jy_sr
+from ..seds import mbb_flux_ratio, radio_flux_ratio, uk_per_jy_sr
 
 __all__ = [
     "PowerLawCounts",

@@ -28,50 +28,17 @@ Calibration: n̄ is fixed so that D_3000 = ``d3000`` μK² at ``nu_ref`` (defaul
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import lru_cache
 
 import numpy as np
 
 from ..flatsky import ARCMIN, FlatSkyGeometry
-from .seds import T_CMB, tsz_sed
+from ..profiles import gnfw_fourier_profile
+from ..seds import T_CMB, tsz_sed
 from .sources import MAX_SOURCES, uniform_positions
 
 __all__ = ["gnfw_fourier_profile", "ClusterPopulation", "ClusterCatalog", "paint_y"]
 
 ARCMIN2 = ARCMIN**2
-_GNFW = dict(c500=1.177, gamma=0.3081, alpha=1.0510, beta=5.4905, x_max=5.0)
-
-
-@lru_cache(maxsize=1)
-def _profile_table():
-    p = _GNFW
-    x = np.linspace(0.0, p["x_max"], 16001)[1:]
-    cx = p["c500"] * x
-    pres = cx ** (-p["gamma"]) * (1 + cx ** p["alpha"]) ** (-(p["beta"] - p["gamma"]) / p["alpha"])
-    w = pres * x**2
-    w[-1] *= 0.5  # trapezoid end point (the integrand vanishes at x = 0)
-    lnq = np.linspace(np.log(1e-3), np.log(600.0), 900)
-    q = np.exp(lnq)
-    u = np.concatenate([np.sinc(np.outer(qc, x / np.pi)) @ w for qc in np.array_split(q, 30)])
-    u /= np.sum(w)
-    du = np.gradient(u, lnq)
-    return lnq, u, du
-
-
-def gnfw_fourier_profile(q, derivative: bool = False) -> np.ndarray:
-    """Normalised 2D transform u(q) of the truncated GNFW y profile, u(0) = 1.
-
-    ``q = ℓ θ500`` (θ500 in radians). With ``derivative`` returns du/d ln q instead.
-    Zero for q beyond the table (q > 600, far past the resolution of any grid here).
-    """
-    lnq_t, u_t, du_t = _profile_table()
-    q = np.asarray(q, dtype=float)
-    lnq = np.log(np.maximum(q, 1e-300))
-    table = du_t if derivative else u_t
-    left = 0.0 if derivative else 1.0
-    return np.interp(lnq, lnq_t, table, left=left, right=0.0)
-
-
 @dataclass
 class ClusterCatalog:
     """Drawn clusters: positions (arcmin), flat pixel index, Y (arcmin²), θ500 (arcmin)."""
