@@ -2,7 +2,7 @@
 
 from .fft import backend_name, count_transforms
 from .geometry import ARCMIN, FlatSkyGeometry
-from .io import atomic_path, read_map, write_map
+from .io import atomic_dir, atomic_path, read_map, write_map
 from .masks import apodize, fourier_mask, patch_mask, wn
 from .random import correlated_gaussian_harm, gaussian_harm
 from .spectra import (
@@ -31,6 +31,7 @@ __all__ = [
     "fourier_mask",
     "read_map",
     "write_map",
+    "atomic_dir",
     "atomic_path",
     "backend_name",
     "count_transforms",

@@ -11,7 +11,15 @@ from .cmb import CMBSpectra, cmb_spectra, lens_map, lensed_cmb
 from .ksz import cltautau_model, late_ksz_spectrum, patchy_ksz, pksz_spectrum
 from .noise import hit_map, noise_map
 from .random import gaussian_harm, stream
-from .simulator import SkySimulator, default_config_path, load_config, simulate
+from .simulator import (
+    COMPONENTS,
+    SkyFields,
+    SkyRealization,
+    SkySimulator,
+    default_config_path,
+    load_config,
+    simulate,
+)
 from .sources import DustyPopulation, PowerLawCounts, RadioPopulation, paint_point_sources
 from .tsz import ClusterPopulation, gnfw_fourier_profile, paint_y
 
@@ -22,7 +30,8 @@ __all__ = [
     "hit_map", "noise_map", "noise_spectrum",
     "gaussian_harm", "stream",
     "T_CMB", "cib_sed_cmb", "dbdt", "tsz_sed", "uk_per_jy_sr",
-    "SkySimulator", "default_config_path", "load_config", "simulate",
+    "SkySimulator", "SkyRealization", "SkyFields", "COMPONENTS", "default_config_path",
+    "load_config", "simulate",
     "DustyPopulation", "PowerLawCounts", "RadioPopulation", "paint_point_sources",
     "ClusterPopulation", "gnfw_fourier_profile", "paint_y",
 ]

@@ -1,0 +1,238 @@
+"""Writing one simulated sky: the FITS maps, mask, hits, τ, truth catalogue and truth files.
+
+Outputs (under ``out_dir``): ``maps/{channel}_split{k}.fits`` (CAR WCS, BUNIT uK_CMB),
+``mask.fits``, ``hits.fits`` (relative hit counts, when inhomogeneous noise is on),
+``truth.json`` (config, seed, streams, geometry, channels, component amplitudes, source
+numbers, injected spectra sampled every 20 multipoles and measured component spectra),
+``truth_spectra.npz`` (the injected ℓ-indexed spectra at full resolution), ``tau.fits``
+(the τ field modulating the patchy kSZ, ``output.write_tau``), ``patchy_ksz.fits``
+(unbeamed patchy kSZ, ``output.write_patchy_ksz``), ``catalog.npz`` (positions, fluxes per
+channel and SED parameters of the sources above ``output.catalog_min_mjy``, and the
+clusters above ``output.catalog_min_y_arcmin2``) and, with ``preview``,
+``preview_maps.png`` and ``preview_spectra.png``.
+
+The maps are the ones :meth:`SkySimulator.draw` returns (the same code draws them), cast
+to ``output.dtype``. Everything is written into a temporary sibling folder and moved into
+place only when all of it succeeded (:class:`~ksztri_infer.flatsky.io.atomic_dir`), so a
+failed or interrupted run leaves no partial output. Maps are not multiplied by the mask;
+``mask.fits`` holds the apodized analysis mask.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import shutil
+import time
+from dataclasses import asdict
+from pathlib import Path
+
+import numpy as np
+
+from ..flatsky import Binner, atomic_dir, atomic_path, write_map
+
+__all__ = ["write_sky"]
+
+
+def write_sky(sim, out_dir, seed: int | None = None, preview: bool = False,
+              progress: bool = False) -> dict:
+    """Draw one sky of ``sim`` (a :class:`~ksztri_infer.sky.draw.SkySimulator`) and write it.
+
+    Returns the truth dict (what ``truth.json`` holds).
+    """
+    t0 = time.time()
+    seed = sim._check_seed(seed)
+    out_dir = Path(out_dir)
+    g = sim.geometry
+    wcs = g.make_wcs(sim.cfg["geometry"]["ra0_deg"], sim.cfg["geometry"]["dec0_deg"])
+    dtype = np.dtype(sim.cfg["output"]["dtype"])
+    fmask = sim.fourier_mask()
+    edges = np.unique(np.concatenate([np.arange(0, 2000, 100), np.arange(2000, 10001, 250)]))
+    edges = edges[(edges >= 2 * max(g.fundamental)) & (edges <= min(sim.lmax, g.nyquist))]
+    binner = Binner(g, edges)
+    active = sim.active_components()
+    with atomic_dir(out_dir) as tmp:
+        bar = _progress(progress, total=len(sim.instrument.channels) * sim.n_splits + 2)
+        try:
+            truth = _write_all(sim, tmp, seed, active, binner, wcs, dtype, fmask, preview, bar, t0)
+        finally:
+            bar.close()
+    return truth
+
+
+def _write_all(sim, out_dir, seed, active, binner, wcs, dtype, fmask, preview, bar, t0):
+    g = sim.geometry
+    maps_dir = out_dir / "maps"
+    maps_dir.mkdir()
+    fields = sim.draw_fields(seed, active, keep_parts=True)
+    measured = {"ell_centers": binner.mode_centers.tolist(), "bb": {}, "channels": {}}
+    for name, h in fields.parts.items():
+        measured["bb"][name] = binner.spectrum(h).tolist()
+    if fields.tau is not None and sim.cfg["output"]["write_tau"]:
+        write_map(out_dir / "tau.fits", g.harm2map(fields.tau), g, dtype=dtype, wcs=wcs,
+                  unit="", header_cards={"CONTENT": "patchy-kSZ modulation tau", "SEED": seed})
+    if sim.cfg["output"]["write_patchy_ksz"] and "patchy_ksz" in fields.parts:
+        write_map(out_dir / "patchy_ksz.fits", g.harm2map(fields.parts["patchy_ksz"]), g,
+                  dtype=dtype, wcs=wcs, header_cards={"CONTENT": "patchy kSZ, unbeamed",
+                                                      "SEED": seed})
+    fields.parts.clear()  # the blackbody components are no longer needed
+    bar.update(1)
+    hits = sim.hits(seed)
+    if hits is not None:
+        write_map(out_dir / "hits.fits", hits, g, unit="relative hits", dtype=np.float32, wcs=wcs)
+    write_map(out_dir / "mask.fits", sim.mask(), g, unit="", dtype=np.float32, wcs=wcs)
+    bar.update(1)
+
+    written, coadds = [], {}
+    for ch in sim.instrument.channels:
+        parts = {}
+        maps = sim.channel_maps(fields, ch, seed, hits, fmask, active, parts)
+        measured["channels"][ch.name] = {k: binner.spectrum(v).tolist() for k, v in parts.items()}
+        del parts
+        coadd = np.zeros(g.shape) if preview else None
+        first = None
+        for k, m in enumerate(maps):
+            path = maps_dir / f"{ch.name}_split{k}.fits"
+            if ch.shared_splits and first is not None:
+                _copy_atomic(first, path)
+            else:
+                write_map(path, m, g, dtype=dtype, wcs=wcs,
+                          header_cards={"CHANNEL": ch.name, "SPLIT": k, "FREQ": ch.freq_ghz,
+                                        "FWHM": ch.fwhm_arcmin, "SEED": seed})
+                if coadd is not None:
+                    coadd += m if not ch.shared_splits else m * sim.n_splits
+                first = path
+            written.append(str(path.relative_to(out_dir)))
+            bar.update(1)
+        if coadd is not None:
+            coadds[ch.name] = (coadd / sim.n_splits)[::4, ::4].astype(np.float32)
+        del maps
+    _write_catalog(sim, out_dir / "catalog.npz", fields)
+    truth = _truth(sim, seed, fields.info, measured, written, time.time() - t0)
+    spectra = {f"{ch.name}__{k}": v for ch in sim.instrument.channels
+               for k, v in sim.expected_spectra(ch).items()}
+    spectra["cl_tautau"] = sim.cl_tautau
+    spectra["cl_pksz"] = sim.cl_pksz
+    with atomic_path(out_dir / "truth_spectra.npz") as tmp:
+        with open(tmp, "wb") as f:
+            np.savez(f, **spectra)
+    with atomic_path(out_dir / "truth.json") as tmp:
+        tmp.write_text(json.dumps(truth, indent=1))
+    if preview:
+        from .preview import write_preview  # noqa: PLC0415
+
+        write_preview(sim, out_dir, coadds, measured, truth)
+    return truth
+
+
+def _write_catalog(sim, path, fields) -> None:
+    """Truth catalogue (npz, no pickles) of bright sources and of clusters.
+
+    ``{radio,dusty}_{y_arcmin,x_arcmin,s_ref_jy,<sed params>,flux_<channel>_jy}`` for
+    sources with S_ref ≥ ``output.catalog_min_mjy``; ``clusters_{y_arcmin,x_arcmin,
+    y_arcmin2,theta500_arcmin}`` for Y ≥ ``output.catalog_min_y_arcmin2``; positions
+    from the map's first-pixel corner (pixel (i, j) spans [i, i+1) × res).
+    """
+    out = {}
+    smin = sim.cfg["output"]["catalog_min_mjy"] * 1e-3
+    for name, pop in (("radio", sim.radio), ("dusty", sim.dusty)):
+        cat = getattr(fields, name)
+        if cat is None:
+            continue
+        sel = cat.s_ref >= smin
+        out[f"{name}_y_arcmin"] = cat.y_arcmin[sel]
+        out[f"{name}_x_arcmin"] = cat.x_arcmin[sel]
+        out[f"{name}_s_ref_jy"] = cat.s_ref[sel]
+        out[f"{name}_nu_ref_ghz"] = np.array(pop.nu_ref)
+        for k, v in cat.params.items():
+            out[f"{name}_{k}"] = v[sel]
+        for ch in sim.instrument.channels:
+            out[f"{name}_flux_{ch.name}_jy"] = pop.flux(cat, ch.freq_ghz)[sel]
+    if fields.clusters is not None:
+        cat = fields.clusters
+        sel = cat.y_int >= sim.cfg["output"]["catalog_min_y_arcmin2"]
+        out["clusters_y_arcmin"] = cat.y_arcmin[sel]
+        out["clusters_x_arcmin"] = cat.x_arcmin[sel]
+        out["clusters_y_arcmin2"] = cat.y_int[sel]
+        out["clusters_theta500_arcmin"] = cat.theta500[sel]
+    with atomic_path(path) as tmp:
+        with open(tmp, "wb") as f:
+            np.savez(f, **out)
+
+def _truth(sim, seed, info, measured, written, elapsed) -> dict:
+    g = sim.geometry
+    comp = sim.cfg["components"]
+    step = 20
+    ell_s = sim.ell[::step]
+    chans = []
+    injected = {"ell": ell_s.tolist(), "channels": {}}
+    d3000 = {}
+    for ch in sim.instrument.channels:
+        d = asdict(ch)
+        d["split_noise_uk_arcmin"] = ch.split_noise_uk_arcmin(sim.n_splits)
+        chans.append(d)
+        ex = sim.expected_spectra(ch)
+        injected["channels"][ch.name] = {k: v[::step].tolist() for k, v in ex.items()}
+        d3000[ch.name] = {k: float(v[3000] * 3000 * 3001 / (2 * np.pi))
+                          for k, v in ex.items() if v.size > 3000 and k != "noise_split"}
+        for name, pop in (("radio", sim.radio), ("dusty", sim.dusty)):
+            cut = comp[name]["s_cal_mjy"]
+            if sim.enabled(name) and cut is not None:
+                d3000[ch.name][f"{name}_below_s_cal"] = float(
+                    pop.cl_uk(ch.freq_ghz, s_cut=cut * 1e-3) * 3000 * 3001 / (2 * np.pi))
+    streams = ([["cmb", "unlensed"], ["cmb", "phi"], ["patchy_ksz", "g"],
+                ["patchy_ksz", "tau"], ["late_ksz"], ["tsz"], ["cib_clustered"], ["radio"],
+                ["dusty"], ["hits"]]
+               + [["noise", c.name, k] for c in sim.instrument.channels
+                  for k in range(1 if c.shared_splits else sim.n_splits)])
+    return {
+        "seed": seed,
+        "streams": {"generator": "numpy PCG64 from SeedSequence(seed, spawn_key=keys(names))",
+                    "names": streams},
+        "geometry": {"shape": list(g.shape), "res_arcmin": g.res_arcmin,
+                     "area_sr": g.area, "lmax": sim.lmax,
+                     "ra0_deg": sim.cfg["geometry"]["ra0_deg"],
+                     "dec0_deg": sim.cfg["geometry"]["dec0_deg"], "projection": "CAR"},
+        "instrument": {"preset": sim.instrument.name, "n_splits": sim.n_splits,
+                       "fourier_mask": sim.instrument.fourier_mask,
+                       "fourier_mask_applied": bool(sim.cfg["output"]["apply_fourier_mask"]),
+                       "channels": chans},
+        "components": {
+            name: {**copy.deepcopy(comp[name]),
+                   **({"n_drawn": info.get(f"n_{name}")} if f"n_{name}" in info else {})}
+            for name in ("cmb", "patchy_ksz", "late_ksz", "tsz", "radio", "dusty",
+                         "cib_clustered")
+        } | {"point_sources": comp["point_sources"]},
+        "n_clusters": info.get("n_clusters"),
+        "patchy_ksz_clipped_fraction": info.get("patchy_ksz_clipped_fraction"),
+        "d3000_injected": d3000,
+        "units": {"maps": "uK_CMB", "spectra": "uK_CMB^2 (raw C_ell, unbeamed)",
+                  "cl_tautau": "dimensionless"},
+        "injected_spectra": injected,
+        "measured_spectra": measured,
+        "maps": written,
+        "config": sim.cfg,
+        "elapsed_s": elapsed,
+    }
+
+
+class _progress:
+    def __init__(self, enabled, total):
+        self.bar = None
+        if enabled:
+            from tqdm import tqdm  # noqa: PLC0415
+
+            self.bar = tqdm(total=total, desc="simulate", unit="map")
+
+    def update(self, n=1):
+        if self.bar is not None:
+            self.bar.update(n)
+
+    def close(self):
+        if self.bar is not None:
+            self.bar.close()
+
+
+def _copy_atomic(src, dst):
+    with atomic_path(dst) as tmp:
+        shutil.copyfile(src, tmp)
