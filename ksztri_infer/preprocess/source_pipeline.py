@@ -31,16 +31,14 @@ into place only when all of it succeeded): ``maps/{channel}_split{k}.fits`` (sam
 from __future__ import annotations
 
 import json
-import os
-import shutil
-import tempfile
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from ..config import ConfigError, Field, load_yaml, validate
-from ..flatsky import ARCMIN, read_map, write_map
+from ..flatsky import ARCMIN, atomic_dir, atomic_path, read_map, write_map
 from ..seeding import stream
 from .clusters import cluster_model_harm, cluster_table, find_clusters
 from .inpaint import hole_weight, inpaint_splits
@@ -54,7 +52,8 @@ from .sources import (
 )
 from .splitmaps import find_split_maps
 
-__all__ = ["SCHEMA", "load_sources_config", "run_sources"]
+__all__ = ["SCHEMA", "SourceResult", "load_sources_config", "find_sources", "subtract_sources",
+           "run_sources"]
 
 
 def _pos(v):
@@ -168,15 +167,58 @@ def _select(names, wanted, key):
     return list(wanted)
 
 
-def run_sources(cfg, maps_dir, out_dir, plots: bool = False) -> dict:
-    """Run the pipeline (see module doc); returns the summary dict written to the output."""
-    from ..seds import uk_per_jy_sr  # noqa: PLC0415
+@dataclass
+class SourceResult:
+    """What source and cluster finding found, and the models to subtract (in memory).
 
-    t0 = time.time()
-    cfg = load_sources_config(cfg)
-    split_set = find_split_maps(maps_dir)
-    geom, n_splits = split_set.geometry, split_set.n_splits
-    cards = {ch: {k: float(h[c]) for k, c in (("freq_ghz", "FREQ"), ("fwhm_arcmin", "FWHM")) if c in h}
+    ``channels``: the channels processed (names, in order); ``specs``: their
+    ``{freq_ghz, fwhm_arcmin}``; ``models``: per channel the harmonic (beam-convolved,
+    μK·sr) model of every detected source and cluster, subtracted from every split;
+    ``point_sources`` / ``clusters``: the detections (:class:`~.sources.Detections`;
+    clusters ``None`` when cluster finding is off); ``tables``: the point-source tables
+    per channel; ``snr_maps``: S/N maps per channel (and ``clusters``); ``sigma_mjy``: the
+    point-source flux noise per channel; ``holes``: the hole centres (pixels, y and x);
+    ``hole_weight``: the apodized hole weight (``None`` without holes); ``summary``: what
+    ``sources_summary.json`` holds (less ``elapsed_s``).
+    """
+
+    geometry: object
+    n_splits: int
+    cfg: dict
+    channels: list
+    specs: dict
+    models: dict
+    point_sources: dict
+    clusters: object
+    tables: list
+    snr_maps: dict
+    sigma_mjy: dict
+    holes: tuple
+    hole_weight: np.ndarray | None
+    summary: dict = field(default_factory=dict)
+
+    def cleaned(self, split_set, channel: str) -> list:
+        """The splits of ``channel`` with the models subtracted (and the holes inpainted).
+
+        The inpainting of a channel draws from ``stream(holes.seed, "inpaint", channel)``:
+        the same numbers whatever the other channels are, and in whatever order.
+        """
+        g, h = self.geometry, self.cfg["holes"]
+        mod = g.harm2map(self.models[channel])
+        out = [split_set.read(channel, k) - mod for k in range(self.n_splits)]
+        del mod
+        if h["enabled"]:
+            hy, hx = self.holes
+            out = inpaint_splits(g, out, hy, hx, h["radius_arcmin"], h["context_arcmin"],
+                                 stream(h["seed"], "inpaint", channel),
+                                 self.cfg["filter"]["smooth_window"])
+        return out
+
+
+def _plan(cfg, split_set):
+    """Validate the config against the maps: channels, their specs, the filter settings."""
+    cards = {ch: {k: float(h[c]) for k, c in (("freq_ghz", "FREQ"), ("fwhm_arcmin", "FWHM"))
+                  if c in h}
              for ch, h in split_set.headers.items()}
     names = _select(sorted(split_set.channels), cfg["use_channels"], "use_channels")
     specs = _channel_specs(cfg, names, cards)
@@ -186,14 +228,6 @@ def run_sources(cfg, maps_dir, out_dir, plots: bool = False) -> dict:
                               smooth_window=f["smooth_window"], bin_width=f["bin_width"],
                               local_noise_arcmin=f["local_noise_arcmin"], periodic=f["periodic"],
                               edge_arcmin=f["edge_arcmin"], passes=f["passes"])
-    valid, w2 = None, 1.0
-    if f["mask_file"] is not None:
-        mp = Path(f["mask_file"])
-        mp = mp if mp.is_absolute() else Path(maps_dir) / mp
-        mg, window = read_map(mp)
-        if mg.shape != geom.shape:
-            raise ValueError(f"filter.mask_file {mp} has shape {mg.shape}, maps have {geom.shape}")
-        valid = window >= f["mask_min"]
     src_names = _select(names, cfg["sources"]["channels"], "sources.channels")
     cl_names = cfg["clusters"]["channels"]
     if cl_names is None:
@@ -204,11 +238,28 @@ def run_sources(cfg, maps_dir, out_dir, plots: bool = False) -> dict:
     for c in cl_names:
         if abs(float(tsz_sed(specs[c]["freq_ghz"]))) < 1e-3:
             raise ValueError(f"clusters.channels: {c} at {specs[c]['freq_ghz']} GHz sits at the tSZ null")
-    out_dir = Path(out_dir)
-    if out_dir.exists() and not out_dir.is_dir():
-        raise ValueError(f"--out {out_dir} exists and is not a folder")
+    return names, specs, settings, src_names, cl_names
 
-    # ------------------------------------------------------------- detection
+
+def find_sources(split_set, cfg=None, window: np.ndarray | None = None) -> SourceResult:
+    """Find point sources and clusters in ``split_set`` and build their models (no file).
+
+    ``split_set``: a :class:`~.splitmaps.SplitMapSet` or :class:`~.splitmaps.ArraySplitMaps`;
+    ``cfg``: a config (path, mapping or ``None`` = defaults); ``window``: the apodized
+    window whose pixels ≥ ``filter.mask_min`` may hold detections (default: everywhere).
+    """
+    from ..seds import uk_per_jy_sr  # noqa: PLC0415
+
+    cfg = load_sources_config(cfg)
+    geom, n_splits = split_set.geometry, split_set.n_splits
+    names, specs, settings, src_names, cl_names = _plan(cfg, split_set)
+    valid, w2 = None, 1.0
+    if window is not None:
+        window = np.asarray(window)
+        if window.shape != geom.shape:
+            raise ValueError(f"filter.mask_file has shape {window.shape}, maps have {geom.shape}")
+        valid = window >= cfg["filter"]["mask_min"]
+
     # detection works on the split coadds; splits are streamed (one map in memory at a time)
     coadd_h = {}
     for c in names:
@@ -243,8 +294,8 @@ def run_sources(cfg, maps_dir, out_dir, plots: bool = False) -> dict:
                                    [specs[c]["fwhm_arcmin"] for c in names])
         for c, m in zip(names, cmods):
             models[c] += m
-
     del coadd_h
+
     # ------------------------------------------------------------ hole list
     hy, hx = np.zeros(0), np.zeros(0)
     weight = None
@@ -252,7 +303,8 @@ def run_sources(cfg, maps_dir, out_dir, plots: bool = False) -> dict:
     if h["enabled"]:
         ys, xs = [], []
         if h["flux_mjy"] is not None:
-            for det in src_dets.values():
+            for c in sorted(src_dets):  # channel order must not move a hole
+                det = src_dets[c]
                 sel = det.amp * 1e3 > h["flux_mjy"]
                 ys.append(det.iy[sel])
                 xs.append(det.ix[sel])
@@ -264,8 +316,6 @@ def run_sources(cfg, maps_dir, out_dir, plots: bool = False) -> dict:
             hy, hx = _unique_positions(np.concatenate(ys), np.concatenate(xs),
                                        h["radius_arcmin"] * ARCMIN / min(geom.res_yx))
         weight = hole_weight(geom, hy, hx, h["radius_arcmin"], h["apod_arcmin"])
-    # one named stream per channel and split: independent of channel count and order
-
     summary = {
         "channels": {c: specs[c] for c in names},
         "n_splits": n_splits,
@@ -277,42 +327,73 @@ def run_sources(cfg, maps_dir, out_dir, plots: bool = False) -> dict:
         "config": cfg,
         "elapsed_s": None,
     }
-    # --------------------------------------------------------------- writing
-    out_dir.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.", suffix=".part", dir=out_dir.parent))
-    umask = os.umask(0)
-    os.umask(umask)
-    os.chmod(tmp, 0o777 & ~umask)
-    try:
+    return SourceResult(geom, n_splits, cfg, names, specs, models, src_dets, cl_det, src_tables,
+                        snr_maps, sigmas, (hy, hx), weight, summary)
+
+
+def subtract_sources(split_set, cfg=None, window: np.ndarray | None = None):
+    """:func:`find_sources`, then every channel's cleaned splits, all in memory.
+
+    Returns ``(result, maps)`` with ``maps[channel]`` the list of cleaned split maps
+    (μK_CMB, float64) — what ``ksztri sources`` writes to ``OUT/maps/``.
+    """
+    result = find_sources(split_set, cfg, window)
+    return result, {c: result.cleaned(split_set, c) for c in result.channels}
+
+
+def run_sources(cfg, maps_dir, out_dir, plots: bool = False) -> dict:
+    """Run the pipeline (see module doc); returns the summary dict written to the output.
+
+    Validates (config, maps, output path), computes in memory (:func:`find_sources`),
+    then writes everything through :class:`~ksztri_infer.flatsky.io.atomic_dir`.
+    """
+    t0 = time.time()
+    cfg = load_sources_config(cfg)
+    split_set = find_split_maps(maps_dir)
+    window = None
+    f = cfg["filter"]
+    if f["mask_file"] is not None:
+        mp = Path(f["mask_file"])
+        mp = mp if mp.is_absolute() else Path(maps_dir) / mp
+        mg, window = read_map(mp)
+        if mg.shape != split_set.geometry.shape:
+            raise ValueError(f"filter.mask_file {mp} has shape {mg.shape}, maps have "
+                             f"{split_set.geometry.shape}")
+    out_dir = Path(out_dir)
+    if out_dir.exists() and not out_dir.is_dir():
+        raise ValueError(f"--out {out_dir} exists and is not a folder")
+    result = find_sources(split_set, cfg, window)
+    _write_sources(result, split_set, out_dir, plots, t0)
+    return result.summary
+
+
+def _write_sources(result: SourceResult, split_set, out_dir: Path, plots: bool, t0: float):
+    geom, cfg = result.geometry, result.cfg
+    h = cfg["holes"]
+    with atomic_dir(out_dir) as tmp:
         (tmp / "maps").mkdir()
         # subtraction (and inpainting), one channel's splits at a time
-        for c in names:
-            mod = geom.harm2map(models.pop(c))
-            out = [split_set.read(c, k) - mod for k in range(n_splits)]
-            del mod
-            if h["enabled"]:
-                rng = stream(h["seed"], "inpaint", c)
-                out = inpaint_splits(geom, out, hy, hx, h["radius_arcmin"], h["context_arcmin"], rng,
-                                     f["smooth_window"])
+        for c in result.channels:
+            out = result.cleaned(split_set, c)
+            del result.models[c]
+            spec = result.specs[c]
             for k, m in enumerate(out):
                 write_map(tmp / "maps" / f"{c}_split{k}.fits", m, geom,
-                          header_cards={"CHANNEL": c, "SPLIT": k, "FREQ": specs[c]["freq_ghz"],
-                                        "FWHM": specs[c]["fwhm_arcmin"], "SRCSUB": True,
+                          header_cards={"CHANNEL": c, "SPLIT": k, "FREQ": spec["freq_ghz"],
+                                        "FWHM": spec["fwhm_arcmin"], "SRCSUB": True,
                                         "INPAINT": bool(h["enabled"])})
             del out
-        _write_table(tmp / "point_sources.fits", src_tables, geom, "point")
+        cl_det = result.clusters
+        _write_table(tmp / "point_sources.fits", result.tables, geom, "point")
         _write_table(tmp / "clusters.fits", [] if cl_det is None else [cluster_table(geom, cl_det)],
                      geom, "cluster")
-        if weight is not None:
-            write_map(tmp / "holes.fits", weight, geom, unit="")
+        if result.hole_weight is not None:
+            write_map(tmp / "holes.fits", result.hole_weight, geom, unit="")
         if plots:
-            _plot(tmp / "sources_snr.png", geom, snr_maps, src_dets, cl_det, cfg)
-        summary["elapsed_s"] = round(time.time() - t0, 3)
-        (tmp / "sources_summary.json").write_text(json.dumps(summary, indent=1, default=float))
-        _move_into(tmp, out_dir)
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
-    return summary
+            _plot(tmp / "sources_snr.png", geom, result.snr_maps, result.point_sources, cl_det, cfg)
+        result.summary["elapsed_s"] = round(time.time() - t0, 3)
+        (tmp / "sources_summary.json").write_text(json.dumps(result.summary, indent=1,
+                                                             default=float))
 
 
 def _unique_positions(iy, ix, radius_px):
@@ -338,19 +419,6 @@ def _write_table(path, tables, geom, kind):
             t = cluster_table(geom, empty)
     t = Table(t)
     t.write(path, format="fits", overwrite=True)
-
-
-def _move_into(tmp: Path, out_dir: Path):
-    """Move the finished outputs into ``out_dir`` (a rename when it does not exist yet)."""
-    if not out_dir.exists():
-        os.replace(tmp, out_dir)
-        tmp.mkdir()  # so the caller's cleanup finds a folder
-        return
-    for p in sorted(tmp.rglob("*")):
-        if p.is_file():
-            dst = out_dir / p.relative_to(tmp)
-            dst.parent.mkdir(parents=True, exist_ok=True)
-            os.replace(p, dst)
 
 
 def _plot(path, geom, snr_maps, src_dets, cl_det, cfg):
@@ -379,8 +447,6 @@ def _plot(path, geom, snr_maps, src_dets, cl_det, cfg):
     for ax in list(axes.flat)[n:]:
         ax.axis("off")
     fig.tight_layout()
-    from ..flatsky import atomic_path  # noqa: PLC0415
-
     with atomic_path(path) as tmp:
         fig.savefig(tmp, dpi=90, format="png")
     plt.close(fig)

@@ -1,7 +1,12 @@
-"""Reading a directory of per-channel split maps, as ``ksztri simulate`` writes them.
+"""Per-channel split maps: a folder of FITS files, or arrays held in memory.
 
-Layout: ``DIR/maps/{channel}_split{k}.fits`` (μK_CMB, CAR), optional ``DIR/mask.fits``.
-FITS headers may carry ``FREQ`` (GHz) and ``FWHM`` (arcmin) of the channel.
+Layout on disk: ``DIR/maps/{channel}_split{k}.fits`` (μK_CMB, CAR), optional
+``DIR/mask.fits``. FITS headers may carry ``FREQ`` (GHz) and ``FWHM`` (arcmin) of the channel.
+
+:class:`SplitMapSet` (from :func:`find_split_maps`) reads the files one map at a time;
+:class:`ArraySplitMaps` offers the same interface (``geometry``, ``channels``,
+``n_splits``, ``headers``, ``read(channel, k)``, ``mask()``) over arrays, so the source
+pipeline and the ILC run unchanged on an in-memory simulated sky.
 """
 
 from __future__ import annotations
@@ -15,7 +20,7 @@ import numpy as np
 from ..flatsky.geometry import FlatSkyGeometry
 from ..flatsky.io import read_map
 
-__all__ = ["SplitMapSet", "find_split_maps"]
+__all__ = ["SplitMapSet", "ArraySplitMaps", "find_split_maps"]
 
 _NAME = re.compile(r"^(?P<channel>.+)_split(?P<k>\d+)\.fits$")
 
@@ -55,6 +60,77 @@ class SplitMapSet:
         if m.min() < 0 or m.max() > 1:
             raise ValueError(f"{path} must hold values in [0, 1]")
         return m
+
+
+class ArraySplitMaps:
+    """Split maps in memory, with the interface of :class:`SplitMapSet`.
+
+    ``maps``: ``{channel: [split 0, split 1, ...]}`` of (ny, nx) arrays in μK_CMB (every
+    channel the same number of splits); ``freq_ghz`` / ``fwhm_arcmin``: per-channel band
+    centre and beam (they play the FITS cards FREQ / FWHM); ``mask``: the apodized mask
+    (default: none, i.e. ones). ``read`` returns a new float64 array, as a file read does.
+    """
+
+    root = None
+
+    def __init__(self, geometry: FlatSkyGeometry, maps: dict, freq_ghz: dict | None = None,
+                 fwhm_arcmin: dict | None = None, mask: np.ndarray | None = None):
+        if not maps:
+            raise ValueError("no split maps given")
+        counts = {c: len(v) for c, v in maps.items()}
+        if len(set(counts.values())) > 1 or 0 in counts.values():
+            raise ValueError(f"channels must have the same (non-zero) number of splits: {counts}")
+        for c, ms in maps.items():
+            for k, m in enumerate(ms):
+                geometry.check_map(np.asarray(m), f"map {c} split {k}")
+        if mask is not None:
+            mask = geometry.check_map(np.asarray(mask, float), "mask")
+            if mask.min() < 0 or mask.max() > 1:
+                raise ValueError("the mask must hold values in [0, 1]")
+        self.geometry = geometry
+        self._maps = {c: list(v) for c, v in maps.items()}
+        self._mask = mask
+        self.headers = {}
+        for c in maps:
+            h = {}
+            if freq_ghz and c in freq_ghz:
+                h["FREQ"] = float(freq_ghz[c])
+            if fwhm_arcmin and c in fwhm_arcmin:
+                h["FWHM"] = float(fwhm_arcmin[c])
+            self.headers[c] = h
+
+    @classmethod
+    def from_realization(cls, realization, mask: np.ndarray | None = None) -> ArraySplitMaps:
+        """The maps of a simulated sky (:class:`ksztri_infer.sky.SkyRealization`)."""
+        chans = realization.channels
+        return cls(realization.geometry, realization.maps,
+                   {c.name: c.freq_ghz for c in chans}, {c.name: c.fwhm_arcmin for c in chans},
+                   mask)
+
+    @property
+    def channels(self) -> list:
+        return list(self._maps)
+
+    @property
+    def n_splits(self) -> int:
+        return len(next(iter(self._maps.values())))
+
+    def read(self, channel: str, k: int) -> np.ndarray:
+        return np.array(self._maps[channel][k], dtype=np.float64)
+
+    def mask(self) -> np.ndarray:
+        return np.ones(self.geometry.shape) if self._mask is None else self._mask
+
+    def select(self, channels) -> ArraySplitMaps:
+        """The same maps restricted to (and ordered as) ``channels``."""
+        missing = [c for c in channels if c not in self._maps]
+        if missing:
+            raise ValueError(f"channel(s) {missing} not found; have {self.channels}")
+        out = ArraySplitMaps.__new__(ArraySplitMaps)
+        out.geometry, out._mask = self.geometry, self._mask
+        out._maps = {c: self._maps[c] for c in channels}
+        out.headers = {c: self.headers[c] for c in channels}
+        return out
 
 
 def _same_geometry(a: FlatSkyGeometry, b: FlatSkyGeometry) -> bool:
