@@ -12,12 +12,18 @@ from .ilc import (
     measure_cross_spectra,
     sed_vector,
 )
-from .ilc_maps import ILC_SCHEMA, run_ilc
+from .ilc_maps import ILC_SCHEMA, ILCResult, compute_ilc, load_ilc_config, run_ilc
 from .inpaint import ConstrainedInpainter, hole_weight, inpaint_map, inpaint_splits
 from .matched_filter import FieldEvaluator, MatchedFilter, delta_harm, find_peaks, measure_noise_power
-from .source_pipeline import load_sources_config, run_sources
+from .source_pipeline import (
+    SourceResult,
+    find_sources,
+    load_sources_config,
+    run_sources,
+    subtract_sources,
+)
 from .sources import Detections, FilterSettings, find_point_sources, point_source_model_harm, source_table
-from .splitmaps import SplitMapSet, find_split_maps
+from .splitmaps import ArraySplitMaps, SplitMapSet, find_split_maps
 
 __all__ = [
     "VARIANTS",
@@ -30,7 +36,11 @@ __all__ = [
     "sed_vector",
     "ILC_SCHEMA",
     "run_ilc",
+    "compute_ilc",
+    "load_ilc_config",
+    "ILCResult",
     "SplitMapSet",
+    "ArraySplitMaps",
     "find_split_maps",
     "MatchedFilter",
     "measure_noise_power",
@@ -51,5 +61,8 @@ __all__ = [
     "inpaint_map",
     "inpaint_splits",
     "run_sources",
+    "find_sources",
+    "subtract_sources",
+    "SourceResult",
     "load_sources_config",
 ]

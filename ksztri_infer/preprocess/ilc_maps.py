@@ -22,14 +22,14 @@ from __future__ import annotations
 
 import json
 import shutil
-import tempfile
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from .. import __version__
 from ..config import Field, validate
-from ..flatsky.io import write_map
+from ..flatsky.io import atomic_dir, write_map
 from ..flatsky.masks import fourier_mask, wn
 from ..flatsky.spectra import gaussian_beam
 from .ilc import (
@@ -42,7 +42,7 @@ from .ilc import (
 )
 from .splitmaps import find_split_maps
 
-__all__ = ["ILC_SCHEMA", "run_ilc"]
+__all__ = ["ILC_SCHEMA", "ILCResult", "load_ilc_config", "compute_ilc", "run_ilc"]
 
 
 def _pos(v):
@@ -114,21 +114,61 @@ def _split_harms(split_set, channels, k, mask, geometry):
     return [geometry.map2harm(split_set.read(ch.name, k) * mask) for ch in channels]
 
 
-def run_ilc(maps_dir, out_dir, config: dict | None = None, plots: bool = False,
-            progress: bool = False) -> dict:
-    """Harmonic ILC of ``maps_dir`` (see module doc); writes everything under ``out_dir``.
+@dataclass
+class ILCResult:
+    """The ILC of a set of split maps, in memory.
 
-    Returns a dict: ``summary`` (what ilc.json holds), ``weights``, ``spectra``, ``ilc``.
-
-    Everything is validated and computed in a temporary folder next to ``out_dir`` and
-    moved into place at the end, so a failed run leaves no partial output. ``progress``
-    shows a tqdm bar over the two passes through the splits.
+    ``channels``: :class:`~.ilc.ILCChannel` list; ``ilc``: the :class:`~.ilc.HarmonicILC`;
+    ``weights``: ``{variant: (n_channels, n_ell)}``; ``spectra``: what
+    ``ilc_spectra.npz`` holds (``ell``, ``channels``, ``cov_coadd``, ``cov_split``,
+    ``noise_split`` and per variant ``cl_tot_*``, ``cl_tot_split_*``, ``noise_split_*``);
+    ``maps``: ``{variant: [ILC map of split k]}`` (real, μK_CMB; empty when the maps were
+    not kept); ``w2``: the mask's w2; ``mask``: the mask the splits were multiplied by.
     """
+
+    cfg: dict
+    geometry: object
+    channels: list
+    n_splits: int
+    w2: float
+    mask: np.ndarray
+    ilc: HarmonicILC
+    weights: dict
+    spectra: dict
+    maps: dict = field(default_factory=dict)
+
+    def split_maps(self, split_set, k: int) -> dict:
+        """``{variant: ILC map}`` of split ``k`` (beam-deconvolved, masked, band-limited)."""
+        g, cfg = self.geometry, self.cfg
+        harms = [deconvolve(g, h, c.beam, cfg["beam_floor"], cfg["lmax"])
+                 for c, h in zip(self.channels, _split_harms(split_set, self.channels, k,
+                                                              self.mask, g))]
+        return {v: g.harm2map(self.ilc.combine_deconvolved(g, harms, v))
+                for v in cfg["variants"]}
+
+
+def load_ilc_config(config: dict | None = None) -> dict:
+    """Validate an ILC config (mapping or ``None`` = defaults) against :data:`ILC_SCHEMA`."""
     cfg = validate(config, ILC_SCHEMA)
     unknown = [v for v in cfg["variants"] if v not in VARIANTS]
     if unknown or not cfg["variants"]:
         raise ValueError(f"config key variants: unknown {unknown}; choose from {list(VARIANTS)}")
-    split_set = find_split_maps(maps_dir, cfg["channels"])
+    return cfg
+
+
+def compute_ilc(split_set, config: dict | None = None, keep_maps: bool = True,
+                progress: bool = False) -> ILCResult:
+    """Harmonic ILC of ``split_set`` (a :class:`~.splitmaps.SplitMapSet` or
+    :class:`~.splitmaps.ArraySplitMaps`), in memory: spectra, weights and, with
+    ``keep_maps``, every variant's ILC map of every split. Nothing is written.
+    """
+    cfg = load_ilc_config(config)
+    if cfg["channels"] is not None:
+        missing = [c for c in cfg["channels"] if c not in split_set.channels]
+        if missing:
+            raise ValueError(f"channel(s) {missing} not found; found {sorted(split_set.channels)}")
+        if hasattr(split_set, "select"):
+            split_set = split_set.select(cfg["channels"])
     geometry = split_set.geometry
     if cfg["lmax"] > geometry.nyquist:
         raise ValueError(f"config key lmax = {cfg['lmax']} exceeds the maps' Nyquist {geometry.nyquist:.0f}")
@@ -145,61 +185,85 @@ def run_ilc(maps_dir, out_dir, config: dict | None = None, plots: bool = False,
 
     from tqdm import tqdm  # noqa: PLC0415
 
-    bar = tqdm(total=2 * m, desc="ilc", unit="split", disable=not progress)
-    # pass 1: spectra (streaming over splits)
-    coadd = [np.zeros(geometry.hshape, complex) for _ in channels]
-    cov_split = 0.0
-    for k in range(m):
-        harms = _split_harms(split_set, channels, k, mask, geometry)
-        for c, h in zip(coadd, harms):
-            c += h / m
-        cov_split = cov_split + measure_cross_spectra(geometry, harms, **spec) / m
-        del harms
-        bar.update(1)
-    cov_coadd = measure_cross_spectra(geometry, coadd, **spec)
-    del coadd
-    beams = [c.beam for c in channels]
-    cov_split = deconvolve_spectra(cov_split, beams, cfg["beam_floor"])
-    cov_coadd = deconvolve_spectra(cov_coadd, beams, cfg["beam_floor"])
-    if m > 1:
-        cov_cross = (m * cov_coadd - cov_split) / (m - 1)
-        noise_split = cov_split - cov_cross
-    else:
-        noise_split = np.zeros_like(cov_split)
-
-    ilc = HarmonicILC(
-        channels, cov_coadd if cfg["weights_from"] == "coadd" else cov_split, cfg["lmax"],
-        cfg["beam_floor"], cfg["cib"]["beta"], cfg["cib"]["t_k"], cfg["cib"]["ref_ghz"],
-        cfg["regularization"],
-    )
-    weights = {v: ilc.weights(v) for v in cfg["variants"]}  # errors (singular C) before writing
-
-    out_dir = Path(out_dir)
-    out_dir.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.", dir=out_dir.parent))
+    bar = tqdm(total=(2 if keep_maps else 1) * m, desc="ilc", unit="split", disable=not progress)
     try:
-        files = []
-        # pass 2: ILC maps per split
+        # pass 1: spectra (streaming over splits)
+        coadd = [np.zeros(geometry.hshape, complex) for _ in channels]
+        cov_split = 0.0
         for k in range(m):
-            harms = [deconvolve(geometry, h, c.beam, cfg["beam_floor"], cfg["lmax"])
-                     for c, h in zip(channels, _split_harms(split_set, channels, k, mask, geometry))]
-            for v in cfg["variants"]:
-                h = ilc.combine_deconvolved(geometry, harms, v)
-                rel = f"{v}/ilc_split{k}.fits"
-                write_map(tmp / rel, geometry.harm2map(h), geometry,
-                          header_cards={"ILCVAR": v, "SPLIT": k, "LMAX": cfg["lmax"]})
-                files.append(rel)
+            harms = _split_harms(split_set, channels, k, mask, geometry)
+            for c, h in zip(coadd, harms):
+                c += h / m
+            cov_split = cov_split + measure_cross_spectra(geometry, harms, **spec) / m
             del harms
             bar.update(1)
-        ell = ilc.ell
-        np.savez(tmp / "ilc_weights.npz", ell=ell, channels=np.array([c.name for c in channels]),
-                 freqs_ghz=ilc.freqs, **{f"weights_{v}": w for v, w in weights.items()})
-        spectra = {"ell": ell, "channels": np.array([c.name for c in channels]),
+        cov_coadd = measure_cross_spectra(geometry, coadd, **spec)
+        del coadd
+        beams = [c.beam for c in channels]
+        cov_split = deconvolve_spectra(cov_split, beams, cfg["beam_floor"])
+        cov_coadd = deconvolve_spectra(cov_coadd, beams, cfg["beam_floor"])
+        if m > 1:
+            cov_cross = (m * cov_coadd - cov_split) / (m - 1)
+            noise_split = cov_split - cov_cross
+        else:
+            noise_split = np.zeros_like(cov_split)
+
+        ilc = HarmonicILC(
+            channels, cov_coadd if cfg["weights_from"] == "coadd" else cov_split, cfg["lmax"],
+            cfg["beam_floor"], cfg["cib"]["beta"], cfg["cib"]["t_k"], cfg["cib"]["ref_ghz"],
+            cfg["regularization"],
+        )
+        weights = {v: ilc.weights(v) for v in cfg["variants"]}  # errors (singular C) here
+        spectra = {"ell": ilc.ell, "channels": np.array([c.name for c in channels]),
                    "cov_coadd": cov_coadd, "cov_split": cov_split, "noise_split": noise_split}
         for v in cfg["variants"]:
             spectra[f"cl_tot_{v}"] = ilc.combine_spectra(v, cov_coadd)
             spectra[f"cl_tot_split_{v}"] = ilc.combine_spectra(v, cov_split)
             spectra[f"noise_split_{v}"] = ilc.combine_spectra(v, noise_split)
+        result = ILCResult(cfg, geometry, channels, m, w2, mask, ilc, weights, spectra)
+        if keep_maps:
+            # pass 2: ILC maps per split
+            result.maps.update({v: [] for v in cfg["variants"]})
+            for k in range(m):
+                for v, mp in result.split_maps(split_set, k).items():
+                    result.maps[v].append(mp)
+                bar.update(1)
+    finally:
+        bar.close()
+    return result
+
+
+def run_ilc(maps_dir, out_dir, config: dict | None = None, plots: bool = False,
+            progress: bool = False) -> dict:
+    """Harmonic ILC of ``maps_dir`` (see module doc); writes everything under ``out_dir``.
+
+    Returns a dict: ``summary`` (what ilc.json holds), ``weights``, ``spectra``, ``ilc``.
+
+    Validates, computes the spectra and weights in memory (:func:`compute_ilc`), then
+    writes the ILC maps split by split into an :class:`~ksztri_infer.flatsky.io.atomic_dir`,
+    so a failed run leaves no partial output. ``progress`` shows a tqdm bar over the two
+    passes through the splits.
+    """
+    cfg = load_ilc_config(config)
+    split_set = find_split_maps(maps_dir, cfg["channels"])
+    res = compute_ilc(split_set, cfg, keep_maps=False, progress=progress)
+    weights, spectra, ilc, channels, m = res.weights, res.spectra, res.ilc, res.channels, res.n_splits
+    geometry = res.geometry
+    from tqdm import tqdm  # noqa: PLC0415
+
+    with atomic_dir(out_dir) as tmp, tqdm(total=m, desc="ilc maps", unit="split",
+                                          disable=not progress) as bar:
+        files = []
+        # pass 2: ILC maps per split, written as they are made
+        for k in range(m):
+            for v, mp in res.split_maps(split_set, k).items():
+                rel = f"{v}/ilc_split{k}.fits"
+                write_map(tmp / rel, mp, geometry,
+                          header_cards={"ILCVAR": v, "SPLIT": k, "LMAX": cfg["lmax"]})
+                files.append(rel)
+            bar.update(1)
+        np.savez(tmp / "ilc_weights.npz", ell=ilc.ell, channels=np.array([c.name for c in channels]),
+                 freqs_ghz=ilc.freqs, **{f"weights_{v}": w for v, w in weights.items()})
         np.savez(tmp / "ilc_spectra.npz", **spectra)
         if (split_set.root / "mask.fits").is_file():
             shutil.copyfile(split_set.root / "mask.fits", tmp / "mask.fits")
@@ -209,7 +273,7 @@ def run_ilc(maps_dir, out_dir, config: dict | None = None, plots: bool = False,
             "maps_dir": str(Path(maps_dir)),
             "channels": [{"name": c.name, "freq_ghz": c.freq_ghz} for c in channels],
             "n_splits": m,
-            "w2": w2,
+            "w2": res.w2,
             "variants": cfg["variants"],
             "maps": files,
             "products": ["ilc_weights.npz", "ilc_spectra.npz"],
@@ -217,15 +281,6 @@ def run_ilc(maps_dir, out_dir, config: dict | None = None, plots: bool = False,
         if plots:
             summary["plots"] = _plots(tmp, ilc, weights, spectra, channels)
         (tmp / "ilc.json").write_text(json.dumps(summary, indent=1, default=float))
-        out_dir.mkdir(exist_ok=True)
-        for p in sorted(tmp.rglob("*")):
-            if p.is_file():
-                dest = out_dir / p.relative_to(tmp)
-                dest.parent.mkdir(parents=True, exist_ok=True)
-                p.replace(dest)
-    finally:
-        bar.close()
-        shutil.rmtree(tmp, ignore_errors=True)
     return {"summary": summary, "weights": weights, "spectra": spectra, "ilc": ilc}
 
 
