@@ -27,7 +27,11 @@ def test_draw_equals_the_written_maps(sim, tmp_path):
         for k in range(4):
             written = read_map(tmp_path / "run" / "maps" / f"{ch}_split{k}.fits")[1]
             assert np.array_equal(r.maps[ch][k], written), (ch, k)
-    assert np.array_equal(r.tau_map(), read_map(tmp_path / "run" / "tau.fits")[1])
+    # τ is harmonic in memory: its transform on the written geometry agrees to round-off
+    np.testing.assert_allclose(r.tau_map(), read_map(tmp_path / "run" / "tau.fits")[1],
+                               rtol=0, atol=1e-12)
+    g, _ = read_map(tmp_path / "run" / "maps" / "f090_split0.fits")
+    assert r.geometry.res_yx == g.res_yx and r.geometry.shape == g.shape
     hits = read_map(tmp_path / "run" / "hits.fits")[1]
     assert r.hits is not None and np.array_equal(r.hits.astype(np.float32), hits)
     with np.load(tmp_path / "run" / "catalog.npz") as z:

@@ -222,7 +222,7 @@ class SkySimulator:
             maps[ch.name] = tuple(ms)
             if keep_components:
                 comps[ch.name] = {**fields.parts, **parts}
-        return SkyRealization(seed=seed, geometry=self.geometry, lmax=self.lmax,
+        return SkyRealization(seed=seed, geometry=self.written_geometry(), lmax=self.lmax,
                               n_splits=self.n_splits, channels=tuple(chans), components=active,
                               maps=maps, fields=fields, channel_components=comps, hits=hits,
                               fourier_mask_applied=fmask is not None)
@@ -243,6 +243,24 @@ class SkySimulator:
         if bad:
             raise ValueError(f"unknown channel(s) {bad}; the instrument has {names}")
         return [self.instrument.channel(c) for c in channels]
+
+    def written_geometry(self) -> FlatSkyGeometry:
+        """The geometry the written maps describe (their CAR WCS, as ``read_map`` reads it).
+
+        Its pixel size equals :attr:`geometry`'s up to the FITS round trip (~1e-14), and
+        it carries the WCS; in-memory processing of a draw then gives exactly the numbers
+        that processing the written files gives.
+        """
+        if getattr(self, "_written_geometry", None) is None:
+            from astropy.io import fits  # noqa: PLC0415
+
+            g = self.cfg["geometry"]
+            wcs = self.geometry.make_wcs(g["ra0_deg"], g["dec0_deg"])
+            header = fits.PrimaryHDU(np.zeros((1, 1), np.float32), header=wcs.to_header()).header
+            header["NAXIS1"], header["NAXIS2"] = self.geometry.shape[1], self.geometry.shape[0]
+            self._written_geometry = FlatSkyGeometry.from_header(
+                fits.Header.fromstring(header.tostring()))
+        return self._written_geometry
 
     def fourier_mask(self) -> np.ndarray | None:
         """The preset's Fourier-mode mask when ``output.apply_fourier_mask``, else ``None``."""

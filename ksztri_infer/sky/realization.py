@@ -74,6 +74,9 @@ class SkyRealization:
     channel (``tsz``, ``cib_clustered``, ``radio``, ``dusty`` and the blackbody ``cmb``,
     ``patchy_ksz``, ``late_ksz``, the same at every channel); ``hits`` the relative
     hit-count map that modulates the noise (``None`` for homogeneous noise).
+    ``geometry`` is the geometry of the written maps (``SkySimulator.written_geometry``:
+    with their CAR WCS, the pixel size through the FITS round trip), so processing a draw
+    in memory gives exactly what processing the files of ``ksztri simulate`` gives.
     """
 
     seed: int
@@ -98,7 +101,7 @@ class SkyRealization:
         return self.fields.tau
 
     def tau_map(self) -> np.ndarray | None:
-        """τ in real space (what ``tau.fits`` holds, before the dtype cast)."""
+        """τ in real space (what ``tau.fits`` holds, before the dtype cast, to round-off)."""
         return None if self.fields.tau is None else self.geometry.harm2map(self.fields.tau)
 
     @property
