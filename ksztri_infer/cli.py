@@ -1,8 +1,9 @@
 """``ksztri <command>``: a thin dispatcher; every command calls the library.
 
 Each command lives in ``ksztri_infer/commands/<name>.py`` with ``add_arguments(parser)``
-and ``run(args) -> int``. Bad input (ValueError, including ConfigError) ends the program
-with exit code 2 and one line on stderr.
+and ``run(args) -> int``. Bad input (ValueError, including ConfigError) and unusable
+paths (OSError: a missing input file, an unwritable ``--out``) end the program with exit
+code 2 and one line on stderr.
 """
 
 from __future__ import annotations
@@ -58,9 +59,19 @@ def main(argv=None) -> int:
         return 1
     try:
         return int(args._run(args) or 0)
-    except ValueError as exc:  # ConfigError is a ValueError
-        print(f"ksztri {args.command}: error: {exc}", file=sys.stderr)
+    except (ValueError, OSError) as exc:  # ConfigError is a ValueError
+        print(f"ksztri {args.command}: error: {_one_line(exc)}", file=sys.stderr)
         return 2
+
+
+def _one_line(exc: BaseException) -> str:
+    """The message of ``exc`` on one line (an OSError names its file and the reason)."""
+    if isinstance(exc, OSError) and exc.strerror:
+        files = [f for f in (exc.filename, exc.filename2) if f is not None]
+        text = f"{exc.strerror}: {' -> '.join(map(str, files))}" if files else exc.strerror
+    else:
+        text = str(exc) or type(exc).__name__
+    return " ".join(text.split())
 
 
 if __name__ == "__main__":  # pragma: no cover

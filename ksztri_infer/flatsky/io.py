@@ -68,11 +68,15 @@ class atomic_dir:
         while not parent.exists():
             missing.append(parent)
             parent = parent.parent
-        for p in reversed(missing):
-            p.mkdir(exist_ok=True)
-            self._created.append(p)
-        self.tmp = Path(tempfile.mkdtemp(prefix=f".{self.path.name}.", suffix=".part",
-                                         dir=self.path.parent))
+        try:
+            for p in reversed(missing):
+                p.mkdir(exist_ok=True)
+                self._created.append(p)
+            self.tmp = Path(tempfile.mkdtemp(prefix=f".{self.path.name}.", suffix=".part",
+                                             dir=self.path.parent))
+        except OSError as exc:  # name the output the user asked for, not the temporary
+            self._remove_created()
+            raise type(exc)(exc.errno, exc.strerror, str(self.path)) from exc
         umask = os.umask(0)
         os.umask(umask)
         os.chmod(self.tmp, 0o777 & ~umask)  # mkdtemp makes 0700 folders
@@ -85,12 +89,15 @@ class atomic_dir:
         finally:
             shutil.rmtree(self.tmp, ignore_errors=True)
             if exc_type is not None:
-                for p in reversed(self._created):
-                    try:
-                        p.rmdir()
-                    except OSError:
-                        break
+                self._remove_created()
         return False
+
+    def _remove_created(self):
+        for p in reversed(self._created):
+            try:
+                p.rmdir()
+            except OSError:
+                break
 
     def _move_into_place(self):
         if not self.path.exists():
