@@ -1,9 +1,15 @@
 """Shared fixtures for the tests; analytic spectra live in spectra_helpers.py."""
 
-import numpy as np
-import pytest
+import os
 
-from ksztri_infer.flatsky import FlatSkyGeometry
+# One FFT thread per test process unless the caller says otherwise: the Monte-Carlo tests
+# must not oversubscribe the few cores of a CI machine (set before any ksztri import).
+os.environ.setdefault("KSZTRI_FFT_THREADS", "1")
+
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+
+from ksztri_infer.flatsky import FlatSkyGeometry  # noqa: E402
 
 
 @pytest.fixture

@@ -1,8 +1,22 @@
 """Real 2D FFT backend: pyfftw with plans cached per shape, numpy as a fallback.
 
-Only the raw discrete transforms live here; the physical normalisation of
-SCIENCE.md §2 (factors of the pixel area) is applied by
+Only the raw discrete transforms live here; the physical normalisation (factors of the
+pixel area, ``docs/conventions.md`` "Fourier conventions") is applied by
 :class:`~ksztri_infer.flatsky.geometry.FlatSkyGeometry`.
+
+Threads and processes
+---------------------
+Every transform of a process runs under one global lock (``_LOCK``: the plans and their
+buffers are shared), so Python threads that call FFTs take turns: they do not run
+transforms in parallel. Parallelism inside one transform comes from FFTW's own threads
+(``KSZTRI_FFT_THREADS``). Loops over simulations (mean-field, RDN0, covariance,
+foreground templates) must therefore use *processes*, each with one FFT thread, not
+threads: call :func:`worker_initializer` in every worker (e.g.
+``ProcessPoolExecutor(initializer=worker_initializer)``) or set
+``KSZTRI_FFT_THREADS=1`` in the workers' environment. The variable is read whenever a
+plan is looked up (plans are cached per shape *and* thread count), so a worker that sets
+it before its first transform gets one thread for every transform it does. Results do
+not depend on the thread count. See ``docs/conventions.md`` ("Threads and processes").
 
 Environment variables
 ---------------------
@@ -25,7 +39,8 @@ from collections import Counter
 
 import numpy as np
 
-__all__ = ["rfft2", "irfft2", "backend_name", "n_threads", "COUNTER", "count_transforms"]
+__all__ = ["rfft2", "irfft2", "backend_name", "n_threads", "worker_initializer", "COUNTER",
+           "count_transforms"]
 
 COUNTER: Counter = Counter()
 _LOCK = threading.Lock()
@@ -46,6 +61,17 @@ def n_threads() -> int:
         return len(os.sched_getaffinity(0))
     except AttributeError:  # pragma: no cover - non-Linux
         return os.cpu_count() or 1
+
+
+def worker_initializer(threads: int = 1) -> None:
+    """Give this (worker) process ``threads`` FFT threads: sets ``KSZTRI_FFT_THREADS``.
+
+    Meant as the initializer of simulation worker processes (one FFT thread each, so N
+    workers use N cores); effective for every transform made after the call.
+    """
+    if isinstance(threads, bool) or int(threads) != threads or threads < 1:
+        raise ValueError(f"threads must be an integer ≥ 1, got {threads!r}")
+    os.environ["KSZTRI_FFT_THREADS"] = str(int(threads))
 
 
 def _load_pyfftw():
