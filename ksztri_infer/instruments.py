@@ -9,7 +9,7 @@ splits are independent (ground-based arrays) or the same map in every split (Pla
 
 Numbers and sources (approximate where stated; every value is a preset, not a constant):
 
-``act_dr6_like`` — ACT DR6 f090/f150 as in the paper (reference/000: 97 and 149 GHz
+``act_dr6_like`` — ACT DR6 f090/f150 as in the ACT DR6 kSZ-trispectrum analysis (97 and 149 GHz
   effective centres, FWHM 2.2′ and 1.5′, coadd white levels 12.4 and 16.3 μK·arcmin,
   4 splits, Fourier-mode mask |ℓx| < 90, |ℓy| < 50). Atmospheric knees ℓ_knee = 2000 (f090)
   and 3000 (f150) with α = −3.5 are our approximation of the shape of ACT temperature noise

@@ -84,7 +84,7 @@ def mbb_flux_ratio(nu_ghz, nu_ref_ghz, beta, t_dust) -> np.ndarray:
 def cib_sed_cmb(nu_ghz, nu_ref_ghz, beta: float = 1.2, t_cib: float = 24.0) -> np.ndarray:
     """CIB SED in CMB temperature units, normalised to 1 at ``nu_ref_ghz``.
 
-    f_CIB(ν) ∝ ν^{3+β} / (e^{hν/kT_CIB} − 1) · (dB/dT|_{T_CMB})⁻¹ (SCIENCE.md §7; β = 1.2,
+    f_CIB(ν) ∝ ν^{3+β} / (e^{hν/kT_CIB} − 1) · (dB/dT|_{T_CMB})⁻¹ (``docs/preprocess.md``, "SEDs"; β = 1.2,
     T_CIB = 24 K follow the SO forecasts, Ade et al. 2019).
     """
     return mbb_flux_ratio(nu_ghz, nu_ref_ghz, beta, t_cib) * dbdt(nu_ref_ghz) / dbdt(nu_ghz)

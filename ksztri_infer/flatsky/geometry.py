@@ -1,4 +1,4 @@
-"""Flat-sky patch geometry and the physical Fourier convention (SCIENCE.md §2).
+"""Flat-sky patch geometry and the physical Fourier convention (``docs/conventions.md``).
 
 Convention (fixed here, used everywhere):
 

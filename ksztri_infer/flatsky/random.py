@@ -1,4 +1,4 @@
-"""Gaussian random fields on the flat-sky grid, in the convention of SCIENCE.md §2."""
+"""Gaussian random fields on the flat-sky grid (conventions: ``docs/conventions.md``)."""
 
 from __future__ import annotations
 

@@ -1,6 +1,6 @@
 """Harmonic-space internal linear combination (ILC), minimum-variance and constrained.
 
-SCIENCE.md §7. Per multipole ℓ, with C_ℓ the n×n covariance of the beam-deconvolved
+``docs/preprocess.md`` ("Harmonic ILC"). Per multipole ℓ, with C_ℓ the n×n covariance of the beam-deconvolved
 channel maps (μK², heavily Savitzky–Golay smoothed), a the CMB/kSZ SED (= 1 in CMB
 temperature units) and A = [a, b_1, …] the SEDs to keep (a) and to null (b_k):
 

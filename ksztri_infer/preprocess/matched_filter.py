@@ -1,7 +1,7 @@
 """Flat-sky (multi-frequency) matched filters, S/N maps, peak finding and sub-pixel peaks.
 
-Conventions (SCIENCE.md §2, :mod:`ksztri_infer.flatsky.geometry`)
--------------------------------------------------------------------
+Conventions (``docs/conventions.md``, ``docs/preprocess.md`` "Matched filter")
+------------------------------------------------------------------------------
 * Harmonic fields are ``T(l) = Δ² FFT[T(x)]`` on the half plane, maps in μK_CMB.
 * An object of amplitude ``A`` at position ``x₀`` adds ``m_ν(l) = A F_ν(l) e^{−i l·x₀}``
   to channel ν, with ``F_ν(l)`` the *template*: profile × beam × SED (μK_CMB·sr per unit

@@ -1,7 +1,7 @@
 """Matched-filter point-source finding in one channel, catalogues and beam-convolved models.
 
 A point source of flux S (Jy) at ν adds ``S · u_ν · B_ℓ e^{−i l·x₀}`` to the harmonic map
-(``u_ν`` = μK_CMB per Jy/sr, :func:`ksztri_infer.sky.uk_per_jy_sr`; the Δ² of the map2harm
+(``u_ν`` = μK_CMB per Jy/sr, :func:`ksztri_infer.seds.uk_per_jy_sr`; the Δ² of the map2harm
 convention makes a pixel-sized delta of S/Δ² Jy/sr carry flux S). The filter is
 ``ψ ∝ B_ℓ / N_ℓ`` (:mod:`.matched_filter`), normalised so the filtered map is the flux in
 Jy at a source; its noise σ is ``(∫ d²l/(2π)² B² u² / N)^{−1/2}``, or the local rms of the

@@ -1,6 +1,6 @@
 """Kinetic SZ: the modulated patchy (reionization) field and late-time kSZ.
 
-Patchy kSZ (SCIENCE.md §9): T(x) = g(x) · sqrt(1 + τ(x)), with g a Gaussian field of
+Patchy kSZ (``docs/simulator.md``, "Patchy kSZ"): T(x) = g(x) · sqrt(1 + τ(x)), with g a Gaussian field of
 power C_l^{pkSZ} and τ a large-scale Gaussian field of power C_L^{ττ}. Locally the
 small-scale power is (1 + τ) C_l^{pkSZ}, so the K estimator (unit response to such a
 modulation) has ⟨K_L⟩|τ = τ_L for L ≪ l and C_L^{KK} ≈ C_L^{ττ}. Where 1 + τ < 0 (a

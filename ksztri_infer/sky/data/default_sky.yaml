@@ -1,5 +1,5 @@
-# ksztri simulate: the built-in default sky (every key is documented in
-# ksztri_infer/sky/simulator.py). A user config is merged over this file key by key.
+# ksztri simulate: the built-in default sky (keys: ksztri_infer/sky/schema.py and
+# docs/simulator.md). A user config is merged over this file key by key.
 seed: 0
 
 geometry:
@@ -84,7 +84,7 @@ components:
     d3000: 4.9             # uK^2 at nu_ref_ghz (Dunkley et al. 2013, a_c)
     nu_ref_ghz: 148.0
     index: -1.2            # C_l ~ l^index
-    beta: 1.2              # SED of SCIENCE.md section 7
+    beta: 1.2              # the CIB SED of docs/preprocess.md (SEDs)
     t_cib: 24.0
   point_sources: []        # injected sources: {y_arcmin, x_arcmin, flux_mjy, nu_ref_ghz, sed, ...}
 
