@@ -105,7 +105,7 @@ def run_core_bench(grid: int = 2048, splits: int = 4, res_arcmin: float = 0.5, l
         "fft_seconds": fft_seconds,
         "work_fft_seconds": work_fft_seconds,
     }
-    from ksztri_infer.theory.templates import time_template_interpolator  # noqa: PLC0415
+    from ksztri_infer.theory.templates import time_template_interpolator
 
     out["template_interpolator_seconds"] = min(time_template_interpolator(n_calls=20000, seed=s)
                                                for s in range(repeats))

@@ -24,11 +24,11 @@ import numpy as np
 
 
 def main(argv=None) -> int:
-    from ksztri_infer.estimator import KEstimator, SplitKSet, cross_split_spectrum  # noqa: PLC0415
-    from ksztri_infer.flatsky import Binner, fourier_mask, read_map  # noqa: PLC0415
-    from ksztri_infer.preprocess.ilc_maps import run_ilc  # noqa: PLC0415
-    from ksztri_infer.preprocess.source_pipeline import run_sources  # noqa: PLC0415
-    from ksztri_infer.sky.simulator import simulate  # noqa: PLC0415
+    from ksztri_infer.estimator import KEstimator, SplitKSet, cross_split_spectrum
+    from ksztri_infer.flatsky import Binner, fourier_mask, read_map
+    from ksztri_infer.preprocess.ilc_maps import run_ilc
+    from ksztri_infer.preprocess.source_pipeline import run_sources
+    from ksztri_infer.sky.simulator import simulate
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--workdir", default=None, help="keep the intermediate maps here")

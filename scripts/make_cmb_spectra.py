@@ -38,7 +38,7 @@ DEFAULT_OUT = (
 
 
 def compute(lmax: int, lens_accuracy: int = 2) -> dict:
-    import camb  # noqa: PLC0415
+    import camb
 
     pars = camb.set_params(
         H0=PLANCK2018["H0"], ombh2=PLANCK2018["ombh2"], omch2=PLANCK2018["omch2"],

@@ -31,10 +31,10 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def main(argv=None) -> int:
-    from ksztri_infer.flatsky.io import atomic_path  # noqa: PLC0415
-    from ksztri_infer.preprocess.ilc_maps import run_ilc  # noqa: PLC0415
-    from ksztri_infer.preprocess.source_pipeline import run_sources  # noqa: PLC0415
-    from ksztri_infer.sky.simulator import simulate  # noqa: PLC0415
+    from ksztri_infer.flatsky.io import atomic_path
+    from ksztri_infer.preprocess.ilc_maps import run_ilc
+    from ksztri_infer.preprocess.source_pipeline import run_sources
+    from ksztri_infer.sky.simulator import simulate
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", default=str(ROOT / "templates" / "cltot_default_sky_ilc.npz"))

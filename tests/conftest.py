@@ -6,10 +6,10 @@ import os
 # must not oversubscribe the few cores of a CI machine (set before any ksztri import).
 os.environ.setdefault("KSZTRI_FFT_THREADS", "1")
 
-import numpy as np  # noqa: E402
-import pytest  # noqa: E402
+import numpy as np
+import pytest
 
-from ksztri_infer.flatsky import FlatSkyGeometry  # noqa: E402
+from ksztri_infer.flatsky import FlatSkyGeometry
 
 
 @pytest.fixture

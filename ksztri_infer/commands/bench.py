@@ -24,8 +24,8 @@ def add_arguments(p):
 
 
 def run(args) -> int:
-    from ksztri_infer.benchmarks.core import run_core_bench  # noqa: PLC0415
-    from ksztri_infer.flatsky.io import atomic_path  # noqa: PLC0415
+    from ksztri_infer.benchmarks.core import run_core_bench
+    from ksztri_infer.flatsky.io import atomic_path
 
     res = run_core_bench(args.grid, args.splits, args.res, args.lmin, args.lmax, args.Lmax,
                          args.repeats)

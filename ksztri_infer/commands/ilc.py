@@ -21,8 +21,8 @@ def add_arguments(p):
 
 
 def run(args) -> int:
-    from ksztri_infer.config import load_yaml  # noqa: PLC0415
-    from ksztri_infer.preprocess.ilc_maps import run_ilc  # noqa: PLC0415
+    from ksztri_infer.config import load_yaml
+    from ksztri_infer.preprocess.ilc_maps import run_ilc
 
     cfg = load_yaml(args.config) if args.config else None
     res = run_ilc(args.maps, args.out, cfg, plots=args.plots,

@@ -21,7 +21,7 @@ def add_arguments(parser) -> None:
 
 
 def run(args) -> int:
-    from ..sky.simulator import SkySimulator, load_config  # noqa: PLC0415
+    from ..sky.simulator import SkySimulator, load_config
 
     if args.seed is not None and args.seed < 0:
         raise ValueError(f"--seed must be ≥ 0, got {args.seed}")

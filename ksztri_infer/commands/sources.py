@@ -23,7 +23,7 @@ def add_arguments(parser) -> None:
 
 def run(args) -> int:
     os.environ.setdefault("KSZTRI_FFTW_EFFORT", "FFTW_ESTIMATE")
-    from ..preprocess.source_pipeline import run_sources  # noqa: PLC0415
+    from ..preprocess.source_pipeline import run_sources
 
     summary = run_sources(args.config, args.maps, args.out, plots=args.plots)
     ns = ", ".join(f"{c}: {n}" for c, n in summary["n_point_sources"].items())

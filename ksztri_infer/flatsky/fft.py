@@ -78,8 +78,8 @@ def _load_pyfftw():
     if os.environ.get("KSZTRI_FFT_BACKEND", "pyfftw").lower() == "numpy":
         return None
     try:
-        import pyfftw  # noqa: PLC0415
-        import pyfftw.builders  # noqa: F401, PLC0415
+        import pyfftw
+        import pyfftw.builders
     except Exception as exc:  # pragma: no cover - depends on the machine
         warnings.warn(
             f"pyfftw could not be loaded ({exc}); falling back to numpy.fft (slower)",

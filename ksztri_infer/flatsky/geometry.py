@@ -251,7 +251,7 @@ class FlatSkyGeometry:
         For CAR the x pixel side is ``|CDELT1| cos(dec_centre)`` (flat-sky approximation at
         the patch centre); for TAN the projection-plane pixel scales are used.
         """
-        from astropy.io import fits  # noqa: PLC0415
+        from astropy.io import fits
 
         with fits.open(path) as hdul:
             header = hdul[hdu].header
@@ -260,7 +260,7 @@ class FlatSkyGeometry:
     @classmethod
     def from_header(cls, header) -> FlatSkyGeometry:
         """Geometry from a FITS header (see :meth:`from_fits`)."""
-        from astropy.wcs import WCS  # noqa: PLC0415
+        from astropy.wcs import WCS
 
         if header.get("NAXIS", 0) < 2:
             raise ValueError("FITS header describes fewer than 2 axes; expected a 2D map")
@@ -273,7 +273,7 @@ class FlatSkyGeometry:
             _, dec_c = wcs.wcs_pix2world([[shape[1] / 2 - 0.5, shape[0] / 2 - 0.5]], 0)[0]
             res = (float(cdelt[1]), float(cdelt[0] * np.cos(np.deg2rad(dec_c))))
         elif proj == {"TAN"}:
-            from astropy.wcs.utils import proj_plane_pixel_scales  # noqa: PLC0415
+            from astropy.wcs.utils import proj_plane_pixel_scales
 
             scales = proj_plane_pixel_scales(wcs) * 60.0  # deg -> arcmin, (x, y)
             res = (float(scales[1]), float(scales[0]))
@@ -285,7 +285,7 @@ class FlatSkyGeometry:
         """A CAR WCS centred on (ra0, dec0) with this geometry's pixels (or the stored one)."""
         if self.wcs is not None:
             return self.wcs
-        from astropy.wcs import WCS  # noqa: PLC0415
+        from astropy.wcs import WCS
 
         ry, rx = np.broadcast_to(np.asarray(self.res_arcmin, dtype=float), (2,))
         w = WCS(naxis=2)

@@ -112,7 +112,7 @@ class atomic_dir:
 
 def read_map(path, hdu: int = 0) -> tuple[FlatSkyGeometry, np.ndarray]:
     """Read a 2D FITS map: returns ``(geometry, data)`` with data as float64 (ny, nx)."""
-    from astropy.io import fits  # noqa: PLC0415
+    from astropy.io import fits
 
     path = Path(path)
     if not path.is_file():
@@ -133,7 +133,7 @@ def write_map(path, data: np.ndarray, geometry: FlatSkyGeometry, header_cards: d
 
     ``dtype`` float32 halves the file size (maps in μK keep ~7 significant digits).
     """
-    from astropy.io import fits  # noqa: PLC0415
+    from astropy.io import fits
 
     data = geometry.check_map(data, "map")
     header = (geometry.make_wcs() if wcs is None else wcs).to_header()

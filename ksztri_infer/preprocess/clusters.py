@@ -133,7 +133,7 @@ def cluster_model_harm(geometry: FlatSkyGeometry, det: Detections, freqs_ghz, fw
 
 def cluster_table(geometry: FlatSkyGeometry, det: Detections):
     """astropy Table of clusters: Y (arcmin²), θ500 (arcmin), positions (arcmin, deg)."""
-    from astropy import units as u  # noqa: PLC0415
+    from astropy import units as u
 
     a2 = ARCMIN**2
     t = position_table(geometry, det)

@@ -79,7 +79,7 @@ ILC_SCHEMA = {
 
 
 def _channel_meta(cfg, split_set):
-    from ..instruments import get_instrument  # noqa: PLC0415
+    from ..instruments import get_instrument
 
     try:
         preset = {c.name: c for c in get_instrument(cfg["instrument"]).channels}
@@ -183,7 +183,7 @@ def compute_ilc(split_set, config: dict | None = None, keep_maps: bool = True,
     sm = cfg["smoothing"]
     spec = dict(lmax=cfg["lmax"], w2=w2, mode_mask=mode_mask, window=sm["window"], order=sm["order"])
 
-    from tqdm import tqdm  # noqa: PLC0415
+    from tqdm import tqdm
 
     bar = tqdm(total=(2 if keep_maps else 1) * m, desc="ilc", unit="split", disable=not progress)
     try:
@@ -249,7 +249,7 @@ def run_ilc(maps_dir, out_dir, config: dict | None = None, plots: bool = False,
     res = compute_ilc(split_set, cfg, keep_maps=False, progress=progress)
     weights, spectra, ilc, channels, m = res.weights, res.spectra, res.ilc, res.channels, res.n_splits
     geometry = res.geometry
-    from tqdm import tqdm  # noqa: PLC0415
+    from tqdm import tqdm
 
     with atomic_dir(out_dir) as tmp, tqdm(total=m, desc="ilc maps", unit="split",
                                           disable=not progress) as bar:
@@ -285,10 +285,10 @@ def run_ilc(maps_dir, out_dir, config: dict | None = None, plots: bool = False,
 
 
 def _plots(tmp, ilc, weights, spectra, channels):
-    import matplotlib  # noqa: PLC0415
+    import matplotlib
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt  # noqa: PLC0415
+    import matplotlib.pyplot as plt
 
     ell = ilc.ell
     fig, axes = plt.subplots(1, len(weights), figsize=(4.2 * len(weights), 3.4), squeeze=False)

@@ -136,7 +136,7 @@ def load_sources_config(cfg=None) -> dict:
 def _channel_specs(cfg, names, cards):
     preset = None
     if cfg["instrument"] is not None:
-        from ..instruments import get_instrument  # noqa: PLC0415
+        from ..instruments import get_instrument
 
         preset = get_instrument(cfg["instrument"])
     unknown = set(cfg["channels"]) - set(names)
@@ -233,7 +233,7 @@ def _plan(cfg, split_set):
     if cl_names is None:
         cl_names = [c for c in names if specs[c]["freq_ghz"] < 200.0]
     cl_names = _select(names, cl_names, "clusters.channels")
-    from ..seds import tsz_sed  # noqa: PLC0415
+    from ..seds import tsz_sed
 
     for c in cl_names:
         if abs(float(tsz_sed(specs[c]["freq_ghz"]))) < 1e-3:
@@ -248,7 +248,7 @@ def find_sources(split_set, cfg=None, window: np.ndarray | None = None) -> Sourc
     ``cfg``: a config (path, mapping or ``None`` = defaults); ``window``: the apodized
     window whose pixels ≥ ``filter.mask_min`` may hold detections (default: everywhere).
     """
-    from ..seds import uk_per_jy_sr  # noqa: PLC0415
+    from ..seds import uk_per_jy_sr
 
     cfg = load_sources_config(cfg)
     geom, n_splits = split_set.geometry, split_set.n_splits
@@ -407,7 +407,7 @@ def _unique_positions(iy, ix, radius_px):
 
 
 def _write_table(path, tables, geom, kind):
-    from astropy.table import Table, vstack  # noqa: PLC0415
+    from astropy.table import Table, vstack
 
     if tables:
         t = vstack(tables, metadata_conflicts="silent") if len(tables) > 1 else tables[0]
@@ -422,10 +422,10 @@ def _write_table(path, tables, geom, kind):
 
 
 def _plot(path, geom, snr_maps, src_dets, cl_det, cfg):
-    import matplotlib  # noqa: PLC0415
+    import matplotlib
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt  # noqa: PLC0415
+    import matplotlib.pyplot as plt
 
     n = len(snr_maps)
     ncol = min(3, n)

@@ -272,8 +272,8 @@ def _radec(geometry: FlatSkyGeometry, iy, ix):
 def position_table(geometry: FlatSkyGeometry, det: Detections, leading: dict | None = None):
     """astropy Table of detection positions: y, x (arcmin from the map corner), 0-based
     pixel coordinates and ra/dec (deg); ``leading`` columns come first."""
-    from astropy import units as u  # noqa: PLC0415
-    from astropy.table import Table  # noqa: PLC0415
+    from astropy import units as u
+    from astropy.table import Table
 
     y, x = pixel_to_arcmin(geometry, det.iy, det.ix)
     ra, dec = _radec(geometry, det.iy, det.ix)
@@ -291,7 +291,7 @@ def position_table(geometry: FlatSkyGeometry, det: Detections, leading: dict | N
 
 def source_table(geometry: FlatSkyGeometry, det: Detections, channel: str, freq_ghz: float):
     """astropy Table of point sources with units (mJy, arcmin, deg)."""
-    from astropy import units as u  # noqa: PLC0415
+    from astropy import units as u
 
     t = position_table(geometry, det, {"channel": np.array([channel] * len(det), dtype="U16"),
                                        "freq": np.full(len(det), float(freq_ghz)) * u.GHz})

@@ -150,7 +150,7 @@ def find_split_maps(directory, channels=None) -> SplitMapSet:
     have splits 0..m−1 with the same m; errors name the offending channel or file.
     Nothing is read but the headers.
     """
-    from astropy.io import fits  # noqa: PLC0415
+    from astropy.io import fits
 
     root = Path(directory)
     if not root.is_dir():

@@ -128,9 +128,9 @@ def lens_map(geometry: FlatSkyGeometry, t_harm: np.ndarray, phi_harm: np.ndarray
 
 def _irfft_scipy(h: np.ndarray, geometry: FlatSkyGeometry) -> np.ndarray:
     """harm2map on a grid used only once (no FFTW plan): scipy.fft with all workers."""
-    import scipy.fft  # noqa: PLC0415
+    import scipy.fft
 
-    from ..flatsky.fft import n_threads  # noqa: PLC0415
+    from ..flatsky.fft import n_threads
 
     return scipy.fft.irfft2(h, s=geometry.shape, workers=n_threads()) / geometry.pixel_area
 

@@ -252,7 +252,7 @@ class SkySimulator:
         that processing the written files gives.
         """
         if getattr(self, "_written_geometry", None) is None:
-            from astropy.io import fits  # noqa: PLC0415
+            from astropy.io import fits
 
             g = self.cfg["geometry"]
             wcs = self.geometry.make_wcs(g["ra0_deg"], g["dec0_deg"])
@@ -424,6 +424,6 @@ class SkySimulator:
     def run(self, out_dir, seed: int | None = None, preview: bool = False,
             progress: bool = False) -> dict:
         """Draw one sky and write it under ``out_dir`` (atomically); returns the truth dict."""
-        from .writer import write_sky  # noqa: PLC0415  (the writer builds on this module)
+        from .writer import write_sky  # imported here: the writer is only needed to write
 
         return write_sky(self, out_dir, seed=seed, preview=preview, progress=progress)

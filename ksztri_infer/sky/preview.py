@@ -11,10 +11,10 @@ __all__ = ["write_preview"]
 
 def write_preview(sim, out_dir, coadds, measured, truth) -> None:
     """``preview_maps.png`` (coadd of every channel) and ``preview_spectra.png`` (components)."""
-    import matplotlib  # noqa: PLC0415
+    import matplotlib
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt  # noqa: PLC0415
+    import matplotlib.pyplot as plt
 
     n = len(coadds)
     fig, axes = plt.subplots(1, n, figsize=(3.2 * n, 3.4), squeeze=False)

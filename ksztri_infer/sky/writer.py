@@ -119,7 +119,7 @@ def _write_all(sim, out_dir, seed, active, binner, wcs, dtype, fmask, preview, b
     with atomic_path(out_dir / "truth.json") as tmp:
         tmp.write_text(json.dumps(truth, indent=1))
     if preview:
-        from .preview import write_preview  # noqa: PLC0415
+        from .preview import write_preview
 
         write_preview(sim, out_dir, coadds, measured, truth)
     return truth
@@ -220,7 +220,7 @@ class _progress:
     def __init__(self, enabled, total):
         self.bar = None
         if enabled:
-            from tqdm import tqdm  # noqa: PLC0415
+            from tqdm import tqdm
 
             self.bar = tqdm(total=total, desc="simulate", unit="map")
 
