@@ -32,6 +32,7 @@ from ..config import Field, validate
 from ..flatsky.io import atomic_dir, write_map
 from ..flatsky.masks import fourier_mask, wn
 from ..flatsky.spectra import gaussian_beam
+from ..instruments import get_instrument
 from .ilc import (
     VARIANTS,
     HarmonicILC,
@@ -79,8 +80,6 @@ ILC_SCHEMA = {
 
 
 def _channel_meta(cfg, split_set):
-    from ..instruments import get_instrument
-
     try:
         preset = {c.name: c for c in get_instrument(cfg["instrument"]).channels}
     except (KeyError, ValueError) as exc:

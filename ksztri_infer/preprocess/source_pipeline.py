@@ -30,7 +30,6 @@ into place only when all of it succeeded): ``maps/{channel}_split{k}.fits`` (sam
 
 from __future__ import annotations
 
-import json
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -38,12 +37,14 @@ from pathlib import Path
 import numpy as np
 
 from ..config import ConfigError, Field, load_yaml, validate
-from ..flatsky import ARCMIN, atomic_dir, atomic_path, read_map, write_map
+from ..flatsky import ARCMIN, read_map
+from ..instruments import get_instrument
+from ..seds import tsz_sed, uk_per_jy_sr
 from ..seeding import stream
-from .clusters import cluster_model_harm, cluster_table, find_clusters
+from .clusters import cluster_model_harm, find_clusters
 from .inpaint import hole_weight, inpaint_splits
+from .source_output import write_sources
 from .sources import (
-    Detections,
     FilterSettings,
     beam_grid,
     find_point_sources,
@@ -136,8 +137,6 @@ def load_sources_config(cfg=None) -> dict:
 def _channel_specs(cfg, names, cards):
     preset = None
     if cfg["instrument"] is not None:
-        from ..instruments import get_instrument
-
         preset = get_instrument(cfg["instrument"])
     unknown = set(cfg["channels"]) - set(names)
     if unknown:
@@ -233,8 +232,6 @@ def _plan(cfg, split_set):
     if cl_names is None:
         cl_names = [c for c in names if specs[c]["freq_ghz"] < 200.0]
     cl_names = _select(names, cl_names, "clusters.channels")
-    from ..seds import tsz_sed
-
     for c in cl_names:
         if abs(float(tsz_sed(specs[c]["freq_ghz"]))) < 1e-3:
             raise ValueError(f"clusters.channels: {c} at {specs[c]['freq_ghz']} GHz sits at the tSZ null")
@@ -248,8 +245,6 @@ def find_sources(split_set, cfg=None, window: np.ndarray | None = None) -> Sourc
     ``cfg``: a config (path, mapping or ``None`` = defaults); ``window``: the apodized
     window whose pixels ≥ ``filter.mask_min`` may hold detections (default: everywhere).
     """
-    from ..seds import uk_per_jy_sr
-
     cfg = load_sources_config(cfg)
     geom, n_splits = split_set.geometry, split_set.n_splits
     names, specs, settings, src_names, cl_names = _plan(cfg, split_set)
@@ -363,37 +358,8 @@ def run_sources(cfg, maps_dir, out_dir, plots: bool = False) -> dict:
     if out_dir.exists() and not out_dir.is_dir():
         raise ValueError(f"--out {out_dir} exists and is not a folder")
     result = find_sources(split_set, cfg, window)
-    _write_sources(result, split_set, out_dir, plots, t0)
+    write_sources(result, split_set, out_dir, plots, t0)
     return result.summary
-
-
-def _write_sources(result: SourceResult, split_set, out_dir: Path, plots: bool, t0: float):
-    geom, cfg = result.geometry, result.cfg
-    h = cfg["holes"]
-    with atomic_dir(out_dir) as tmp:
-        (tmp / "maps").mkdir()
-        # subtraction (and inpainting), one channel's splits at a time
-        for c in result.channels:
-            out = result.cleaned(split_set, c)
-            del result.models[c]
-            spec = result.specs[c]
-            for k, m in enumerate(out):
-                write_map(tmp / "maps" / f"{c}_split{k}.fits", m, geom,
-                          header_cards={"CHANNEL": c, "SPLIT": k, "FREQ": spec["freq_ghz"],
-                                        "FWHM": spec["fwhm_arcmin"], "SRCSUB": True,
-                                        "INPAINT": bool(h["enabled"])})
-            del out
-        cl_det = result.clusters
-        _write_table(tmp / "point_sources.fits", result.tables, geom, "point")
-        _write_table(tmp / "clusters.fits", [] if cl_det is None else [cluster_table(geom, cl_det)],
-                     geom, "cluster")
-        if result.hole_weight is not None:
-            write_map(tmp / "holes.fits", result.hole_weight, geom, unit="")
-        if plots:
-            _plot(tmp / "sources_snr.png", geom, result.snr_maps, result.point_sources, cl_det, cfg)
-        result.summary["elapsed_s"] = round(time.time() - t0, 3)
-        (tmp / "sources_summary.json").write_text(json.dumps(result.summary, indent=1,
-                                                             default=float))
 
 
 def _unique_positions(iy, ix, radius_px):
@@ -404,49 +370,3 @@ def _unique_positions(iy, ix, radius_px):
             keep_y.append(y)
             keep_x.append(x)
     return np.array(keep_y, float), np.array(keep_x, float)
-
-
-def _write_table(path, tables, geom, kind):
-    from astropy.table import Table, vstack
-
-    if tables:
-        t = vstack(tables, metadata_conflicts="silent") if len(tables) > 1 else tables[0]
-    else:
-        empty = Detections(*(np.zeros(0) for _ in range(5)), {"theta500": np.zeros(0)})
-        if kind == "point":
-            t = source_table(geom, empty, "", 1.0)
-        else:
-            t = cluster_table(geom, empty)
-    t = Table(t)
-    t.write(path, format="fits", overwrite=True)
-
-
-def _plot(path, geom, snr_maps, src_dets, cl_det, cfg):
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    n = len(snr_maps)
-    ncol = min(3, n)
-    nrow = int(np.ceil(n / ncol))
-    fig, axes = plt.subplots(nrow, ncol, figsize=(5 * ncol, 4.6 * nrow), squeeze=False)
-    ry, rx = (r / ARCMIN for r in geom.res_yx)
-    ext = [0, geom.shape[1] * rx, 0, geom.shape[0] * ry]
-    for ax, (name, snr) in zip(axes.flat, snr_maps.items()):
-        im = ax.imshow(snr, origin="lower", extent=ext, cmap="RdBu_r", vmin=-6, vmax=6)
-        det = cl_det if name == "clusters" else src_dets.get(name)
-        if det is not None and len(det):
-            ax.scatter((np.mod(det.ix, geom.shape[1]) + 0.5) * rx, (np.mod(det.iy, geom.shape[0]) + 0.5) * ry,
-                       s=30, facecolors="none", edgecolors="k", linewidths=0.8)
-        thr = cfg["clusters" if name == "clusters" else "sources"]["snr_min"]
-        ax.set_title(f"{name}: S/N, {0 if det is None else len(det)} detections > {thr:g}")
-        ax.set_xlabel("x [arcmin]")
-        ax.set_ylabel("y [arcmin]")
-        fig.colorbar(im, ax=ax, shrink=0.8)
-    for ax in list(axes.flat)[n:]:
-        ax.axis("off")
-    fig.tight_layout()
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=90, format="png")
-    plt.close(fig)

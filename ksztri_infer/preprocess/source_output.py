@@ -1,0 +1,100 @@
+"""Writing the outputs of ``ksztri sources``: cleaned maps, catalogues, holes, summary, plot.
+
+The thin writer around :func:`~ksztri_infer.preprocess.source_pipeline.find_sources`:
+everything goes into an :class:`~ksztri_infer.flatsky.io.atomic_dir`, so a failed run
+leaves no partial output folder.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from ..flatsky import ARCMIN, atomic_dir, atomic_path, write_map
+from .clusters import cluster_table
+from .sources import Detections, source_table
+
+__all__ = ["write_sources"]
+
+
+def write_sources(result, split_set, out_dir: Path, plots: bool, t0: float) -> None:
+    """Write a :class:`~.source_pipeline.SourceResult` (cleaning one channel at a time).
+
+    The models of the channels written are released from ``result.models``; the summary
+    gets its ``elapsed_s`` (seconds since ``t0``).
+    """
+    geom, cfg = result.geometry, result.cfg
+    h = cfg["holes"]
+    with atomic_dir(out_dir) as tmp:
+        (tmp / "maps").mkdir()
+        # subtraction (and inpainting), one channel's splits at a time
+        for c in result.channels:
+            out = result.cleaned(split_set, c)
+            del result.models[c]
+            spec = result.specs[c]
+            for k, m in enumerate(out):
+                write_map(tmp / "maps" / f"{c}_split{k}.fits", m, geom,
+                          header_cards={"CHANNEL": c, "SPLIT": k, "FREQ": spec["freq_ghz"],
+                                        "FWHM": spec["fwhm_arcmin"], "SRCSUB": True,
+                                        "INPAINT": bool(h["enabled"])})
+            del out
+        cl_det = result.clusters
+        _write_table(tmp / "point_sources.fits", result.tables, geom, "point")
+        _write_table(tmp / "clusters.fits", [] if cl_det is None else [cluster_table(geom, cl_det)],
+                     geom, "cluster")
+        if result.hole_weight is not None:
+            write_map(tmp / "holes.fits", result.hole_weight, geom, unit="")
+        if plots:
+            _plot(tmp / "sources_snr.png", geom, result.snr_maps, result.point_sources, cl_det, cfg)
+        result.summary["elapsed_s"] = round(time.time() - t0, 3)
+        (tmp / "sources_summary.json").write_text(json.dumps(result.summary, indent=1,
+                                                             default=float))
+
+
+def _write_table(path, tables, geom, kind):
+    from astropy.table import Table, vstack
+
+    if tables:
+        t = vstack(tables, metadata_conflicts="silent") if len(tables) > 1 else tables[0]
+    else:
+        empty = Detections(*(np.zeros(0) for _ in range(5)), {"theta500": np.zeros(0)})
+        if kind == "point":
+            t = source_table(geom, empty, "", 1.0)
+        else:
+            t = cluster_table(geom, empty)
+    t = Table(t)
+    t.write(path, format="fits", overwrite=True)
+
+
+def _plot(path, geom, snr_maps, src_dets, cl_det, cfg):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    n = len(snr_maps)
+    ncol = min(3, n)
+    nrow = int(np.ceil(n / ncol))
+    fig, axes = plt.subplots(nrow, ncol, figsize=(5 * ncol, 4.6 * nrow), squeeze=False)
+    ry, rx = (r / ARCMIN for r in geom.res_yx)
+    ext = [0, geom.shape[1] * rx, 0, geom.shape[0] * ry]
+    for ax, (name, snr) in zip(axes.flat, snr_maps.items()):
+        im = ax.imshow(snr, origin="lower", extent=ext, cmap="RdBu_r", vmin=-6, vmax=6)
+        det = cl_det if name == "clusters" else src_dets.get(name)
+        if det is not None and len(det):
+            ax.scatter((np.mod(det.ix, geom.shape[1]) + 0.5) * rx, (np.mod(det.iy, geom.shape[0]) + 0.5) * ry,
+                       s=30, facecolors="none", edgecolors="k", linewidths=0.8)
+        thr = cfg["clusters" if name == "clusters" else "sources"]["snr_min"]
+        ax.set_title(f"{name}: S/N, {0 if det is None else len(det)} detections > {thr:g}")
+        ax.set_xlabel("x [arcmin]")
+        ax.set_ylabel("y [arcmin]")
+        fig.colorbar(im, ax=ax, shrink=0.8)
+    for ax in list(axes.flat)[n:]:
+        ax.axis("off")
+    fig.tight_layout()
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=90, format="png")
+    plt.close(fig)
