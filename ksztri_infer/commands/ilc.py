@@ -4,7 +4,7 @@ Reads DIR/maps/{channel}_split{k}.fits (as `ksztri simulate` writes them) and DI
 and writes, under --out: {variant}/ilc_split{k}.fits (beam-deconvolved ILC maps of the
 masked splits, μK_CMB), ilc_weights.npz, ilc_spectra.npz (channel covariances, each
 variant's total C^tot for the K filter and its noise), ilc.json, and with --plots the
-weights and the ILC noise against each channel's.
+weights and the ILC noise against each channel's. Method: docs/preprocess.md ("Harmonic ILC").
 """
 
 from __future__ import annotations

@@ -4,7 +4,8 @@ Writes DIR/maps/{channel}_split{k}.fits (μK_CMB, CAR WCS), DIR/mask.fits, DIR/h
 DIR/truth.json and DIR/truth_spectra.npz; with --preview also PNGs of the coadd maps and of
 the component power spectra. Without --config the shipped default is used
 (ksztri_infer/sky/data/default_sky.yaml: 20°×20° at 0.5′, ACT f090/f150 in 4 splits plus
-Planck 217/353/545). A user config is merged over the default key by key.
+Planck 217/353/545). A user config is merged over the default key by key. The sky model,
+components, presets and outputs: docs/simulator.md.
 """
 
 from __future__ import annotations

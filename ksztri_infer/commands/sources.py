@@ -7,6 +7,7 @@ with the same names, OUT/point_sources.fits and OUT/clusters.fits (tables with u
 OUT/holes.fits (when holes are on), OUT/sources_summary.json and with --plots
 OUT/sources_snr.png. Nothing is left in OUT when the run fails. Config keys: see
 ksztri_infer/preprocess/source_pipeline.py (SCHEMA); without --config the defaults are used.
+Method: docs/preprocess.md.
 """
 
 from __future__ import annotations
