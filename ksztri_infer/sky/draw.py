@@ -32,7 +32,7 @@ from ..instruments import get_instrument
 from ..seds import T_CMB, cib_sed_cmb, mbb_flux_ratio, radio_flux_ratio, tsz_sed
 from . import cmb as cmb_mod
 from .ksz import cltautau_model, d_to_cl, late_ksz_spectrum, patchy_ksz, pksz_spectrum
-from .noise import hit_map, noise_map
+from .noise import hit_map, noise_grid, noise_map
 from .random import gaussian_harm, stream
 from .realization import COMPONENTS, SkyFields, SkyRealization
 from .schema import load_config, read_cl_file
@@ -385,11 +385,12 @@ class SkySimulator:
         g = self.geometry
         signal = self.beamed_map(self.channel_sky(fields, channel, parts, on), channel)
         out = []
+        nl2d = self.noise_grid(channel) if "noise" in on else None
         for k in range(self.n_splits):
             if out and (channel.shared_splits or "noise" not in on):
                 out.append(out[0])  # one map in every split
                 continue
-            m = signal + self.noise(seed, channel, k, hits) if "noise" in on else signal
+            m = signal + self.noise(seed, channel, k, hits, nl2d) if "noise" in on else signal
             if fmask is not None:
                 m = g.harm2map(g.map2harm(m) * fmask)
             out.append(m)
@@ -400,12 +401,22 @@ class SkySimulator:
         b2d = spectrum_to_grid(self.beam(channel), g.lmap)
         return g.harm2map(sky_harm * b2d)
 
-    def noise(self, seed: int, channel, split: int, hits=None) -> np.ndarray:
-        """Noise map of one split (shared-split channels: the same map for every split)."""
+    def noise(self, seed: int, channel, split: int, hits=None, nl2d=None) -> np.ndarray:
+        """Noise map of one split (shared-split channels: the same map for every split).
+
+        ``nl2d``: the channel's split-noise power on the grid (:meth:`noise_grid`), when
+        several splits are drawn.
+        """
         k = 0 if channel.shared_splits else int(split)
         nl = channel.noise_spectrum(self.lmax, self.n_splits, per_split=True)
         h = hits if channel.inhomogeneous and hits is not None else None
-        return noise_map(self.geometry, nl, stream(seed, "noise", channel.name, k), hits=h)
+        return noise_map(self.geometry, nl, stream(seed, "noise", channel.name, k), hits=h,
+                         nl2d=nl2d)
+
+    def noise_grid(self, channel) -> np.ndarray:
+        """The split-noise power of ``channel`` on the half-plane grid."""
+        return noise_grid(self.geometry,
+                          channel.noise_spectrum(self.lmax, self.n_splits, per_split=True))
 
     def hits(self, seed: int):
         inst = self.cfg["instrument"]

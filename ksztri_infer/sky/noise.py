@@ -23,7 +23,7 @@ from ..flatsky import FlatSkyGeometry, spectrum_to_grid
 from ..instruments import noise_spectrum
 from .random import gaussian_harm
 
-__all__ = ["noise_spectrum", "hit_map", "noise_map"]
+__all__ = ["noise_spectrum", "noise_grid", "hit_map", "noise_map"]
 
 
 def hit_map(geometry: FlatSkyGeometry, rng: np.random.Generator, scatter: float = 0.3,
@@ -42,10 +42,19 @@ def hit_map(geometry: FlatSkyGeometry, rng: np.random.Generator, scatter: float 
     return h * np.mean(1.0 / h)
 
 
+def noise_grid(geometry: FlatSkyGeometry, nl: np.ndarray) -> np.ndarray:
+    """The ℓ-indexed noise power ``nl`` on the half-plane grid (its last value beyond)."""
+    return spectrum_to_grid(nl, geometry.lmap, fill=float(nl[-1]))
+
+
 def noise_map(geometry: FlatSkyGeometry, nl: np.ndarray, rng: np.random.Generator,
-              hits: np.ndarray | None = None) -> np.ndarray:
-    """A noise realisation (μK map) of power ``nl``, modulated by 1/sqrt(``hits``)."""
-    nl2d = spectrum_to_grid(nl, geometry.lmap, fill=float(nl[-1]))
+              hits: np.ndarray | None = None, nl2d: np.ndarray | None = None) -> np.ndarray:
+    """A noise realisation (μK map) of power ``nl``, modulated by 1/sqrt(``hits``).
+
+    ``nl2d``: :func:`noise_grid` of ``nl``, when the caller draws several maps of it.
+    """
+    if nl2d is None:
+        nl2d = noise_grid(geometry, nl)
     white = rng.standard_normal(geometry.shape)
     if np.ptp(nl2d[1:, 1:]) == 0 and nl2d.size > 4:  # pure white: skip two transforms
         m = white * np.sqrt(nl2d[1, 1] / geometry.pixel_area)
