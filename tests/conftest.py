@@ -1,5 +1,11 @@
 """Shared fixtures for the tests; analytic spectra live in spectra_helpers.py."""
 
+import os
+
+# One FFT thread per test process unless the caller says otherwise: the Monte-Carlo tests
+# must not oversubscribe the few cores of a CI machine (set before any ksztri import).
+os.environ.setdefault("KSZTRI_FFT_THREADS", "1")
+
 import numpy as np
 import pytest
 

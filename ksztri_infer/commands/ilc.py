@@ -4,7 +4,7 @@ Reads DIR/maps/{channel}_split{k}.fits (as `ksztri simulate` writes them) and DI
 and writes, under --out: {variant}/ilc_split{k}.fits (beam-deconvolved ILC maps of the
 masked splits, μK_CMB), ilc_weights.npz, ilc_spectra.npz (channel covariances, each
 variant's total C^tot for the K filter and its noise), ilc.json, and with --plots the
-weights and the ILC noise against each channel's.
+weights and the ILC noise against each channel's. Method: docs/preprocess.md ("Harmonic ILC").
 """
 
 from __future__ import annotations
@@ -21,8 +21,8 @@ def add_arguments(p):
 
 
 def run(args) -> int:
-    from ksztri_infer.config import load_yaml  # noqa: PLC0415
-    from ksztri_infer.preprocess.ilc_maps import run_ilc  # noqa: PLC0415
+    from ksztri_infer.config import load_yaml
+    from ksztri_infer.preprocess.ilc_maps import run_ilc
 
     cfg = load_yaml(args.config) if args.config else None
     res = run_ilc(args.maps, args.out, cfg, plots=args.plots,

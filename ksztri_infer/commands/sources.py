@@ -7,6 +7,7 @@ with the same names, OUT/point_sources.fits and OUT/clusters.fits (tables with u
 OUT/holes.fits (when holes are on), OUT/sources_summary.json and with --plots
 OUT/sources_snr.png. Nothing is left in OUT when the run fails. Config keys: see
 ksztri_infer/preprocess/source_pipeline.py (SCHEMA); without --config the defaults are used.
+Method: docs/preprocess.md.
 """
 
 from __future__ import annotations
@@ -23,7 +24,7 @@ def add_arguments(parser) -> None:
 
 def run(args) -> int:
     os.environ.setdefault("KSZTRI_FFTW_EFFORT", "FFTW_ESTIMATE")
-    from ..preprocess.source_pipeline import run_sources  # noqa: PLC0415
+    from ..preprocess.source_pipeline import run_sources
 
     summary = run_sources(args.config, args.maps, args.out, plots=args.plots)
     ns = ", ".join(f"{c}: {n}" for c, n in summary["n_point_sources"].items())

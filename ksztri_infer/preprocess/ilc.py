@@ -1,6 +1,6 @@
 """Harmonic-space internal linear combination (ILC), minimum-variance and constrained.
 
-SCIENCE.md §7. Per multipole ℓ, with C_ℓ the n×n covariance of the beam-deconvolved
+``docs/preprocess.md`` ("Harmonic ILC"). Per multipole ℓ, with C_ℓ the n×n covariance of the beam-deconvolved
 channel maps (μK², heavily Savitzky–Golay smoothed), a the CMB/kSZ SED (= 1 in CMB
 temperature units) and A = [a, b_1, …] the SEDs to keep (a) and to null (b_k):
 
@@ -25,7 +25,7 @@ import numpy as np
 
 from ..flatsky.geometry import FlatSkyGeometry
 from ..flatsky.spectra import Binner, smooth_binned, spectrum_to_grid
-from ..sky.seds import cib_sed_cmb, tsz_sed
+from ..seds import cib_sed_cmb, tsz_sed
 
 __all__ = [
     "VARIANTS",

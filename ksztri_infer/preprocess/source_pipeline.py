@@ -30,22 +30,21 @@ into place only when all of it succeeded): ``maps/{channel}_split{k}.fits`` (sam
 
 from __future__ import annotations
 
-import json
-import os
-import shutil
-import tempfile
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from ..config import ConfigError, Field, load_yaml, validate
-from ..flatsky import ARCMIN, read_map, write_map
+from ..flatsky import ARCMIN, read_map
+from ..instruments import get_instrument
+from ..seds import tsz_sed, uk_per_jy_sr
 from ..seeding import stream
-from .clusters import cluster_model_harm, cluster_table, find_clusters
+from .clusters import cluster_model_harm, find_clusters
 from .inpaint import hole_weight, inpaint_splits
+from .source_output import write_sources
 from .sources import (
-    Detections,
     FilterSettings,
     beam_grid,
     find_point_sources,
@@ -54,7 +53,8 @@ from .sources import (
 )
 from .splitmaps import find_split_maps
 
-__all__ = ["SCHEMA", "load_sources_config", "run_sources"]
+__all__ = ["SCHEMA", "SourceResult", "load_sources_config", "find_sources", "subtract_sources",
+           "run_sources"]
 
 
 def _pos(v):
@@ -137,8 +137,6 @@ def load_sources_config(cfg=None) -> dict:
 def _channel_specs(cfg, names, cards):
     preset = None
     if cfg["instrument"] is not None:
-        from ..sky import get_instrument  # noqa: PLC0415
-
         preset = get_instrument(cfg["instrument"])
     unknown = set(cfg["channels"]) - set(names)
     if unknown:
@@ -168,15 +166,58 @@ def _select(names, wanted, key):
     return list(wanted)
 
 
-def run_sources(cfg, maps_dir, out_dir, plots: bool = False) -> dict:
-    """Run the pipeline (see module doc); returns the summary dict written to the output."""
-    from ..sky import uk_per_jy_sr  # noqa: PLC0415
+@dataclass
+class SourceResult:
+    """What source and cluster finding found, and the models to subtract (in memory).
 
-    t0 = time.time()
-    cfg = load_sources_config(cfg)
-    split_set = find_split_maps(maps_dir)
-    geom, n_splits = split_set.geometry, split_set.n_splits
-    cards = {ch: {k: float(h[c]) for k, c in (("freq_ghz", "FREQ"), ("fwhm_arcmin", "FWHM")) if c in h}
+    ``channels``: the channels processed (names, in order); ``specs``: their
+    ``{freq_ghz, fwhm_arcmin}``; ``models``: per channel the harmonic (beam-convolved,
+    μK·sr) model of every detected source and cluster, subtracted from every split;
+    ``point_sources`` / ``clusters``: the detections (:class:`~.sources.Detections`;
+    clusters ``None`` when cluster finding is off); ``tables``: the point-source tables
+    per channel; ``snr_maps``: S/N maps per channel (and ``clusters``); ``sigma_mjy``: the
+    point-source flux noise per channel; ``holes``: the hole centres (pixels, y and x);
+    ``hole_weight``: the apodized hole weight (``None`` without holes); ``summary``: what
+    ``sources_summary.json`` holds (less ``elapsed_s``).
+    """
+
+    geometry: object
+    n_splits: int
+    cfg: dict
+    channels: list
+    specs: dict
+    models: dict
+    point_sources: dict
+    clusters: object
+    tables: list
+    snr_maps: dict
+    sigma_mjy: dict
+    holes: tuple
+    hole_weight: np.ndarray | None
+    summary: dict = field(default_factory=dict)
+
+    def cleaned(self, split_set, channel: str) -> list:
+        """The splits of ``channel`` with the models subtracted (and the holes inpainted).
+
+        The inpainting of a channel draws from ``stream(holes.seed, "inpaint", channel)``:
+        the same numbers whatever the other channels are, and in whatever order.
+        """
+        g, h = self.geometry, self.cfg["holes"]
+        mod = g.harm2map(self.models[channel])
+        out = [split_set.read(channel, k) - mod for k in range(self.n_splits)]
+        del mod
+        if h["enabled"]:
+            hy, hx = self.holes
+            out = inpaint_splits(g, out, hy, hx, h["radius_arcmin"], h["context_arcmin"],
+                                 stream(h["seed"], "inpaint", channel),
+                                 self.cfg["filter"]["smooth_window"])
+        return out
+
+
+def _plan(cfg, split_set):
+    """Validate the config against the maps: channels, their specs, the filter settings."""
+    cards = {ch: {k: float(h[c]) for k, c in (("freq_ghz", "FREQ"), ("fwhm_arcmin", "FWHM"))
+                  if c in h}
              for ch, h in split_set.headers.items()}
     names = _select(sorted(split_set.channels), cfg["use_channels"], "use_channels")
     specs = _channel_specs(cfg, names, cards)
@@ -186,29 +227,34 @@ def run_sources(cfg, maps_dir, out_dir, plots: bool = False) -> dict:
                               smooth_window=f["smooth_window"], bin_width=f["bin_width"],
                               local_noise_arcmin=f["local_noise_arcmin"], periodic=f["periodic"],
                               edge_arcmin=f["edge_arcmin"], passes=f["passes"])
-    valid, w2 = None, 1.0
-    if f["mask_file"] is not None:
-        mp = Path(f["mask_file"])
-        mp = mp if mp.is_absolute() else Path(maps_dir) / mp
-        mg, window = read_map(mp)
-        if mg.shape != geom.shape:
-            raise ValueError(f"filter.mask_file {mp} has shape {mg.shape}, maps have {geom.shape}")
-        valid = window >= f["mask_min"]
     src_names = _select(names, cfg["sources"]["channels"], "sources.channels")
     cl_names = cfg["clusters"]["channels"]
     if cl_names is None:
         cl_names = [c for c in names if specs[c]["freq_ghz"] < 200.0]
     cl_names = _select(names, cl_names, "clusters.channels")
-    from ..sky import tsz_sed  # noqa: PLC0415
-
     for c in cl_names:
         if abs(float(tsz_sed(specs[c]["freq_ghz"]))) < 1e-3:
             raise ValueError(f"clusters.channels: {c} at {specs[c]['freq_ghz']} GHz sits at the tSZ null")
-    out_dir = Path(out_dir)
-    if out_dir.exists() and not out_dir.is_dir():
-        raise ValueError(f"--out {out_dir} exists and is not a folder")
+    return names, specs, settings, src_names, cl_names
 
-    # ------------------------------------------------------------- detection
+
+def find_sources(split_set, cfg=None, window: np.ndarray | None = None) -> SourceResult:
+    """Find point sources and clusters in ``split_set`` and build their models (no file).
+
+    ``split_set``: a :class:`~.splitmaps.SplitMapSet` or :class:`~.splitmaps.ArraySplitMaps`;
+    ``cfg``: a config (path, mapping or ``None`` = defaults); ``window``: the apodized
+    window whose pixels ≥ ``filter.mask_min`` may hold detections (default: everywhere).
+    """
+    cfg = load_sources_config(cfg)
+    geom, n_splits = split_set.geometry, split_set.n_splits
+    names, specs, settings, src_names, cl_names = _plan(cfg, split_set)
+    valid, w2 = None, 1.0
+    if window is not None:
+        window = np.asarray(window)
+        if window.shape != geom.shape:
+            raise ValueError(f"filter.mask_file has shape {window.shape}, maps have {geom.shape}")
+        valid = window >= cfg["filter"]["mask_min"]
+
     # detection works on the split coadds; splits are streamed (one map in memory at a time)
     coadd_h = {}
     for c in names:
@@ -243,8 +289,8 @@ def run_sources(cfg, maps_dir, out_dir, plots: bool = False) -> dict:
                                    [specs[c]["fwhm_arcmin"] for c in names])
         for c, m in zip(names, cmods):
             models[c] += m
-
     del coadd_h
+
     # ------------------------------------------------------------ hole list
     hy, hx = np.zeros(0), np.zeros(0)
     weight = None
@@ -252,7 +298,8 @@ def run_sources(cfg, maps_dir, out_dir, plots: bool = False) -> dict:
     if h["enabled"]:
         ys, xs = [], []
         if h["flux_mjy"] is not None:
-            for det in src_dets.values():
+            for c in sorted(src_dets):  # channel order must not move a hole
+                det = src_dets[c]
                 sel = det.amp * 1e3 > h["flux_mjy"]
                 ys.append(det.iy[sel])
                 xs.append(det.ix[sel])
@@ -264,8 +311,6 @@ def run_sources(cfg, maps_dir, out_dir, plots: bool = False) -> dict:
             hy, hx = _unique_positions(np.concatenate(ys), np.concatenate(xs),
                                        h["radius_arcmin"] * ARCMIN / min(geom.res_yx))
         weight = hole_weight(geom, hy, hx, h["radius_arcmin"], h["apod_arcmin"])
-    # one named stream per channel and split: independent of channel count and order
-
     summary = {
         "channels": {c: specs[c] for c in names},
         "n_splits": n_splits,
@@ -277,42 +322,44 @@ def run_sources(cfg, maps_dir, out_dir, plots: bool = False) -> dict:
         "config": cfg,
         "elapsed_s": None,
     }
-    # --------------------------------------------------------------- writing
-    out_dir.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.", suffix=".part", dir=out_dir.parent))
-    umask = os.umask(0)
-    os.umask(umask)
-    os.chmod(tmp, 0o777 & ~umask)
-    try:
-        (tmp / "maps").mkdir()
-        # subtraction (and inpainting), one channel's splits at a time
-        for c in names:
-            mod = geom.harm2map(models.pop(c))
-            out = [split_set.read(c, k) - mod for k in range(n_splits)]
-            del mod
-            if h["enabled"]:
-                rng = stream(h["seed"], "inpaint", c)
-                out = inpaint_splits(geom, out, hy, hx, h["radius_arcmin"], h["context_arcmin"], rng,
-                                     f["smooth_window"])
-            for k, m in enumerate(out):
-                write_map(tmp / "maps" / f"{c}_split{k}.fits", m, geom,
-                          header_cards={"CHANNEL": c, "SPLIT": k, "FREQ": specs[c]["freq_ghz"],
-                                        "FWHM": specs[c]["fwhm_arcmin"], "SRCSUB": True,
-                                        "INPAINT": bool(h["enabled"])})
-            del out
-        _write_table(tmp / "point_sources.fits", src_tables, geom, "point")
-        _write_table(tmp / "clusters.fits", [] if cl_det is None else [cluster_table(geom, cl_det)],
-                     geom, "cluster")
-        if weight is not None:
-            write_map(tmp / "holes.fits", weight, geom, unit="")
-        if plots:
-            _plot(tmp / "sources_snr.png", geom, snr_maps, src_dets, cl_det, cfg)
-        summary["elapsed_s"] = round(time.time() - t0, 3)
-        (tmp / "sources_summary.json").write_text(json.dumps(summary, indent=1, default=float))
-        _move_into(tmp, out_dir)
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
-    return summary
+    return SourceResult(geom, n_splits, cfg, names, specs, models, src_dets, cl_det, src_tables,
+                        snr_maps, sigmas, (hy, hx), weight, summary)
+
+
+def subtract_sources(split_set, cfg=None, window: np.ndarray | None = None):
+    """:func:`find_sources`, then every channel's cleaned splits, all in memory.
+
+    Returns ``(result, maps)`` with ``maps[channel]`` the list of cleaned split maps
+    (μK_CMB, float64) — what ``ksztri sources`` writes to ``OUT/maps/``.
+    """
+    result = find_sources(split_set, cfg, window)
+    return result, {c: result.cleaned(split_set, c) for c in result.channels}
+
+
+def run_sources(cfg, maps_dir, out_dir, plots: bool = False) -> dict:
+    """Run the pipeline (see module doc); returns the summary dict written to the output.
+
+    Validates (config, maps, output path), computes in memory (:func:`find_sources`),
+    then writes everything through :class:`~ksztri_infer.flatsky.io.atomic_dir`.
+    """
+    t0 = time.time()
+    cfg = load_sources_config(cfg)
+    split_set = find_split_maps(maps_dir)
+    window = None
+    f = cfg["filter"]
+    if f["mask_file"] is not None:
+        mp = Path(f["mask_file"])
+        mp = mp if mp.is_absolute() else Path(maps_dir) / mp
+        mg, window = read_map(mp)
+        if mg.shape != split_set.geometry.shape:
+            raise ValueError(f"filter.mask_file {mp} has shape {mg.shape}, maps have "
+                             f"{split_set.geometry.shape}")
+    out_dir = Path(out_dir)
+    if out_dir.exists() and not out_dir.is_dir():
+        raise ValueError(f"--out {out_dir} exists and is not a folder")
+    result = find_sources(split_set, cfg, window)
+    write_sources(result, split_set, out_dir, plots, t0)
+    return result.summary
 
 
 def _unique_positions(iy, ix, radius_px):
@@ -323,64 +370,3 @@ def _unique_positions(iy, ix, radius_px):
             keep_y.append(y)
             keep_x.append(x)
     return np.array(keep_y, float), np.array(keep_x, float)
-
-
-def _write_table(path, tables, geom, kind):
-    from astropy.table import Table, vstack  # noqa: PLC0415
-
-    if tables:
-        t = vstack(tables, metadata_conflicts="silent") if len(tables) > 1 else tables[0]
-    else:
-        empty = Detections(*(np.zeros(0) for _ in range(5)), {"theta500": np.zeros(0)})
-        if kind == "point":
-            t = source_table(geom, empty, "", 1.0)
-        else:
-            t = cluster_table(geom, empty)
-    t = Table(t)
-    t.write(path, format="fits", overwrite=True)
-
-
-def _move_into(tmp: Path, out_dir: Path):
-    """Move the finished outputs into ``out_dir`` (a rename when it does not exist yet)."""
-    if not out_dir.exists():
-        os.replace(tmp, out_dir)
-        tmp.mkdir()  # so the caller's cleanup finds a folder
-        return
-    for p in sorted(tmp.rglob("*")):
-        if p.is_file():
-            dst = out_dir / p.relative_to(tmp)
-            dst.parent.mkdir(parents=True, exist_ok=True)
-            os.replace(p, dst)
-
-
-def _plot(path, geom, snr_maps, src_dets, cl_det, cfg):
-    import matplotlib  # noqa: PLC0415
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt  # noqa: PLC0415
-
-    n = len(snr_maps)
-    ncol = min(3, n)
-    nrow = int(np.ceil(n / ncol))
-    fig, axes = plt.subplots(nrow, ncol, figsize=(5 * ncol, 4.6 * nrow), squeeze=False)
-    ry, rx = (r / ARCMIN for r in geom.res_yx)
-    ext = [0, geom.shape[1] * rx, 0, geom.shape[0] * ry]
-    for ax, (name, snr) in zip(axes.flat, snr_maps.items()):
-        im = ax.imshow(snr, origin="lower", extent=ext, cmap="RdBu_r", vmin=-6, vmax=6)
-        det = cl_det if name == "clusters" else src_dets.get(name)
-        if det is not None and len(det):
-            ax.scatter((np.mod(det.ix, geom.shape[1]) + 0.5) * rx, (np.mod(det.iy, geom.shape[0]) + 0.5) * ry,
-                       s=30, facecolors="none", edgecolors="k", linewidths=0.8)
-        thr = cfg["clusters" if name == "clusters" else "sources"]["snr_min"]
-        ax.set_title(f"{name}: S/N, {0 if det is None else len(det)} detections > {thr:g}")
-        ax.set_xlabel("x [arcmin]")
-        ax.set_ylabel("y [arcmin]")
-        fig.colorbar(im, ax=ax, shrink=0.8)
-    for ax in list(axes.flat)[n:]:
-        ax.axis("off")
-    fig.tight_layout()
-    from ..flatsky import atomic_path  # noqa: PLC0415
-
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=90, format="png")
-    plt.close(fig)
