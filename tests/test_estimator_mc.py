@@ -59,7 +59,7 @@ def test_mc_n0_equals_analytic_identical_and_different_legs(geom):
 
 
 def _modulated_ksz(geom, cl_pksz, cl_tau, rng):
-    """T = g sqrt(1 + τ) (SCIENCE.md §9); returns harmonic T and τ."""
+    """T = g sqrt(1 + τ) (docs/simulator.md); returns harmonic T and τ."""
     g = geom.harm2map(gaussian_harm(geom, cl_pksz, rng))
     tau_h = gaussian_harm(geom, cl_tau, rng)
     tau = geom.harm2map(tau_h)

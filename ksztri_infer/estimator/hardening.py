@@ -1,4 +1,4 @@
-"""Bias-hardened estimators (SCIENCE.md §6; Namikawa et al. 2013, Osborne et al. 2014).
+"""Bias-hardened estimators (``docs/estimator.md``, "Lensing and source hardening"; Namikawa et al. 2013, Osborne et al. 2014).
 
 For unit-response estimators x̂_i (the primary first, then the contaminants), the
 response matrix is M_ij(L) = N^i ∫ g^i f^j, ⟨x̂_i⟩ = Σ_j M_ij x_j. The hardened estimate

@@ -1,6 +1,6 @@
 """Separable mode-coupling kernels and their exact FFT convolutions.
 
-Every quadratic-estimator quantity in SCIENCE.md §3–§6 is an integral
+Every quadratic-estimator quantity (``docs/estimator.md``) is an integral
 
     I(L) = ∫ d²l/(2π)² k(l, L − l)
 
@@ -10,7 +10,7 @@ of a kernel that is a short sum of separable terms,
 
 where each factor ``p(l) = l_x^m l_y^n P(l)`` is a monomial in the components of l times
 a real function even in l (a filter, a spectrum). Each term is one convolution,
-``FT[p(x) q(x)](L)`` (SCIENCE.md §2), evaluated exactly on the grid with FFTs. Odd
+``FT[p(x) q(x)](L)`` (``docs/conventions.md``), evaluated exactly on the grid with FFTs. Odd
 factors are transformed as ``i^{m+n} l_x^m l_y^n P`` (Hermitian, so their maps are
 real: derivatives of the map of P), and the phase is divided out afterwards.
 

@@ -1,4 +1,4 @@
-"""Cross-split ("noise-free") K spectra (SCIENCE.md §5; Madhavacheril et al. 2020).
+"""Cross-split ("noise-free") K spectra (``docs/estimator.md``, "Cross-split spectra"; Madhavacheril et al. 2020).
 
 With m ≥ 4 splits of independent noise, the cross-only spectrum uses only K's built
 from distinct splits,
