@@ -325,3 +325,50 @@ def test_bad_input_messages(tmp_path, gauss_dir, capsys):
     )
     err = capsys.readouterr().err.strip().splitlines()
     assert rc == 2 and len(err) == 1 and "sims.n_cov" in err[0]
+
+
+@pytest.mark.slow
+def test_lensing_hardening_and_mc_n1_remove_the_lensing_bias(tmp_path):
+    """Lensed minus unlensed skies (same unlensed CMB and noise): the lensing bias of
+    C_L^KK for plain K, lensing-hardened K, and hardened K with MC-N1 subtracted."""
+    from ksztri_infer.sky.cmb import cmb_spectra
+
+    cs = cmb_spectra()
+    n = 9001
+    unl, pp, lensed = (np.array(a[:n]) for a in (cs.tt_unlensed, cs.pp, cs.tt_lensed))
+    cfg = _cfg(
+        lmin=3000,
+        lmax=4000,
+        L_edges=[150.0, 300.0, 450.0, 600.0],
+        sims={"n_rdn0": 8, "n_cov": 16, "n_transfer": 2, "n_n1": 8},
+    )
+    bias = {"plain": [], "hardened": [], "hardened_n1": []}
+    for seed in range(4):
+        got = {}
+        for on in (True, False):
+            root = tmp_path / f"l{seed}{on}"
+            make_ilc_dir(
+                root,
+                seed=600 + seed,
+                noise_uk=5.0,
+                cl_sig=lensed if on else unl,
+                lensing=(unl, pp),
+                lensing_on=on,
+                shape=(300, 300),
+            )
+            for h in ("none", "lensing"):
+                m = run_measurement(
+                    root, root / "mask.fits", tmp_path / f"o{seed}{on}{h}", _cfg(**{**cfg, "hardening": h})
+                )["measurement"]
+                c = np.array(m["clkk"])
+                n1 = 0.0 if m["n1"] is None else np.array(m["n1"]) / m["w4"] / np.array(m["transfer"])
+                got[(on, h)] = (c + n1, c, np.array(m["clkk_err"]))
+        err = got[(True, "none")][2]
+        bias["plain"].append((got[(True, "none")][0] - got[(False, "none")][0]) / err)
+        bias["hardened"].append((got[(True, "lensing")][0] - got[(False, "lensing")][0]) / err)
+        bias["hardened_n1"].append((got[(True, "lensing")][1] - got[(False, "lensing")][1]) / err)
+    total = {k: float(np.sum(np.mean(v, axis=0))) for k, v in bias.items()}  # Σ_L bias/σ, mean over skies
+    sem = {k: float(np.sqrt(np.sum(np.var(v, axis=0, ddof=1) / len(v)))) for k, v in bias.items()}
+    assert total["plain"] > 4 * sem["plain"], (total, sem)  # a detected lensing bias
+    assert total["hardened"] < 0.6 * total["plain"], (total, sem)
+    assert abs(total["hardened_n1"]) < total["plain"] / 5 + 2.5 * sem["hardened_n1"], (total, sem)
