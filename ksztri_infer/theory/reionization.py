@@ -14,15 +14,18 @@ Its quantiles are closed-form: x_e(z_p) = p ⟺ s = c_p ≡ atanh(1 − 2p), so
 
     z_p = z_mid + (e^{a w c_p} − 1)/a.
 
-With Δz ≡ z_10 − z_90 (the AMBER / ACT definition) and A_z ≡ (z_10 − z_mid)/(z_mid − z_90):
+With Δz ≡ z_10 − z_90 (the convention of the ACT DR6 paper's appendix; AMBER and SPT use
+Δz_90 = z_05 − z_95 instead) and A_z ≡ (z_10 − z_mid)/(z_mid − z_90):
 A_z = e^{a w c_10}, Δz = (A_z − 1/A_z)/a, so a = (A_z − 1/A_z)/Δz and w = ln A_z/(a c_10)
-(w = Δz/(2 c_10) for A_z = 1). Conversions to other conventions (z_25 − z_75, z_05 − z_95,
-any z_p − z_q) follow from z_p. For the symmetric tanh, z_25 − z_75 = Δz/2 exactly
+(w = Δz/(2 c_10) for A_z = 1). Every z_p − z_mid is proportional to Δz at fixed A_z, so
+the conversion to another duration convention (z_05 − z_95, z_25 − z_75, any z_p − z_q) is
+one ratio, computed in :mod:`ksztri_infer.theory.durations` (the one place that converts;
+``docs/theory.md``, "Durations"). For the symmetric tanh, z_25 − z_75 = Δz/2 exactly
 (atanh 0.8 = 2 atanh 0.5) and z_05 − z_95 = Δz · atanh(0.9)/atanh(0.8) ≈ 1.340 Δz.
 
-Note: Chen et al. (2023) quote AMBER durations as z_05 − z_95 in places; this package's
-``dz`` is always z_10 − z_90 (as in the ACT DR6 paper's appendix), and
-:meth:`TanhHistory.duration` converts.
+Note: this class's ``dz`` is always z_10 − z_90; AMBER's Δz_90 and A_z are
+``history.duration('05-95')`` and ``history.asymmetry('05-95')``, and
+:meth:`TanhHistory.from_duration` builds a history from a duration in any convention.
 
 Optical depth. τ(z) = σ_T c ∫_0^z n_e(z') / [(1 + z') H(z')] dz', with the physical
 n_e = n_H0 (1 + z)³ [x_e (1 + f_He) + f_He x_HeIII]: helium is singly ionized with hydrogen
@@ -37,6 +40,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .cosmology import C_KM_S, SIGMA_T_MPC2, Cosmology, default_cosmology
+from .durations import convert_duration, parse_dz_convention
 
 __all__ = ["TanhHistory", "optical_depth", "helium_second_fraction", "C10"]
 
@@ -118,23 +122,27 @@ class TanhHistory:
         return self.z_mid + np.expm1(a * w * c) / a
 
     def duration(self, convention: str = "10-90") -> float:
-        """Duration in a convention: '10-90' (= dz), '25-75', '05-95', or 'p-q' in percent."""
-        try:
-            lo, hi = (float(x) / 100.0 for x in str(convention).split("-"))
-        except ValueError as exc:
-            raise ValueError(f"convention must look like '25-75', got {convention!r}") from exc
-        if not 0 < lo < hi < 1:
-            raise ValueError(f"convention must be 'p-q' with 0 < p < q < 100, got {convention!r}")
+        """Duration z_p − z_q in a convention 'p-q' ('10-90' = dz, '05-95', '25-75', ...)."""
+        lo, hi = parse_dz_convention(convention)
         return float(self.z_at(lo) - self.z_at(hi))
+
+    def asymmetry(self, convention: str = "10-90") -> float:
+        """(z_p − z_mid)/(z_mid − z_q) for convention 'p-q' ('05-95': AMBER's A_z)."""
+        lo, hi = parse_dz_convention(convention)
+        return float((self.z_at(lo) - self.z_mid) / (self.z_mid - self.z_at(hi)))
+
+    def z_end(self, fraction: float = 0.95) -> float:
+        """Redshift where x_e reaches ``fraction`` (default z_95, the end in the 05-95 sense)."""
+        return float(self.z_at(fraction))
 
     @classmethod
     def from_duration(cls, z_mid: float, duration: float, convention: str = "10-90",
                       a_z: float = 1.0) -> TanhHistory:
-        """The history with the given duration in another convention (same z_mid, a_z)."""
+        """The history with the given duration in ``convention`` (same z_mid, a_z = the
+        10–90 asymmetry); the conversion is :func:`~ksztri_infer.theory.durations.convert_duration`."""
         _check_pos("duration", duration)
-        # z_p − z_q is linear in dz at fixed a_z (z_p − z_mid = dz · g(c_p; a_z))
-        unit = cls(z_mid=max(z_mid, 2.0), dz=1.0, a_z=a_z).duration(convention)
-        return cls(z_mid=z_mid, dz=duration / unit, a_z=a_z)
+        return cls(z_mid=z_mid, dz=convert_duration(float(duration), convention, "10-90", a_z),
+                   a_z=a_z)
 
 
 def helium_second_fraction(z, z_he: float = 3.5, width: float = 0.4):
