@@ -130,14 +130,33 @@ def test_polar_convolution_vs_annulus_overlap(filt):
 
 def test_conventions(filt):
     w2 = np.sum(filt._wl * filt.W**2)
+    assert filt.convention_factor("unit", [10.0, 20.0]).tolist() == [1.0, 1.0]
     assert filt.convention_factor("filter", [10.0])[0] == pytest.approx((filt.n0_inv / w2) ** 2)
     ex = filt.convention_factor("filter", [5.0], exact=True)[0]
     assert ex == pytest.approx((filt.n0_inv / w2) ** 2, rel=2e-2)
     ell = filt.ell
     fbar = np.trapezoid(filt.W**2, np.log(ell))
-    assert filt.convention_factor("r24")[0] == pytest.approx((filt.n0_inv / fbar) ** 2, rel=1e-4)
+    assert filt.convention_factor("r24_act")[0] == pytest.approx((filt.n0_inv / fbar) ** 2, rel=1e-4)
+    # old files' names are read as the new ones
+    assert filt.convention_factor("r24")[0] == filt.convention_factor("r24_act")[0]
+    assert filt.convention_factor("ksztri")[0] == 1.0
     with pytest.raises(ValueError, match="convention"):
         filt.convention_factor("bogus")
+
+
+def test_r24_spt_equals_filter_for_unit_beam_and_weight(filt):
+    # F̄ = ∫ d²l/(2π)² W² B² F: with B = F = 1 it is the L → 0 filter normalisation
+    spt = filt.convention_factor("r24_spt", [1.0, 300.0])
+    assert np.allclose(spt, filt.convention_factor("filter", [1.0, 300.0]), rtol=1e-12)
+    ex = filt.convention_factor("filter", [2.0], exact=True)[0]
+    assert filt.convention_factor("r24_spt", [2.0], exact=True)[0] == pytest.approx(ex, rel=5e-3)
+    # a beam and an ℓ weight enter F̄ squared and linearly; r24_act and r24_spt differ by
+    # the measure (ℓ²/2π), ~10¹² for this filter's normalisation
+    b = np.full(LMAX + 1, 0.5)
+    fb = KFilter(filt.u, filt.cl_tot, LMIN, LMAX, beam=b, f_weight=np.full(LMAX + 1, 2.0))
+    assert fb.convention_factor("r24_spt")[0] == pytest.approx(4 * spt[0], rel=1e-12)
+    ratio = filt.convention_factor("r24_act")[0] / spt[0]
+    assert 1e10 < ratio < 1e14
 
 
 def test_spt_model_convention_and_kernel():

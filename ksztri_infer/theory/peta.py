@@ -6,7 +6,7 @@ field and σ² = ⟨v_r²⟩. By Wick's theorem ⟨η(x) η(y)⟩ = 2 ξ_vr(x �
     P_η(k) = 2/σ⁴ ∫ d³q/(2π)³ P_vr(q) P_vr(k − q),   P_vr(q) = μ_q² (f a H/q)² P_m(q),
 
 with μ_q = q_z/q. The factors f a H cancel between numerator and σ⁴ = [(faH)²/(6π²) ∫ P_m dq]²,
-so in linear theory P_η depends only on the shape of P_m (SCIENCE.md §10).
+so in linear theory P_η depends only on the shape of P_m (``docs/theory.md``, "P_η").
 
 Reduction to 2D (this module's route). For k = k x̂ ⊥ ẑ, write q and p = |k − q| as
 the independent variables (bipolar coordinates) and ϕ the azimuth of q about k̂. Then
@@ -21,6 +21,15 @@ The integrand is symmetric under q ↔ p and regular (q_s ≤ min(q, p)), so we 
 the half p ≤ q and double it; its inner limits have a kink at p = k/2, where the outer
 integral is split. Gauss–Legendre in ln p and ln q.
 
+General direction (non-Limber). For k at an angle μ = k_∥/k to the line of sight, let
+q_c = (k² + q² − p²)/2k be the component of q along k̂ and q_s the rest. Then
+q_z = q_c μ + q_s ν cos ϕ and (k − q)_z = (k − q_c) μ − q_s ν cos ϕ (ν² = 1 − μ²), and the ϕ
+average of q_z² (k − q)_z² is X μ⁴ + Y μ²ν² + Z ν⁴ − V μ²ν², with X = q_c²(k − q_c)²,
+Y = ½ q_s²(k − 2q_c)², Z = ⅜ q_s⁴, V = q_c(k − q_c) q_s². So P_η is *exactly* a quadratic
+polynomial in μ², P_η(k, μ) = P_0(k) + P_2(k) μ² + P_4(k) μ⁴, with P_0 = P_η^⊥ and the
+three coefficients integrals of the same form (:func:`p_eta_coefficients`); the integrand
+stays symmetric under q ↔ p.
+
 Units: k [1/Mpc], P_η [Mpc³] (η is dimensionless).
 """
 
@@ -30,7 +39,7 @@ from functools import lru_cache
 
 import numpy as np
 
-__all__ = ["p_eta_perp", "p_eta_plateau", "PEtaTable", "default_p_eta"]
+__all__ = ["p_eta_perp", "p_eta_coefficients", "p_eta_plateau", "PEtaTable", "default_p_eta"]
 
 
 def _gl(n):
@@ -44,13 +53,12 @@ def _sigma_tilde2(pk, qmin, qmax, n=4000):
     return np.trapezoid(pk(q) * q, lq) / (6 * np.pi**2)
 
 
-def p_eta_perp(k, pk, qmin: float = 1e-5, qmax: float = 50.0, n_outer: int = 160,
-               n_inner: int = 96) -> np.ndarray:
-    """P_η^⊥(k) [Mpc³] for the linear matter power ``pk`` (callable of q [1/Mpc] → Mpc³).
+def p_eta_coefficients(k, pk, qmin: float = 1e-5, qmax: float = 50.0, n_outer: int = 160,
+                       n_inner: int = 96) -> np.ndarray:
+    """(P_0, P_2, P_4)(k) [Mpc³] with P_η(k, μ) = P_0 + P_2 μ² + P_4 μ⁴ exactly (module doc).
 
-    ``qmin``/``qmax`` bound the q and p integrals (P is taken as 0 outside), ``n_outer``
-    and ``n_inner`` are the Gauss–Legendre orders of the outer (per segment) and inner
-    integrals. Vectorised over k.
+    μ = k_∥/k is the cosine between k and the line of sight; P_0 = P_η^⊥. Returns an array
+    of shape (3, n_k). Arguments as :func:`p_eta_perp`.
     """
     k = np.atleast_1d(np.asarray(k, dtype=float))
     if k.ndim != 1 or np.any(~np.isfinite(k)) or np.any(k <= 0):
@@ -60,9 +68,9 @@ def p_eta_perp(k, pk, qmin: float = 1e-5, qmax: float = 50.0, n_outer: int = 160
     s2 = _sigma_tilde2(pk, qmin, qmax)
     xo, wo = _gl(n_outer)
     xi, wi = _gl(n_inner)
-    out = np.empty(k.size)
+    out = np.zeros((3, k.size))
     for ik, kk in enumerate(k):
-        total = 0.0
+        total = np.zeros(3)
         # outer p segments: [qmin, k/2] and [k/2, qmax] (skipping empty ones)
         for lo, hi in ((qmin, min(0.5 * kk, qmax)), (max(0.5 * kk, qmin), qmax)):
             if hi <= lo:
@@ -82,14 +90,30 @@ def p_eta_perp(k, pk, qmin: float = 1e-5, qmax: float = 50.0, n_outer: int = 160
             q = np.exp(lq)
             wq = 0.5 * (lb - la) * wi[None, :] * q  # dq
             pp = p[:, None]
-            qs2 = q**2 - ((kk**2 + q**2 - pp**2) / (2 * kk)) ** 2
-            qs2 = np.maximum(qs2, 0.0)
-            f = (q * pp / kk) * qs2**2 * pk(q) * pk(pp) / (q**4 * pp**4)
-            total += np.sum(wp[:, None] * wq * f)
-        # ϕ-average 3/8 of sin⁴, (2π)³ → 2π/(2π)³, and ×2 for the p > q half
-        i3 = 2.0 * total * 2 * np.pi * (3.0 / 8.0) / (2 * np.pi) ** 3
-        out[ik] = 2.0 * i3 / s2**2
+            qc = (kk**2 + q**2 - pp**2) / (2 * kk)  # component of q along k
+            qs2 = np.maximum(q**2 - qc**2, 0.0)
+            base = (q * pp / kk) * pk(q) * pk(pp) / (q**4 * pp**4) * wp[:, None] * wq
+            X = qc**2 * (kk - qc) ** 2
+            Y = 0.5 * qs2 * (kk - 2 * qc) ** 2
+            Z = 0.375 * qs2**2
+            V = qc * (kk - qc) * qs2
+            total += [np.sum(base * Z), np.sum(base * (Y - 2 * Z - V)),
+                      np.sum(base * (X - Y + Z + V))]
+        # (2π)³ → 2π/(2π)³ (the ϕ average is in X, Y, Z, V), ×2 for the p > q half
+        i3 = 2.0 * total * 2 * np.pi / (2 * np.pi) ** 3
+        out[:, ik] = 2.0 * i3 / s2**2
     return out
+
+
+def p_eta_perp(k, pk, qmin: float = 1e-5, qmax: float = 50.0, n_outer: int = 160,
+               n_inner: int = 96) -> np.ndarray:
+    """P_η^⊥(k) [Mpc³] for the linear matter power ``pk`` (callable of q [1/Mpc] → Mpc³).
+
+    ``qmin``/``qmax`` bound the q and p integrals (P is taken as 0 outside), ``n_outer``
+    and ``n_inner`` are the Gauss–Legendre orders of the outer (per segment) and inner
+    integrals. Vectorised over k.
+    """
+    return p_eta_coefficients(k, pk, qmin, qmax, n_outer, n_inner)[0]
 
 
 def p_eta_plateau(pk, qmin: float = 1e-5, qmax: float = 50.0, n: int = 6000) -> float:
@@ -104,26 +128,47 @@ def p_eta_plateau(pk, qmin: float = 1e-5, qmax: float = 50.0, n: int = 6000) -> 
 
 
 class PEtaTable:
-    """Tabulated P_η^⊥(k) with log-log interpolation (constant below k_min, power law above)."""
+    """Tabulated P_η(k_⊥, k_∥) with log-log interpolation in k (constant below k_min, power
+    law above) of P_0 = P_η^⊥ and linear interpolation of P_2/P_0, P_4/P_0.
+
+    Calling the table, ``table(k)``, gives P_η^⊥(k) (k ⊥ the line of sight, Limber);
+    :meth:`aniso` gives P_η at a general wavevector (non-Limber).
+    """
 
     def __init__(self, pk, kmin: float = 1e-4, kmax: float = 20.0, nk: int = 90, **kw):
         self.k = np.geomspace(kmin, kmax, nk)
-        self.p = p_eta_perp(self.k, pk, **kw)
+        c = p_eta_coefficients(self.k, pk, **kw)
+        self.p = c[0]
         self._lk, self._lp = np.log(self.k), np.log(self.p)
+        self._r2, self._r4 = c[1] / c[0], c[2] / c[0]
         self._slope_hi = (self._lp[-1] - self._lp[-2]) / (self._lk[-1] - self._lk[-2])
 
-    def __call__(self, k):
-        """P_η^⊥ [Mpc³] at k [1/Mpc] (array)."""
-        k = np.asarray(k, dtype=float)
-        lk = np.log(np.maximum(k, 1e-300))
+    def _p0(self, lk):
         out = np.interp(lk, self._lk, self._lp)
         out = np.where(lk > self._lk[-1], self._lp[-1] + self._slope_hi * (lk - self._lk[-1]), out)
         return np.exp(out)
 
+    def __call__(self, k):
+        """P_η^⊥ [Mpc³] at k [1/Mpc] (array)."""
+        k = np.asarray(k, dtype=float)
+        return self._p0(np.log(np.maximum(k, 1e-300)))
+
+    def aniso(self, k_perp, k_par):
+        """P_η [Mpc³] at k = (k_⊥, k_∥) [1/Mpc] (broadcast arrays): P_0 (1 + r_2 μ² + r_4 μ⁴)."""
+        kp = np.asarray(k_perp, dtype=float)
+        kl = np.asarray(k_par, dtype=float)
+        k2 = kp**2 + kl**2
+        k = np.sqrt(np.maximum(k2, 1e-300))
+        lk = np.log(k)
+        mu2 = np.where(k2 > 0, kl**2 / np.maximum(k2, 1e-300), 0.0)
+        r2 = np.interp(lk, self._lk, self._r2)
+        r4 = np.interp(lk, self._lk, self._r4)
+        return self._p0(lk) * (1.0 + r2 * mu2 + r4 * mu2**2)
+
 
 @lru_cache(maxsize=4)
 def _default_table(z_shape: float) -> PEtaTable:
-    from .cosmology import default_cosmology  # noqa: PLC0415
+    from .cosmology import default_cosmology
 
     cosmo = default_cosmology()
     return PEtaTable(lambda q: cosmo.pk_lin(q, z_shape))
