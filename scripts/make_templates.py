@@ -1,17 +1,20 @@
 #!/usr/bin/env python
 """Regenerate the C_L^KK templates shipped in ``templates/``.
 
-* ``templates/ksz_a16like_fiducial.csv`` — the A16-like fiducial (z_mid = 10, Δz = z_10 −
-  z_90 = 2.1, SPT/Battaglia patchy-kSZ model) and the late-time kSZ C_L^KK, unbinned in L;
-* ``templates/ksz_grid_actdr6like.npz`` — reionization C_L^KK over z_mid ∈ [5.5, 13] ×
-  Δz ∈ [0.5, 8] (log) in the default L bins, plus late-time C^KK, D_3000 and τ per node;
+* ``templates/ksz_a16like_fiducial.csv`` — the A16-like fiducial (z_mid = 10, z_10 − z_90
+  = 2.1, i.e. z_05 − z_95 = 2.81) and the late-time kSZ C_L^KK, unbinned in L;
+* ``templates/ksz_grid_actdr6like.npz`` — the default (``amber``: simulation-calibrated)
+  reionization C_L^KK over z_mid ∈ [5.5, 13] × Δz_90 = z_05 − z_95 ∈ [0.5, 8] (log) in the
+  default L bins, plus late-time C^KK, D_3000, τ, z_end and the ``valid`` flag per node;
+* ``templates/ksz_grid_actdr6like_spt.npz`` — the same grid for the Battaglia/SPT model
+  (velocity dilution only), the named alternative;
 * ``templates/ksz_grid_actdr6like_visibility.npz`` — the same grid for the visibility
-  (bubble) patchy-kSZ model.
+  (bubble) model.
 
-All use the default template configuration (ACT-DR6-like filter: ℓ 3000–4000, analytic
-C^tot from ``ksztri_infer.theory.filters``), i.e. exactly what
-``ksztri templates ksz --out FILE`` and ``ksztri templates fiducial --out FILE`` write
-with no config; each file records the command and full config in its provenance header.
+All use the default template configuration (non-Limber, ACT-DR6-like filter ℓ 3000–4000
+on the default sky's ILC C^tot) with only ``pksz.model`` changed, i.e. exactly what
+``ksztri templates ksz --out FILE`` and ``ksztri templates fiducial --out FILE`` write;
+each file records the command and full config in its provenance.
 
 Usage::
 
@@ -21,6 +24,7 @@ Usage::
 from __future__ import annotations
 
 import argparse
+import shlex
 import sys
 import time
 from pathlib import Path
@@ -30,9 +34,9 @@ sys.path.insert(0, str(ROOT))
 
 
 def main(argv=None) -> int:
-    from ksztri_infer.theory.templates import (  # noqa: PLC0415
+    from ksztri_infer.theory.templates import (
         FIDUCIAL_FILE,
-        GRID_FILE,
+        GRID_FILES,
         KSZTemplateModel,
         make_grid,
         save_grid,
@@ -43,14 +47,16 @@ def main(argv=None) -> int:
     ap.add_argument("--outdir", default=str(ROOT / "templates"))
     args = ap.parse_args(argv)
     out = Path(args.outdir)
-    cmd = "python scripts/make_templates.py " + " ".join(sys.argv[1:])
+    argv = sys.argv[1:] if argv is None else list(argv)
+    cmd = shlex.join(["python", "scripts/make_templates.py", *argv])
     t0 = time.time()
-    model = KSZTemplateModel({})
-    write_fiducial(out / FIDUCIAL_FILE, model, command=cmd.strip())
-    save_grid(out / GRID_FILE, make_grid(command=cmd.strip(), model=model))
-    vis = KSZTemplateModel({"pksz": {"model": "visibility"}})
-    save_grid(out / GRID_FILE.replace(".npz", "_visibility.npz"),
-              make_grid(command=cmd.strip(), model=vis))
+    for name, fname in GRID_FILES.items():
+        t1 = time.time()
+        model = KSZTemplateModel({"pksz": {"model": name}})
+        if name == "amber":
+            write_fiducial(out / FIDUCIAL_FILE, model, command=cmd)
+        save_grid(out / fname, make_grid(command=cmd, model=model))
+        print(f"{fname}: {time.time() - t1:.1f} s")
     print(f"wrote templates to {out} in {time.time() - t0:.1f} s")
     return 0
 

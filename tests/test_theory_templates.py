@@ -7,11 +7,13 @@ import pytest
 
 from ksztri_infer.cli import main as cli_main
 from ksztri_infer.theory.templates import (
+    GRID_FILE,
     KSZTemplateModel,
     PowerLawTemplate,
     Template1D,
     TemplateGrid,
     default_grid,
+    default_template_path,
     fiducial_template,
     load_template,
     make_grid,
@@ -49,10 +51,31 @@ def test_interpolator_error_below_one_percent(coarse):
             direct = model.clkk_reion(z, d)
             worst = max(worst, np.max(np.abs(tg.eval(z, d) / direct - 1)))
     assert worst < 0.01
+
+
+def test_outside_the_grid_is_nan_and_flagged(coarse):
+    _, g = coarse
+    tg = TemplateGrid(g["L_centers"], g["z_mid"], g["dz"], g["clkk_reion"], valid=g["valid"],
+                      dz_convention=str(g["dz_convention"]))
+    assert tg.bounds == {"z_mid": (6.0, 12.0), "dz": (1.0, pytest.approx(6.0))}
+    for args in ((20.0, 2.0), (8.0, -1.0), (8.0, 0.5), (float("nan"), 2.0)):
+        assert not tg.contains(*args)
+        out = tg.eval(*args)
+        assert out.shape == tg.L.shape and np.all(np.isnan(out))
+    assert np.all(np.isnan(tg(z_mid=20.0, dz=2.0)))
     with pytest.raises(ValueError, match="z_mid"):
-        tg.eval(20.0, 2.0)
+        tg.eval(20.0, 2.0, strict=True)
     with pytest.raises(ValueError, match="dz"):
-        tg.eval(8.0, -1.0)
+        tg.eval(8.0, -1.0, strict=True)
+    # histories ending (x_e = 0.95) below z_end_min = 5 are flagged; cells touching them
+    # are not served; z_95 = z_mid − Δz_90/2 for the symmetric tanh
+    assert str(g["dz_convention"]) == "05-95"
+    np.testing.assert_allclose(g["z_end"], g["z_mid"][:, None] - g["dz"][None, :] / 2, rtol=1e-9)
+    assert np.array_equal(g["valid"], g["z_end"] >= 5.0) and not g["valid"].all()
+    assert not tg.contains(6.2, 5.5) and np.all(np.isnan(tg.eval(6.2, 5.5)))
+    assert tg.contains(11.5, 5.5) and np.all(np.isfinite(tg.eval(11.5, 5.5)))
+    with pytest.raises(ValueError, match="invalid"):
+        tg.eval(6.2, 5.5, strict=True)
 
 
 def test_three_axis_grid(coarse):
@@ -74,6 +97,9 @@ def test_grid_file_roundtrip_and_provenance(tmp_path, coarse):
     assert isinstance(t, TemplateGrid)
     prov = json.loads(t.provenance)
     assert prov["command"] == "test" and prov["config"]["grid"]["z_mid"]["n"] == 7
+    assert prov["model"]["scaling"]["alpha_dz"] == pytest.approx(1.737)
+    assert t.dz_convention == "05-95" and t.convention == "unit"
+    assert np.array_equal(t.valid, g["valid"])
     assert np.allclose(t(z_mid=9.0, dz=g["dz"][3]), g["clkk_reion"][3, 3])
     late = load_template(path, component="clkk_late")
     assert late.L.size == g["L_centers"].size
@@ -123,17 +149,48 @@ def test_shipped_templates_match_code():
     fid = fiducial_template()
     assert "A16-like" in fid.provenance
     g = default_grid()
+    assert g.dz_convention == "05-95" and g.convention == "unit"
     model = KSZTemplateModel({})
     i, j = 9, 7  # z_mid = 10, dz = 2 node
     direct = model.clkk_reion(g.axes[0][i], g.axes[1][j])
     assert np.allclose(g.eval(g.axes[0][i], g.axes[1][j]), direct, rtol=1e-6)
-    # the fiducial, rebinned into the grid's bins, sits between the dz = 2 and 2.44 nodes
+    # the fiducial (z_05 − z_95 = 2.81), rebinned into the grid's bins, sits between the
+    # neighbouring dz nodes
+    assert model.fiducial["dz"] == pytest.approx(2.1 * np.arctanh(0.9) / np.arctanh(0.8))
     fb = fid.rebin(g.L_edges).values
-    lo, hi = g.eval(10.0, 2.0), g.eval(10.0, g.axes[1][j + 1])
+    j = int(np.searchsorted(g.axes[1], model.fiducial["dz"])) - 1
+    lo, hi = g.eval(10.0, g.axes[1][j]), g.eval(10.0, g.axes[1][j + 1])
     assert np.all((fb > lo) & (fb < hi))
+    # every node whose history ends (x_e = 0.95) before z = 5 is flagged and not served
+    with np.load(default_template_path(GRID_FILE)) as d:
+        assert np.array_equal(d["valid"], d["z_end"] >= 5.0)
+        assert str(d["dz_convention"]) == "05-95"
+    assert not g.contains(5.6, 8.0) and np.all(np.isnan(g.eval(5.6, 8.0)))
 
 
-def test_cli_templates(tmp_path):
+def _grid_log_derivs(g, z_mid, dz, h=0.03):
+    dz_d = (np.log(g.eval(z_mid, dz * np.exp(h))) - np.log(g.eval(z_mid, dz * np.exp(-h)))) / (2 * h)
+    dz_z = (np.log(g.eval(z_mid * np.exp(h), dz)) - np.log(g.eval(z_mid * np.exp(-h), dz))) / (2 * h)
+    return dz_d, dz_z
+
+
+def test_default_grid_responds_to_duration_like_simulations():
+    """The shipped default grid's Δz response must not collapse (issue: d ln C/d ln Δz ≈ 0)."""
+    g = default_grid()
+    d_dz, d_zm = _grid_log_derivs(g, 8.0, 4.0)
+    assert np.all(d_dz > 0.5), d_dz
+    # AMBER as fitted by SPT: 1.737 and 2.519 (Δz_90 = z_05 − z_95), within 20 % in every bin
+    assert np.all(np.abs(d_dz / 1.737 - 1) < 0.2), d_dz
+    assert np.all(np.abs(d_zm / 2.519 - 1) < 0.2), d_zm
+    # and elsewhere on the grid the Δz response stays strong
+    for zm, dz in ((7.0, 2.0), (10.0, 2.8), (12.0, 6.0)):
+        assert np.all(_grid_log_derivs(g, zm, dz)[0] > 0.5)
+    # the named alternative, velocity dilution only, has almost no Δz response
+    spt = default_grid(model="spt")
+    assert np.all(np.abs(_grid_log_derivs(spt, 8.0, 4.0)[0]) < 0.2)
+
+
+def test_cli_templates(tmp_path, capsys):
     cfg = tmp_path / "c.yaml"
     cfg.write_text("L_edges: [20, 100, 500]\nn_z: 64\ngrid:\n  z_mid: [7.0, 8.0]\n"
                    "  dz: [1.0, 2.0]\nlate:\n  include: false\n")
@@ -142,9 +199,21 @@ def test_cli_templates(tmp_path):
     with np.load(out, allow_pickle=False) as d:
         assert d["clkk_reion"].shape == (2, 2, 2)
         assert np.all(d["clkk_late"] == 0)
-        assert json.loads(str(d["provenance"]))["config"]["n_z"] == 64
+        prov = json.loads(str(d["provenance"]))
+        assert prov["config"]["n_z"] == 64
+        # the command's own argv, not the test runner's
+        assert prov["command"] == f"ksztri templates ksz --config {cfg} --out {out} --quiet"
+        assert str(d["dz_convention"]) == "05-95" and d["valid"].shape == (2, 2)
     bad = tmp_path / "bad.yaml"
     bad.write_text("pksz:\n  model: nope\n")
     assert cli_main(["templates", "ksz", "--config", str(bad), "--out", str(out)]) == 2
     bad.write_text("filter:\n  lmin: 5000\n  lmax: 4000\n")
     assert cli_main(["templates", "ksz", "--config", str(bad), "--out", str(out)]) == 2
+    # errors: one line on stderr, exit 2 (an unwritable --out, a missing config)
+    (tmp_path / "a_file").write_text("x")
+    assert cli_main(["templates", "ksz", "--config", str(cfg), "--quiet",
+                     "--out", str(tmp_path / "a_file" / "g.npz")]) == 2
+    assert cli_main(["templates", "fiducial", "--config", str(tmp_path / "none.yaml"),
+                     "--out", str(tmp_path / "f.csv")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 4 and all(e.startswith("ksztri templates: error:") for e in err)

@@ -3,16 +3,17 @@
 ``ksztri templates ksz --config FILE --out FILE.npz`` tabulates the reionization C_L^KK
 over the config's (z_mid, Δz[, A_z]) grid, plus the late-time kSZ C_L^KK, for the
 config's filter and L bins (schema: ``ksztri_infer.theory.templates.TEMPLATE_SCHEMA``;
-every key has a default, so an empty config gives the ACT-DR6-like default).
+every key has a default, so an empty config gives the shipped default grid).
 ``ksztri templates fiducial --config FILE --out FILE.csv`` writes the fiducial template
-(finely sampled in L) as CSV. Both files carry a provenance header (command and config).
+(finely sampled in L) as CSV. Both files carry a provenance header: the command as it
+was given (its own arguments), the full config, the model description. Bad config
+values, unreadable files and unwritable outputs end with one line and exit code 2.
 """
 
 from __future__ import annotations
 
+import shlex
 import sys
-
-import numpy as np
 
 
 def add_arguments(parser) -> None:
@@ -28,24 +29,42 @@ def add_arguments(parser) -> None:
 
 
 def _load(path):
-    from ..config import load_yaml  # noqa: PLC0415
+    from ..config import load_yaml
 
     return {} if path is None else load_yaml(path)
 
 
-def run(args) -> int:
-    from ..theory.templates import (  # noqa: PLC0415
-        KSZTemplateModel,
-        make_grid,
-        save_grid,
-    )
+def command_line(args) -> str:
+    """This command's own argv, rebuilt from the parsed arguments (not the process's)."""
+    parts = ["ksztri", "templates", args.templates_command]
+    if args.config is not None:
+        parts += ["--config", str(args.config)]
+    parts += ["--out", str(args.out)]
+    if args.quiet:
+        parts.append("--quiet")
+    return shlex.join(parts)
 
+
+def run(args) -> int:
     kind = getattr(args, "templates_command", None)
     if kind is None:
         raise ValueError("choose a template kind: ksz or fiducial (see --help)")
+    try:
+        return _run(args, kind)
+    except OSError as exc:  # missing config, unwritable --out: one line, exit 2
+        raise ValueError(f"{exc.strerror or exc}: {exc.filename or ''}".rstrip(": ")) from exc
+
+
+def _run(args, kind) -> int:
+    import numpy as np
+
+    from ..theory.templates import KSZTemplateModel, make_grid, save_grid, write_fiducial
+
     cfg = _load(args.config)
-    command = "ksztri " + " ".join(sys.argv[1:]) if sys.argv else "ksztri templates"
+    command = command_line(args)
     model = KSZTemplateModel(cfg)
+    if not np.isfinite(model.filter.n0_inv):
+        raise ValueError("the filter normalisation N_0^{-1} is not finite; check filter.cltot")
 
     def progress(i, n):
         if not args.quiet and sys.stderr.isatty():
@@ -55,12 +74,12 @@ def run(args) -> int:
         grid = make_grid(command=command, model=model, progress=progress)
         path = save_grid(args.out, grid)
         if not args.quiet:
+            n_bad = int(np.sum(~grid["valid"]))
             print(f"wrote {path}: clkk_reion {grid['clkk_reion'].shape}, "
-                  f"{grid['L_centers'].size} L bins")
+                  f"{grid['L_centers'].size} L bins, dz axis in {model.dz_convention}, "
+                  f"{n_bad} node(s) flagged invalid")
         return 0
-    from ..theory.templates import write_fiducial  # noqa: PLC0415
-
     path = write_fiducial(args.out, model, command=command)
     if not args.quiet:
         print(f"wrote {path}")
-    return 0 if np.isfinite(model.filter.n0_inv) else 1
+    return 0

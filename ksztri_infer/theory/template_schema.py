@@ -1,0 +1,125 @@
+"""The template configuration: schema, defaults and grid axes (``ksztri templates``).
+
+Every key has a default, so an empty config gives the shipped default (``docs/theory.md``,
+"Templates"). Durations (``fiducial.dz``, the ``grid.dz`` axis) are in the convention
+``dz_convention`` (default z_05 − z_95, AMBER's Δz_90).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..config import Field
+from ..conventions import CONVENTIONS, DEFAULT_CONVENTION
+from .calibration import DEFAULT_SCALING, SCALING_PRESETS
+from .durations import DEFAULT_DZ_CONVENTION, DURATION_CONVENTIONS
+
+__all__ = ["TEMPLATE_SCHEMA", "DEFAULT_L_EDGES", "PKSZ_MODELS", "FIDUCIAL_HISTORY",
+           "axis_values"]
+
+DEFAULT_L_EDGES = [20.0, 40.0, 70.0, 100.0, 150.0, 200.0, 300.0, 400.0, 550.0, 700.0, 1000.0]
+
+#: patchy-kSZ models: the simulation-calibrated default, the Battaglia/SPT model
+#: ("velocity dilution only") and the bubble (visibility) model
+PKSZ_MODELS = ("amber", "spt", "visibility")
+
+#: the A16-like fiducial history used when ``fiducial.dz`` is null: z_mid = 10 and
+#: z_10 − z_90 = 2.1 (z_25 − z_75 = 1.05, the Battaglia+13 pivot); a documented choice
+FIDUCIAL_HISTORY = {"z_mid": 10.0, "dz": 2.1, "dz_convention": "10-90", "a_z": 1.0}
+
+
+def _pos(v):
+    return v > 0
+
+
+def _axis_ok(v):
+    if isinstance(v, list):
+        return len(v) >= 2 and all(isinstance(x, (int, float)) and x > 0 for x in v) and all(
+            b > a for a, b in zip(v, v[1:], strict=False))
+    if isinstance(v, dict):
+        return set(v) <= {"min", "max", "n", "log"} and {"min", "max", "n"} <= set(v)
+    return False
+
+
+_AXIS = dict(check=_axis_ok, why="must be an increasing list of > 0 values or {min, max, n[, log]}")
+
+TEMPLATE_SCHEMA = {
+    "cosmology": {
+        "linear_table": Field(str, default=None, nullable=True,
+                              doc="npz from scripts/make_theory_tables.py; null: Planck18"),
+        "y_he": Field(float, default=0.2454, check=lambda v: 0 <= v < 1, why="must be in [0, 1)"),
+    },
+    "filter": {
+        "lmin": Field(int, default=3000, check=_pos, why="must be > 0"),
+        "lmax": Field(int, default=4000, check=_pos, why="must be > 0"),
+        "cltot": Field(str, default="default_sky_ilc",
+                       doc="'default_sky_ilc' (the shipped C^tot of the default simulated sky's "
+                           "source-subtracted MV ILC, templates/cltot_default_sky_ilc.npz), "
+                           "'act_dr6_like' (analytic) or a path to an ℓ-indexed text/npy/npz C^tot "
+                           "[μK²]"),
+        "noise_uk_arcmin": Field(float, default=10.0, check=lambda v: v >= 0, why="must be ≥ 0"),
+        "beam_fwhm_arcmin": Field(float, default=1.5, check=lambda v: v >= 0, why="must be ≥ 0"),
+        "n0_inv": Field(float, default=None, nullable=True, check=_pos, why="must be > 0"),
+    },
+    "pksz": {
+        "model": Field(str, default="amber", choices=PKSZ_MODELS,
+                       doc="amber: SPT-model L shape with the AMBER C^KK scaling (default); "
+                           "spt: Battaglia+13 amplitude over a Gaussian kernel (velocity "
+                           "dilution only); visibility: bubble model"),
+        "scaling": Field(str, default=DEFAULT_SCALING, choices=tuple(SCALING_PRESETS),
+                         doc="amber: the C^KK power-law preset"),
+        "alpha_dz": Field(float, default=None, nullable=True,
+                          doc="amber: override the preset's Δz exponent"),
+        "alpha_zmid": Field(float, default=None, nullable=True,
+                            doc="amber: override the preset's z_mid exponent"),
+        "L_pivot": Field(float, default=None, nullable=True, check=_pos, why="must be > 0",
+                         doc="amber: multipole where the amplitude follows the scaling; null: "
+                             "the geometric mean of C^KK over the L bins follows it"),
+        "d3000": Field(float, default=None, nullable=True, check=_pos, why="must be > 0"),
+        "bubble_radius": Field(float, default=5.0, check=_pos, why="must be > 0 Mpc"),
+        "radius_growth": Field(float, default=0.0),
+        "b": Field(float, default=1.0, check=_pos, why="must be > 0"),
+    },
+    "late": {
+        "include": Field(bool, default=True),
+        "d3000": Field(float, default=2.0, check=_pos, why="must be > 0 μK²"),
+        "alpha": Field(float, default=0.0),
+        "z_max": Field(float, default=6.0, check=_pos, why="must be > 0"),
+    },
+    "fiducial": {
+        "z_mid": Field(float, default=10.0, check=_pos, why="must be > 0"),
+        "dz": Field(float, default=None, nullable=True, check=_pos, why="must be > 0",
+                    doc="in dz_convention; null: the A16-like z_10 − z_90 = 2.1"),
+        "a_z": Field(float, default=1.0, check=_pos, why="must be > 0"),
+    },
+    "dz_convention": Field(str, default=DEFAULT_DZ_CONVENTION, choices=DURATION_CONVENTIONS,
+                           doc="duration convention of fiducial.dz and the grid's dz axis"),
+    "L_edges": Field(list, default=list(DEFAULT_L_EDGES),
+                     check=lambda v: len(v) >= 2 and all(isinstance(x, (int, float)) for x in v)
+                     and all(b > a for a, b in zip(v, v[1:], strict=False)) and v[0] > 0,
+                     why="must be an increasing list of positive multipoles"),
+    "grid": {
+        "z_mid": Field((list, dict), default={"min": 5.5, "max": 13.0, "n": 16}, **_AXIS),
+        "dz": Field((list, dict), default={"min": 0.5, "max": 8.0, "n": 15, "log": True}, **_AXIS),
+        "a_z": Field((list, dict), default=None, nullable=True, **_AXIS),
+        "z_end_min": Field(float, default=5.0, nullable=True, check=lambda v: v >= 0,
+                           why="must be ≥ 0",
+                           doc="nodes whose history reaches x_e = 0.95 below this redshift are "
+                               "flagged invalid (npz 'valid'); null: no flag"),
+    },
+    "convention": Field(str, default=DEFAULT_CONVENTION, choices=CONVENTIONS),
+    "limber": Field(bool, default=False, doc="false: flat-sky non-Limber C^KK"),
+    "exact_response": Field(bool, default=False),
+    "n_z": Field(int, default=160, check=lambda v: v >= 16, why="must be ≥ 16"),
+    "n_sub": Field(int, default=8, check=lambda v: v >= 1, why="must be ≥ 1"),
+}
+
+
+def axis_values(spec) -> np.ndarray:
+    """Node values of one grid axis spec (a list, or {min, max, n[, log]})."""
+    if isinstance(spec, list):
+        return np.asarray(spec, dtype=float)
+    lo, hi, n = float(spec["min"]), float(spec["max"]), int(spec["n"])
+    if not (0 < lo < hi and n >= 2):
+        raise ValueError(f"grid axis needs 0 < min < max and n ≥ 2, got {spec!r}")
+    return np.geomspace(lo, hi, n) if spec.get("log", False) else np.linspace(lo, hi, n)
