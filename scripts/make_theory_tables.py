@@ -33,7 +33,7 @@ DEFAULT_OUT = ROOT / "ksztri_infer" / "theory" / "data" / "planck18_linear.npz"
 
 
 def planck18_params() -> dict:
-    from astropy.cosmology import Planck18  # noqa: PLC0415
+    from astropy.cosmology import Planck18
 
     h = Planck18.h
     return dict(
@@ -49,7 +49,7 @@ def planck18_params() -> dict:
 
 
 def compute(lmax: int = 10000, kmax: float = 60.0, nk: int = 500) -> dict:
-    import camb  # noqa: PLC0415
+    import camb
 
     p = planck18_params()
     zs = np.concatenate([np.linspace(0.0, 6.0, 25), np.linspace(6.5, 30.0, 48)])

@@ -35,8 +35,8 @@ DEFAULT_TABLE = _DATA / "planck18_linear.npz"
 
 
 def _constants():
-    from astropy import constants as const  # noqa: PLC0415
-    from astropy import units as u  # noqa: PLC0415
+    from astropy import constants as const
+    from astropy import units as u
 
     sigma_t = const.sigma_T.to(u.Mpc**2).value
     m_h = (const.m_p + const.m_e).to(u.kg).value  # hydrogen atom mass (binding energy neglected)
@@ -68,7 +68,7 @@ def load_linear_table(path=DEFAULT_TABLE) -> dict:
 
 def camb_linear_table(params: dict, kmax: float = 60.0, zmax: float = 30.0, nk: int = 500) -> dict:
     """Run CAMB for ``params`` (camb.set_params keywords) and return a linear table dict."""
-    import camb  # noqa: PLC0415
+    import camb
 
     zs = np.concatenate([np.linspace(0.0, 6.0, 25), np.linspace(6.5, zmax, 48)])
     pars = camb.set_params(**params)
@@ -94,7 +94,7 @@ class Cosmology:
 
     def __init__(self, astropy_cosmo=None, table: dict | None = None, y_he: float = 0.2454):
         if astropy_cosmo is None:
-            from astropy.cosmology import Planck18  # noqa: PLC0415
+            from astropy.cosmology import Planck18
 
             astropy_cosmo = Planck18
         if not 0.0 <= y_he < 1.0:
@@ -200,7 +200,7 @@ class Cosmology:
     @property
     def n_h0(self) -> float:
         """Comoving hydrogen number density today [1/Mpc³]: ρ_b0 (1 − Y_p) / m_H."""
-        from astropy import units as u  # noqa: PLC0415
+        from astropy import units as u
 
         rho_b = (self.astropy.Ob0 * self.astropy.critical_density0).to(u.kg / u.Mpc**3).value
         return rho_b * (1.0 - self.y_he) / _M_H_KG

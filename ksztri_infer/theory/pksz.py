@@ -126,7 +126,7 @@ class SPTPatchyKSZ(_Separable):
         lo = max(history.z_mid - 8 * self.sigma_z, 0.0)
         # the Gaussian is truncated at z = 0 and renormalised there
         self._lo, self._hi = lo, history.z_mid + 8 * self.sigma_z
-        from scipy.special import ndtr  # noqa: PLC0415
+        from scipy.special import ndtr
 
         self._norm = float(ndtr(8.0) - ndtr((lo - history.z_mid) / self.sigma_z))
 

@@ -158,17 +158,25 @@ def time_template_interpolator(n_calls: int = 20000, grid: TemplateGrid | None =
                                seed: int = 0) -> float:
     """Seconds per :meth:`TemplateGrid.eval` call at random points (for ``ksztri bench``).
 
-    Uses the shipped grid unless ``grid`` is given.
+    Uses the shipped grid unless ``grid`` is given; points are drawn uniformly in
+    (z_mid, ln Δz[, ln A_z]) among those the grid serves (:meth:`TemplateGrid.contains`).
     """
     g = default_grid() if grid is None else grid
     rng = np.random.default_rng(seed)
-    z = rng.uniform(g.axes[0][0], g.axes[0][-1], n_calls).tolist()
-    d = np.exp(rng.uniform(np.log(g.axes[1][0]), np.log(g.axes[1][-1]), n_calls)).tolist()
-    a = (np.exp(rng.uniform(np.log(g.axes[2][0]), np.log(g.axes[2][-1]), n_calls)).tolist()
-         if len(g.axes) == 3 else [None] * n_calls)
+    pts = []
+    while len(pts) < n_calls:
+        m = 2 * n_calls
+        z = rng.uniform(g.axes[0][0], g.axes[0][-1], m).tolist()
+        d = np.exp(rng.uniform(np.log(g.axes[1][0]), np.log(g.axes[1][-1]), m)).tolist()
+        a = (np.exp(rng.uniform(np.log(g.axes[2][0]), np.log(g.axes[2][-1]), m)).tolist()
+             if len(g.axes) == 3 else [None] * m)
+        pts += [p for p in zip(z, d, a, strict=True) if g.contains(*p)]
+        if not pts:
+            raise ValueError("the grid serves no point (every cell has an invalid node)")
+    pts = pts[:n_calls]
     f = g.eval
     t0 = time.perf_counter()
-    for zi, di, ai in zip(z, d, a, strict=True):
+    for zi, di, ai in pts:
         f(zi, di, ai)
     return (time.perf_counter() - t0) / n_calls
 
