@@ -6,6 +6,8 @@ reads a shipped table (``data/planck18_linear.npz``, made by
 ``scripts/make_theory_tables.py``), so it needs no CAMB run; any other cosmology runs
 CAMB once (:func:`camb_linear_table`).
 
+Where these enter the templates: ``docs/theory.md``.
+
 Units: k in 1/Mpc (no h), P in Mpc³, χ in Mpc, H in km/s/Mpc, c in km/s, ℓ-indexed C_ℓ in
 μK². Velocities in km/s.
 """

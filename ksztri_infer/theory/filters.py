@@ -16,7 +16,8 @@ kSZ            model       model              the fiducial patchy + late-time kS
 
 so that D_3000 ≈ 10 + kSZ ≈ 14 μK² in total, the ACT-DR6 ILC level. Noise: white
 Δ_T = 10 μK-arcmin with a 1.5′ FWHM beam deconvolved, N_ℓ = Δ_T² / B_ℓ². These are presets
-for an analytic stand-in, to be replaced by the measured C^tot of an analysis.
+for an analytic stand-in, to be replaced by the measured C^tot of an analysis (the
+filter's role: ``docs/theory.md``, "The K statistic").
 """
 
 from __future__ import annotations

@@ -4,6 +4,7 @@ Every model has ``dcl_dz(ell, z) -> (n_z, n_ell)`` [μK² per unit redshift, raw
 ``cl(ell)`` (its z integral), ``d3000()`` (D_3000 = 3000·3001 C_3000/2π [μK²]) and
 ``z_support() -> (z_lo, z_hi)`` (outside it dC/dz is negligible). Separable models
 (dC_ℓ/dz = S_ℓ p(z)) also expose ``shape(ell)`` and ``kernel(z)`` (∫ p dz = 1).
+Equations and the models' Δz responses: ``docs/theory.md``, "kSZ models".
 
 Models
 ------
@@ -14,7 +15,9 @@ Models
   z(x_e = 0.75) (the SPT-3G trispectrum paper calls it Δz_re,50), *not* z_10 − z_90. We
   therefore evaluate the formula at Δz_BH = history.duration('25-75') (= Δz/2 for the
   symmetric tanh). The kernel width is σ_z = Δz/(2 Φ⁻¹(0.9)) = Δz/2.563: the Gaussian is
-  dx_e/dz of an erf-shaped history with the same z_10 − z_90.
+  dx_e/dz of an erf-shaped history with the same z_10 − z_90. Its C^KK scales as
+  Δz^(2·0.51 − 1) ≈ Δz^0 ("velocity dilution only"); the templates' default rescales its
+  amplitude to simulations (:mod:`~ksztri_infer.theory.calibration`).
 * :class:`VisibilityPatchyKSZ` — built from x_e(z): randomly placed ionized bubbles of
   comoving radius R (Gruzinov & Hu 1998) moving with the linear bulk flow,
 
