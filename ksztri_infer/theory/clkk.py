@@ -218,6 +218,21 @@ def _radial(model, filt, cosmo, n_z):
     return g, dk, cosmo.chi(g.z)
 
 
+def _uniform_radial(model, filt, cosmo, g, dk, chi, per_sigma: int = 10, n_max: int = 8192):
+    """The kernel on a uniform z grid fine enough for W̃ (≥ ``per_sigma`` nodes per σ_χ)."""
+    b = g.w * cosmo.H(g.z) / C_KM_S * dk**2 / chi**2
+    if not np.any(b > 0):
+        return g.z, g.w, dk, chi
+    chibar = float(np.sum(b * chi) / np.sum(b))
+    sig = float(np.sqrt(np.sum(b * (chi - chibar) ** 2) / np.sum(b)))
+    lo, hi = model.z_support()
+    span = float(cosmo.chi(hi) - cosmo.chi(lo))
+    n = int(min(max(per_sigma * span / max(sig, 1e-3 * chibar), 64), n_max))
+    h = (hi - lo) / n
+    z = lo + h * (np.arange(n) + 0.5)  # midpoint rule: never at z = 0
+    return z, np.full(n, h), dk_dz(model, filt, z), cosmo.chi(z)
+
+
 def nonlimber_ratio(L, z, w, dk, chi, cosmo: Cosmology, p_eta, n_k: int = 256,
                     u_max: float = 10.0) -> np.ndarray:
     """R_L = C_L^non-Limber / C_L^Limber for the radial kernel dK/dz on z nodes (module doc).
@@ -236,7 +251,8 @@ def nonlimber_ratio(L, z, w, dk, chi, cosmo: Cosmology, p_eta, n_k: int = 256,
     sig = max(sig, 1e-3 * chibar)
     a = w * dk / chi  # W dχ / χ
     kperp = L / chibar
-    k_hi = u_max / sig
+    # W̃ is a sum over the nodes: keep k_∥ Δχ < π/2 so the sum cannot alias
+    k_hi = min(u_max / sig, 0.5 * np.pi / max(float(np.max(np.diff(np.sort(chi)))), 1e-12))
     k_lo = 1e-3 * min(float(np.min(kperp)), 1.0 / sig)
     x, wx = np.polynomial.legendre.leggauss(int(n_k))
     lk = 0.5 * np.log(k_hi / k_lo) * x + 0.5 * np.log(k_hi * k_lo)
@@ -268,7 +284,8 @@ def clkk(L, model, filt: KFilter, cosmo: Cosmology | None = None, p_eta=None,
     k = L[:, None] / chi[None, :]
     out = p_eta(k) @ wz
     if not limber:
-        out = out * nonlimber_ratio(L, g.z, g.w, dk, chi, cosmo, p_eta)
+        zu, wu, dku, chiu = _uniform_radial(model, filt, cosmo, g, dk, chi)
+        out = out * nonlimber_ratio(L, zu, wu, dku, chiu, cosmo, p_eta)
     if exact_response:
         S = np.zeros(filt.lmax + 1)
         S[filt.lmin :] = model.cl(filt.ell)
