@@ -58,6 +58,8 @@ def test_outside_the_grid_is_nan_and_flagged(coarse):
     tg = TemplateGrid(g["L_centers"], g["z_mid"], g["dz"], g["clkk_reion"], valid=g["valid"],
                       dz_convention=str(g["dz_convention"]))
     assert tg.bounds == {"z_mid": (6.0, 12.0), "dz": (1.0, pytest.approx(6.0))}
+    # a duration quoted in another convention, on this grid's axis (z_05 − z_95)
+    assert tg.dz_from(2.0, "10-90") == pytest.approx(2.0 * np.arctanh(0.9) / np.arctanh(0.8))
     for args in ((20.0, 2.0), (8.0, -1.0), (8.0, 0.5), (float("nan"), 2.0)):
         assert not tg.contains(*args)
         out = tg.eval(*args)

@@ -46,7 +46,7 @@ import numpy as np
 from ..conventions import check_convention
 from ..flatsky.spectra import check_spectrum
 from .cosmology import C_KM_S, Cosmology, default_cosmology
-from .peta import default_p_eta
+from .peta import _gl, default_p_eta
 
 __all__ = ["KFilter", "clkk", "clkk_limber", "clkk_binned", "clkk_flat_sky_direct",
            "nonlimber_ratio", "dk_dz"]
@@ -118,7 +118,7 @@ class KFilter:
         L = np.atleast_1d(np.asarray(L, dtype=float))
         a = np.asarray(a, dtype=float)
         b = np.asarray(b, dtype=float)
-        x, w = np.polynomial.legendre.leggauss(n_phi)
+        x, w = _gl(n_phi)
         phi = 0.5 * np.pi * (x + 1)
         wphi = 0.5 * np.pi * w
         ell = self.ell
@@ -192,7 +192,7 @@ class _ZGrid:
 
 
 def _zgrid(lo, hi, n):
-    x, w = np.polynomial.legendre.leggauss(n)
+    x, w = _gl(n)
     return _ZGrid(0.5 * (hi - lo) * x + 0.5 * (hi + lo), 0.5 * (hi - lo) * w)
 
 
@@ -254,7 +254,7 @@ def nonlimber_ratio(L, z, w, dk, chi, cosmo: Cosmology, p_eta, n_k: int = 256,
     # W̃ is a sum over the nodes: keep k_∥ Δχ < π/2 so the sum cannot alias
     k_hi = min(u_max / sig, 0.5 * np.pi / max(float(np.max(np.diff(np.sort(chi)))), 1e-12))
     k_lo = 1e-3 * min(float(np.min(kperp)), 1.0 / sig)
-    x, wx = np.polynomial.legendre.leggauss(int(n_k))
+    x, wx = _gl(int(n_k))
     lk = 0.5 * np.log(k_hi / k_lo) * x + 0.5 * np.log(k_hi * k_lo)
     kpar = np.exp(lk)
     wk = 0.5 * np.log(k_hi / k_lo) * wx * kpar  # dk_∥
@@ -342,7 +342,7 @@ def clkk_binned(L_edges, model, filt: KFilter, n_sub: int = 8, **kw) -> np.ndarr
     e = np.asarray(L_edges, dtype=float)
     if e.ndim != 1 or e.size < 2 or np.any(np.diff(e) <= 0) or e[0] <= 0:
         raise ValueError("L_edges must be a strictly increasing 1D array of positive values")
-    x, w = np.polynomial.legendre.leggauss(n_sub)
+    x, w = _gl(n_sub)
     lo, hi = e[:-1, None], e[1:, None]
     Ls = 0.5 * (hi - lo) * x[None, :] + 0.5 * (hi + lo)
     ws = 0.5 * (hi - lo) * w[None, :] * Ls

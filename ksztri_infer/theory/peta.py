@@ -42,9 +42,17 @@ import numpy as np
 __all__ = ["p_eta_perp", "p_eta_coefficients", "p_eta_plateau", "PEtaTable", "default_p_eta"]
 
 
-def _gl(n):
+@lru_cache(maxsize=64)
+def _gl_cached(n: int):
     x, w = np.polynomial.legendre.leggauss(n)
+    x.setflags(write=False)
+    w.setflags(write=False)
     return x, w
+
+
+def _gl(n):
+    """Gauss–Legendre nodes and weights on [−1, 1] (cached, read-only arrays)."""
+    return _gl_cached(int(n))
 
 
 def _sigma_tilde2(pk, qmin, qmax, n=4000):

@@ -41,6 +41,7 @@ import numpy as np
 from scipy.special import ndtri
 
 from .cosmology import C_KM_S, SIGMA_T_MPC2, Cosmology, default_cosmology
+from .peta import _gl
 from .reionization import TanhHistory, helium_second_fraction, optical_depth
 
 __all__ = [
@@ -87,7 +88,7 @@ class _Base:
         """C_ℓ [μK²] = ∫ dz dC_ℓ/dz (Gauss–Legendre on z_support)."""
         ell = _ell(ell)
         lo, hi = self.z_support()
-        x, w = np.polynomial.legendre.leggauss(n_z)
+        x, w = _gl(n_z)
         z = 0.5 * (hi - lo) * x + 0.5 * (hi + lo)
         return 0.5 * (hi - lo) * (w @ self.dcl_dz(ell, z))
 
@@ -104,7 +105,7 @@ class _Separable(_Base):
 
     def kernel_integral(self, n_z: int = 256) -> float:
         lo, hi = self.z_support()
-        x, w = np.polynomial.legendre.leggauss(n_z)
+        x, w = _gl(n_z)
         return float(0.5 * (hi - lo) * (w @ self.kernel(0.5 * (hi - lo) * x + 0.5 * (hi + lo))))
 
 

@@ -27,7 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from ..conventions import DEFAULT_CONVENTION, check_convention
-from .durations import LEGACY_DZ_CONVENTION, check_dz_convention
+from .durations import LEGACY_DZ_CONVENTION, check_dz_convention, convert_duration
 
 __all__ = ["Template", "TemplateGrid", "Template1D", "PowerLawTemplate"]
 
@@ -158,6 +158,11 @@ class TemplateGrid(Template):
         """{axis name: (min, max)} of the grid (durations in :attr:`dz_convention`)."""
         return {n: (float(a[0]), float(a[-1])) for n, a in zip(self.param_names, self.axes,
                                                               strict=True)}
+
+    def dz_from(self, dz, convention: str, a_z: float = 1.0):
+        """A duration quoted in ``convention`` expressed in this grid's :attr:`dz_convention`
+        (tanh-family histories; ``ksztri_infer.theory.durations.convert_duration``)."""
+        return convert_duration(dz, convention, self.dz_convention, a_z)
 
     def _why_not(self, z_mid, dz, a_z):
         """None if (z_mid, dz, a_z) is served, else the reason (a string)."""
