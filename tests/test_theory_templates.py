@@ -150,6 +150,9 @@ def test_power_law_family_with_reparameterisation():
 def test_shipped_templates_match_code():
     fid = fiducial_template()
     assert "A16-like" in fid.provenance
+    head = json.loads(fid.provenance)
+    assert head["dz_convention"] == "05-95" and head["convention"] == "unit"
+    assert head["model"]["pksz_model"] == "amber" and head["model"]["limber"] is False
     g = default_grid()
     assert g.dz_convention == "05-95" and g.convention == "unit"
     model = KSZTemplateModel({})
