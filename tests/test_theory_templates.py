@@ -69,6 +69,12 @@ def test_outside_the_grid_is_nan_and_flagged(coarse):
         tg.eval(20.0, 2.0, strict=True)
     with pytest.raises(ValueError, match="dz"):
         tg.eval(8.0, -1.0, strict=True)
+    # malformed calls raise whatever strict says
+    with pytest.raises(ValueError, match="no a_z axis"):
+        tg.eval(8.0, 2.0, 1.5)
+    with pytest.raises(ValueError, match="a_z must be"):
+        TemplateGrid(g["L_centers"], g["z_mid"], g["dz"], g["clkk_reion"][:, :, None, :]
+                     * np.ones((1, 1, 2, 1)), a_z=[1.0, 2.0]).eval(8.0, 2.0)
     # histories ending (x_e = 0.95) below z_end_min = 5 are flagged; cells touching them
     # are not served; z_95 = z_mid − Δz_90/2 for the symmetric tanh
     assert str(g["dz_convention"]) == "05-95"

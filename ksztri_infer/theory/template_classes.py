@@ -165,15 +165,19 @@ class TemplateGrid(Template):
         return convert_duration(dz, convention, self.dz_convention, a_z)
 
     def _why_not(self, z_mid, dz, a_z):
-        """None if (z_mid, dz, a_z) is served, else the reason (a string)."""
+        """None if (z_mid, dz, a_z) is served, else the reason (a string).
+
+        A wrong call (an a_z for a grid without that axis, none for one with it, a value
+        that is not a number) raises ValueError whatever ``strict`` says."""
         xs = [z_mid, dz] + ([a_z] if len(self._ax) == 3 else [])
         if len(self._ax) == 2 and a_z is not None and a_z != 1.0:
-            return "this grid has no a_z axis; a_z must be None or 1"
+            raise ValueError("this grid has no a_z axis; a_z must be None or 1")
         cell = []
         for name, x, ax in zip(self.param_names, xs, self._ax, strict=True):
-            if x is None or not (isinstance(x, (int, float)) or np.isscalar(x)):
-                return f"{name} must be a number, got {x!r}"
-            x = float(x)
+            try:
+                x = float(x)
+            except (TypeError, ValueError) as exc:
+                raise ValueError(f"{name} must be a number, got {x!r}") from exc
             if not math.isfinite(x) or (name != "z_mid" and x <= 0):
                 return f"{name} must be finite{'' if name == 'z_mid' else ' and > 0'}, got {x!r}"
             u = x if name == "z_mid" else math.log(x)
@@ -187,7 +191,10 @@ class TemplateGrid(Template):
         return None
 
     def contains(self, z_mid: float, dz: float, a_z: float | None = None) -> bool:
-        """True where :meth:`eval` returns values (inside the bounds, in a valid cell)."""
+        """True where :meth:`eval` returns values (inside the bounds, in a valid cell).
+
+        Out-of-domain values (outside the bounds, dz ≤ 0, NaN, a flagged cell) give False;
+        a malformed call raises ValueError."""
         return self._why_not(z_mid, dz, a_z) is None
 
     def eval(self, z_mid: float, dz: float, a_z: float | None = None,
