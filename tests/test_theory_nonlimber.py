@@ -69,3 +69,22 @@ def test_nonlimber_tends_to_limber(filt):
     m = SPTPatchyKSZ(TanhHistory(10.0, 4.0))
     L = np.array([250.0, 600.0])
     assert np.allclose(clkk(L, m, filt, limber=False) / clkk(L, m, filt), 1.0, atol=0.01)
+
+
+def test_anisotropic_coefficients_converged_and_isotropic_at_k0():
+    from ksztri_infer.theory.cosmology import default_cosmology
+
+    c = default_cosmology()
+
+    def pk(q):
+        return c.pk_lin(q, 0.0)
+
+    k = np.array([1e-3, 0.03, 1.0])
+    a = p_eta_coefficients(k, pk)
+    b = p_eta_coefficients(k, pk, n_outer=320, n_inner=192)
+    for mu in (0.5, 1.0):
+        pa, pb = (x[0] + x[1] * mu**2 + x[2] * mu**4 for x in (a, b))
+        np.testing.assert_allclose(pa, pb, rtol=1e-3)
+    # at k → 0 the pair (q, −q) has no preferred direction: P_η becomes isotropic
+    r = p_eta_coefficients([1e-6], pk, qmin=1e-8)[:, 0]
+    assert abs(r[1] / r[0]) < 1e-3 and abs(r[2] / r[0]) < 1e-2
