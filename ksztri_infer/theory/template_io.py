@@ -13,13 +13,19 @@ import csv
 import io
 import json
 import time
-from importlib.resources import files
 from pathlib import Path
 
 import numpy as np
 
 from ..flatsky.io import atomic_path
 from .reionization import optical_depth
+from .shipped import (
+    FIDUCIAL_FILE,
+    GRID_FILE,
+    GRID_FILES,
+    TEMPLATES_DIR,
+    default_template_path,
+)
 from .template_classes import Template, Template1D, TemplateGrid
 from .template_model import KSZTemplateModel
 from .template_model import provenance as _provenance
@@ -38,15 +44,6 @@ __all__ = [
     "write_fiducial",
     "write_csv_template",
 ]
-
-#: the shipped tables' folder (the ``ksztri_infer.templates`` package, installed or not)
-TEMPLATES_DIR = Path(str(files("ksztri_infer.templates")))
-FIDUCIAL_FILE = "ksz_a16like_fiducial.csv"
-GRID_FILE = "ksz_grid_actdr6like.npz"
-#: pksz model → shipped grid (the default, then the named alternatives)
-GRID_FILES = {"amber": GRID_FILE, "spt": "ksz_grid_actdr6like_spt.npz",
-              "visibility": "ksz_grid_actdr6like_visibility.npz"}
-
 
 def save_grid(path, grid: dict) -> Path:
     """Write a grid dict as npz atomically (no object arrays)."""
@@ -130,15 +127,6 @@ def write_csv_template(path, columns: dict, provenance: str) -> Path:
                 fh.write(",".join(f"{v:.8e}" for v in row) + "\n")
         Path(tmp).chmod(0o644)
     return Path(path)
-
-
-def default_template_path(name: str) -> Path:
-    """Path of a shipped table in ``ksztri_infer.templates`` (source tree or installed)."""
-    p = TEMPLATES_DIR / name
-    if p.is_file():
-        return p
-    raise ValueError(f"shipped template {name!r} not found in {TEMPLATES_DIR} "
-                     "(run scripts/make_templates.py)")
 
 
 def fiducial_template(column: str = "clkk_reion") -> Template1D:

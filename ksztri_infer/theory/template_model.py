@@ -23,13 +23,10 @@ from .durations import convert_duration
 from .filters import act_dr6_like_cltot
 from .pksz import LateKSZ, SPTPatchyKSZ, VisibilityPatchyKSZ
 from .reionization import TanhHistory, optical_depth
+from .shipped import DEFAULT_CLTOT_FILE, default_template_path
 from .template_schema import FIDUCIAL_HISTORY, TEMPLATE_SCHEMA, axis_values
 
 __all__ = ["KSZTemplateModel", "make_grid", "provenance"]
-
-#: C^tot of the default simulated sky's MV ILC (scripts/make_default_cltot.py)
-DEFAULT_CLTOT_FILE = "cltot_default_sky_ilc.npz"
-
 
 def _read_spectrum(path) -> np.ndarray:
     path = Path(path)
@@ -54,8 +51,6 @@ class KSZTemplateModel:
     """
 
     def __init__(self, config: dict | None = None, cosmo: Cosmology | None = None):
-        from .template_io import default_template_path
-
         cfg = validate(config or {}, TEMPLATE_SCHEMA)
         self.config = cfg
         self.dz_convention = cfg["dz_convention"]

@@ -7,7 +7,8 @@ A façade over the modules that hold the pieces (``docs/theory.md``, "Templates"
   :func:`make_grid`;
 * :mod:`.template_classes` — :class:`Template`, :class:`TemplateGrid`,
   :class:`Template1D`, :class:`PowerLawTemplate`;
-* :mod:`.template_io` — shipped tables (``TEMPLATES_DIR``), :func:`load_template`,
+* :mod:`.shipped` — where the shipped tables live (``TEMPLATES_DIR``);
+* :mod:`.template_io` — :func:`load_template`,
   :func:`save_grid`, CSV writing, the fiducial.
 
 Every public name stays importable from here.
@@ -15,6 +16,7 @@ Every public name stays importable from here.
 
 from __future__ import annotations
 
+from .shipped import DEFAULT_CLTOT_FILE
 from .template_classes import PowerLawTemplate, Template, Template1D, TemplateGrid
 from .template_io import (
     FIDUCIAL_FILE,
@@ -31,7 +33,7 @@ from .template_io import (
     write_csv_template,
     write_fiducial,
 )
-from .template_model import DEFAULT_CLTOT_FILE, KSZTemplateModel, make_grid, provenance
+from .template_model import KSZTemplateModel, make_grid, provenance
 from .template_schema import DEFAULT_L_EDGES, FIDUCIAL_HISTORY, PKSZ_MODELS, TEMPLATE_SCHEMA
 
 __all__ = [

@@ -1,0 +1,33 @@
+"""Where the shipped tables live: the ``ksztri_infer.templates`` package.
+
+The top-level ``templates/`` folder is installed as the sub-package
+``ksztri_infer.templates`` (``pyproject.toml``, ``package-dir``), so
+:mod:`importlib.resources` finds it in the source tree and in an installed wheel alike.
+"""
+
+from __future__ import annotations
+
+from importlib.resources import files
+from pathlib import Path
+
+__all__ = ["TEMPLATES_DIR", "FIDUCIAL_FILE", "GRID_FILE", "GRID_FILES", "DEFAULT_CLTOT_FILE",
+           "default_template_path"]
+
+#: the shipped tables' folder (the ``ksztri_infer.templates`` package, installed or not)
+TEMPLATES_DIR = Path(str(files("ksztri_infer.templates")))
+FIDUCIAL_FILE = "ksz_a16like_fiducial.csv"
+GRID_FILE = "ksz_grid_actdr6like.npz"
+#: pksz model → shipped grid (the default, then the named alternatives)
+GRID_FILES = {"amber": GRID_FILE, "spt": "ksz_grid_actdr6like_spt.npz",
+              "visibility": "ksz_grid_actdr6like_visibility.npz"}
+#: C^tot of the default simulated sky's MV ILC (scripts/make_default_cltot.py)
+DEFAULT_CLTOT_FILE = "cltot_default_sky_ilc.npz"
+
+
+def default_template_path(name: str) -> Path:
+    """Path of a shipped table in ``ksztri_infer.templates`` (source tree or installed)."""
+    p = TEMPLATES_DIR / name
+    if p.is_file():
+        return p
+    raise ValueError(f"shipped template {name!r} not found in {TEMPLATES_DIR} "
+                     "(run scripts/make_templates.py)")
