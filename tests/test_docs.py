@@ -45,8 +45,8 @@ def test_docs_sections_cited_by_name_exist():
         for doc, section in re.findall(r'(docs/[a-z_]+\.md)``?,? ?\(?"([^"]+)"', path.read_text()):
             if not (REPO / doc).is_file():
                 continue
-            headings = [h.lstrip("#").strip() for h in (REPO / doc).read_text().splitlines()
-                        if h.startswith("#")]
+            headings = [re.sub(r"^\d+\.\s*", "", h.lstrip("#").strip())
+                        for h in (REPO / doc).read_text().splitlines() if h.startswith("#")]
             assert any(h.startswith(section) for h in headings), (path.name, doc, section)
             n += 1
     assert n >= 5

@@ -1,4 +1,6 @@
-"""Bias-hardened estimators (``docs/estimator.md``, "Lensing and source hardening"; Namikawa et al. 2013, Osborne et al. 2014).
+"""Bias-hardened estimators (Namikawa et al. 2013, Osborne et al. 2014).
+
+See ``docs/estimator.md``, "Lensing and source hardening".
 
 For unit-response estimators x̂_i (the primary first, then the contaminants), the
 response matrix is M_ij(L) = N^i ∫ g^i f^j, ⟨x̂_i⟩ = Σ_j M_ij x_j. The hardened estimate

@@ -1,4 +1,6 @@
-"""The kSZ-trispectrum quadratic estimator K_L (``docs/estimator.md``, "The K estimator"; Smith & Ferraro 2017).
+"""The kSZ-trispectrum quadratic estimator K_L (Smith & Ferraro 2017).
+
+See ``docs/estimator.md``, "The K estimator".
 
     K^{AB}_L = N^{AB}_L ∫ d²l/(2π)² W^A_l W^B_{L−l} T^A_l T^B_{L−l}
     (N^{AB}_L)^{-1} = ∫ d²l/(2π)² u_l u_{L−l} W^A_l W^B_{L−l}

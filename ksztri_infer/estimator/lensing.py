@@ -1,4 +1,6 @@
-"""Lensing (Hu–Okamoto TT) and point-source quadratic estimators (``docs/estimator.md``, "Lensing and source hardening").
+"""Lensing (Hu–Okamoto TT) and point-source quadratic estimators.
+
+See ``docs/estimator.md``, "Lensing and source hardening".
 
 Mode couplings, with l₁ = l, l₂ = L − l and C the lensed-gradient (or unlensed) TT
 spectrum without noise:

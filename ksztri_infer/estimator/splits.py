@@ -1,4 +1,6 @@
-"""Cross-split ("noise-free") K spectra (``docs/estimator.md``, "Cross-split spectra"; Madhavacheril et al. 2020).
+"""Cross-split ("noise-free") K spectra (Madhavacheril et al. 2020).
+
+See ``docs/estimator.md``, "Cross-split spectra".
 
 With m ≥ 4 splits of independent noise, the cross-only spectrum uses only K's built
 from distinct splits,

@@ -1,7 +1,7 @@
 """C_L^KK: Limber and flat-sky non-Limber evaluation (Smith & Ferraro 2017, eq. 9).
 
-Equations and conventions: ``docs/theory.md`` ("C^KK", "Non-Limber", "Normalisation
-conventions").
+Equations and conventions: ``docs/theory.md``, "C_L^KK in the Limber approximation",
+"Non-Limber C_L^KK" and "Normalisation conventions".
 
     C_L^KK = ∫ dz H(z)/(c χ(z)²) (dK/dz)² P_η^⊥(L/χ(z))                      (Limber)
     dK/dz  = N_0 ∫ d²l/(2π)² W_l² dC_l^{kSZ}/dz = N_0 ∫ l dl/(2π) W_l² dC_l/dz,
