@@ -6,7 +6,7 @@ import sys
 
 import numpy as np
 import pytest
-from measure_helpers import make_ilc_dir, signal_cl
+from measure_helpers import make_ilc_dir, noise_cl, signal_cl
 from scipy import stats
 
 from ksztri_infer.biases.pipeline import filter_pksz, prepare, run_measurement
@@ -372,3 +372,51 @@ def test_lensing_hardening_and_mc_n1_remove_the_lensing_bias(tmp_path):
     assert total["plain"] > 4 * sem["plain"], (total, sem)  # a detected lensing bias
     assert total["hardened"] < 0.6 * total["plain"], (total, sem)
     assert abs(total["hardened_n1"]) < total["plain"] / 5 + 2.5 * sem["hardened_n1"], (total, sem)
+
+
+def test_noise_files_and_theory_simulations(tmp_path, gauss_dir):
+    """User noise simulations ({sim}, {split}, {variant}) replace the Gaussian noise draws;
+    'theory' simulations take their spectra from ilc_spectra.npz; missing files fail early."""
+    from ksztri_infer.flatsky import FlatSkyGeometry, gaussian_harm, write_map
+    from ksztri_infer.seeding import stream
+
+    g = FlatSkyGeometry((200, 200), 2.0)
+    nl = noise_cl(20.0)
+    cfg = _cfg(
+        sims={"n_rdn0": 4, "n_cov": 8, "n_transfer": 0, "n_n1": 0},
+        transfer={"enabled": False},
+        L_edges=[150.0, 300.0, 450.0],
+    )
+    need = 2 * 4 + 8
+    tmpl = str(tmp_path / "noise" / "{variant}" / "sim{sim:03d}_split{split}.fits")
+    for sim in range(need):
+        for k in range(4):
+            p = tmp_path / "noise" / "mv" / f"sim{sim:03d}_split{k}.fits"
+            p.parent.mkdir(parents=True, exist_ok=True)
+            write_map(p, g.harm2map(gaussian_harm(g, nl, stream(9, "nsim", sim, k))), g)
+    c = _cfg(**{**cfg, "sims": {**cfg["sims"], "noise_files": tmpl}})
+    m = run_measurement(gauss_dir, gauss_dir / "mask.fits", tmp_path / "o", c)["measurement"]
+    gauss = run_measurement(gauss_dir, gauss_dir / "mask.fits", tmp_path / "o2", cfg)["measurement"]
+    # the noise files hold the data's noise model: the same MCN0 within the MC scatter, not the same numbers
+    assert not np.allclose(m["mcn0"], gauss["mcn0"], rtol=1e-6)
+    np.testing.assert_allclose(m["mcn0"], gauss["mcn0"], rtol=0.25)
+    (tmp_path / "noise" / "mv" / "sim015_split3.fits").unlink()
+    with pytest.raises(ValueError, match="sim015_split3"):
+        prepare(gauss_dir, gauss_dir / "mask.fits", c)
+    # theory simulations need the per-split spectra of `ksztri ilc`
+    with pytest.raises(ValueError, match="cl_tot_split_mv"):
+        prepare(
+            gauss_dir, gauss_dir / "mask.fits", _cfg(**{**cfg, "sims": {**cfg["sims"], "kind": "theory"}})
+        )
+    d = tmp_path / "ilc_theory"
+    import shutil
+
+    shutil.copytree(gauss_dir, d)
+    with np.load(d / "ilc_spectra.npz") as z:
+        arrays = dict(z)
+    arrays["cl_tot_split_mv"] = signal_cl() + nl
+    arrays["noise_split_mv"] = nl
+    np.savez(d / "ilc_spectra.npz", **arrays)
+    st = prepare(d, d / "mask.fits", _cfg(**{**cfg, "sims": {**cfg["sims"], "kind": "theory"}}))
+    np.testing.assert_allclose(st.spectra.signal[0, 0][100:6000], signal_cl()[100:6000])
+    np.testing.assert_allclose(st.spectra.noise[2][0, 0][100:6000], nl[100:6000])

@@ -65,6 +65,18 @@ MEASURE_SCHEMA = {
         "n_transfer": Field(int, default=16, **_count(0)),
         "n_n1": Field(int, default=16, **_count(0)),
         "n_calibration": Field(int, default=2, **_count(0)),
+        "kind": Field(
+            str,
+            default="data",
+            choices=("data", "theory"),
+            doc="data-tuned Gaussian sims, or 'theory' sims from the ILC file's spectra",
+        ),
+        "noise_files": Field(
+            str,
+            default=None,
+            nullable=True,
+            doc="path template with {sim}, {split}, {variant} of noise-only maps",
+        ),
         "smooth_window": Field(int, default=101, **_count(5)),
     },
     "rdn0": {

@@ -29,8 +29,9 @@ from .cache import ResultCache
 from .config import HARDENING, validate_measure_config
 from .inputs import LegData, read_leg_data
 from .kspectra import KPair
+from .noise_library import NoiseLibrary
 from .semianalytic import semi_analytic_rdn0
-from .simsets import GaussianSimSet, LensingPairSet, measure_split_spectra
+from .simsets import GaussianSimSet, LensingPairSet, measure_split_spectra, theory_split_spectra
 from .terms import LensingN1, MeanField, MeanFieldSubtractedSpectrum, SimTerms, TransferInjection
 
 __all__ = ["Measurement", "prepare", "run_measurement"]
@@ -126,7 +127,12 @@ def prepare(maps_dir, mask_path, config: dict | None = None) -> Setup:
         data.splits = {
             v: [g.map2harm(g.harm2map(h) * data.mask) for h in hs] for v, hs in data.splits.items()
         }
-    spectra = measure_split_spectra(geom, data.splits, w2, cfg["sims"]["smooth_window"], mode_mask=fmask)
+    if cfg["sims"]["kind"] == "theory":
+        spectra = theory_split_spectra(
+            Path(maps_dir) / "ilc_spectra.npz", data.variants, data.n_splits, int(np.ceil(geom.lmap.max()))
+        )
+    else:
+        spectra = measure_split_spectra(geom, data.splits, w2, cfg["sims"]["smooth_window"], mode_mask=fmask)
     sims = GaussianSimSet(
         "gauss",
         geom,
@@ -137,6 +143,10 @@ def prepare(maps_dir, mask_path, config: dict | None = None) -> Setup:
         cfg["sims"]["smooth_window"],
         fmask,
     )
+    if cfg["sims"]["noise_files"]:
+        lib = NoiseLibrary(cfg["sims"]["noise_files"], data.native, geom, data.variants, data.n_splits)
+        lib.check(2 * cfg["sims"]["n_rdn0"] + cfg["sims"]["n_cov"])
+        sims = sims.with_noise_files("gauss", lib, 0, 2)
     return Setup(cfg, data, pair, sims, cl_pksz, fmask, w2, w4, spectra)
 
 
@@ -271,19 +281,11 @@ def run_measurement(
 
     # ---- covariance
     cl_cov = _fiducial_tautau(setup) if cfg["covariance"]["signal"] == "fiducial" else None
-    s_cov = setup.sims if cl_cov is None else setup.sims.with_ksz("cov", setup.cl_pksz, cl_cov)
-    if cl_cov is None:
-        s_cov = GaussianSimSet(
-            "cov",
-            s_cov.geometry,
-            s_cov.mask,
-            s_cov.spectra,
-            s_cov.seed,
-            s_cov.n_cal,
-            s_cov.window,
-            s_cov.mode_mask,
-            transfer_v=s_cov.transfer_v,
-        )
+    s_cov = setup.sims.with_ksz("cov", setup.cl_pksz, cl_cov) if cl_cov is not None else None
+    if s_cov is None:
+        s_cov = setup.sims.with_ksz("cov", None, None)
+    if setup.sims.noise_library is not None:
+        s_cov = s_cov.with_noise_files("cov", setup.sims.noise_library, 2 * nr, 1)
     c_cov = ResultCache(
         cache_root, "covariance", {**base_key, "sims": s_cov.fingerprint(), "mf": c_sims.hash}
     )

@@ -29,7 +29,14 @@ from ..flatsky.random import gaussian_harm, white_harm
 from ..flatsky.spectra import Binner, smooth_binned
 from ..seeding import stream
 
-__all__ = ["SplitSpectra", "measure_split_spectra", "GaussianSimSet", "LensingPairSet", "power_binner"]
+__all__ = [
+    "SplitSpectra",
+    "measure_split_spectra",
+    "theory_split_spectra",
+    "GaussianSimSet",
+    "LensingPairSet",
+    "power_binner",
+]
 
 
 def _digest(*items) -> str:
@@ -142,6 +149,33 @@ class GridRoot:
         return [sum(c * w for c, w in zip(row, whites)) for row in self.coef]
 
 
+def theory_split_spectra(spectra_file, variants, m: int, lmax: int) -> SplitSpectra:
+    """ "Theory" simulation spectra from ``ilc_spectra.npz`` instead of the data: per variant
+    the per-split total ``cl_tot_split_<v>`` and noise ``noise_split_<v>``, signal = their
+    difference; between variants the signal is taken as fully correlated and the noise
+    as uncorrelated (the paper's mis-tuned comparison, not a model of the data)."""
+    nv = len(variants)
+    sig = np.zeros((nv, nv, lmax + 1))
+    noise = np.zeros((nv, nv, lmax + 1))
+    with np.load(spectra_file, allow_pickle=False) as z:
+        for a, v in enumerate(variants):
+            for key in (f"cl_tot_split_{v}", f"noise_split_{v}"):
+                if key not in z.files:
+                    raise ValueError(f"sims.kind theory needs {key} in {spectra_file}")
+            tot, nz = (np.asarray(z[k], float) for k in (f"cl_tot_split_{v}", f"noise_split_{v}"))
+            n = min(tot.size, lmax + 1)
+            s = np.zeros(lmax + 1)
+            s[:n] = np.clip(tot[:n] - nz[:n], 0.0, None)
+            s[n:] = s[n - 1] if n else 0.0
+            sig[a, a] = s
+            noise[a, a, :n] = np.clip(nz[:n], 0.0, None)
+            noise[a, a, n:] = noise[a, a, n - 1] if n else 0.0
+    for a in range(nv):
+        for b in range(a + 1, nv):
+            sig[a, b] = sig[b, a] = np.sqrt(sig[a, a] * sig[b, b])
+    return SplitSpectra(list(variants), sig, [noise.copy() for _ in range(m)], lmax)
+
+
 @dataclass
 class GaussianSimSet:
     """Data-tuned Gaussian simulations on the analysis grid (module doc).
@@ -164,6 +198,9 @@ class GaussianSimSet:
     cl_pksz: np.ndarray | None = None
     cl_tautau: np.ndarray | None = None
     transfer_v: np.ndarray | None = field(default=None, repr=False)
+    noise_library: object | None = None
+    noise_offset: int = 0
+    noise_stride: int = 1
 
     def __post_init__(self):
         if self.transfer_v is None:
@@ -186,20 +223,38 @@ class GaussianSimSet:
     def m(self) -> int:
         return len(self.spectra.noise)
 
+    def _copy(self, **changes) -> GaussianSimSet:
+        fields = dict(
+            name=self.name,
+            geometry=self.geometry,
+            mask=self.mask,
+            spectra=self.spectra,
+            seed=self.seed,
+            n_cal=self.n_cal,
+            window=self.window,
+            mode_mask=self.mode_mask,
+            cl_pksz=self.cl_pksz,
+            cl_tautau=self.cl_tautau,
+            transfer_v=self.transfer_v,
+            noise_library=self.noise_library,
+            noise_offset=self.noise_offset,
+            noise_stride=self.noise_stride,
+        )
+        fields.update(changes)
+        return GaussianSimSet(**fields)
+
     def with_ksz(self, name: str, cl_pksz, cl_tautau) -> GaussianSimSet:
-        """The same set (same calibration) carrying a patchy-kSZ field with C^ττ."""
-        return GaussianSimSet(
-            name,
-            self.geometry,
-            self.mask,
-            self.spectra,
-            self.seed,
-            self.n_cal,
-            self.window,
-            self.mode_mask,
-            np.asarray(cl_pksz, float),
-            np.asarray(cl_tautau, float),
-            self.transfer_v,
+        """The same set (same calibration) under another name, carrying a patchy-kSZ field
+        with C^ττ (None, None: no kSZ field)."""
+        pk = None if cl_pksz is None else np.asarray(cl_pksz, float)
+        tt = None if cl_tautau is None else np.asarray(cl_tautau, float)
+        return self._copy(name=name, cl_pksz=pk, cl_tautau=tt)
+
+    def with_noise_files(self, name: str, library, offset: int, stride: int = 1) -> GaussianSimSet:
+        """The same set taking the noise of simulation idx (part p) from ``library``
+        simulation ``offset + stride·idx + p`` (p = 0 for part "a", 1 for "b")."""
+        return self._copy(
+            name=name, noise_library=library, noise_offset=int(offset), noise_stride=int(stride)
         )
 
     def fingerprint(self) -> str:
@@ -216,6 +271,8 @@ class GaussianSimSet:
         ]
         if self.cl_pksz is not None:
             parts += [self.cl_pksz, self.cl_tautau]
+        if self.noise_library is not None:
+            parts += [self.noise_library.template, self.noise_offset, self.noise_stride]
         return _digest(*parts)
 
     # ---------------------------------------------------------------- drawing
@@ -231,8 +288,15 @@ class GaussianSimSet:
             )
             extra = gk * np.sqrt(np.clip(1.0 + tau, 0.0, None))
         out = {v: [] for v in self.variants}
+        lib = self.noise_library if rng_key[0] != "calibration" else None
+        if lib is not None:
+            _, idx, part = rng_key
+            sim = self.noise_offset + self.noise_stride * idx + (1 if part == "b" else 0)
         for i in range(len(noise)):
-            nz = roots[1 + i].draw(stream(self.seed, *rng_key, "noise", i))
+            if lib is None:
+                nz = roots[1 + i].draw(stream(self.seed, *rng_key, "noise", i))
+            else:
+                nz = [lib.read(sim, i, v) for v in self.variants]
             for a, v in enumerate(self.variants):
                 mp = g.harm2map(sig[a] + nz[a])
                 if extra is not None:
