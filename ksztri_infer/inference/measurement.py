@@ -1,0 +1,176 @@
+"""Bandpower measurements for the likelihood: reading, an optional L cut, validation.
+
+A measurement is binned C_L^KK with its covariance (docs/inference.md, "Measurement
+files"). Accepted files:
+
+* the package's ``measurement.json`` (``ksztri measure``);
+* any JSON or NPZ with ``clkk``, ``cov`` and ``L_centers`` or ``L_edges`` (optionally
+  ``n_sims``, the number of simulations behind the covariance, and a normalisation
+  ``convention``).
+
+Everything is checked at the boundary: equal lengths, finite values, a symmetric
+positive-definite covariance (Cholesky), increasing multipoles.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["Measurement", "load_measurement", "normalise_convention"]
+
+#: aliases of one normalisation convention (the package's own is called both)
+_CONVENTION_ALIASES = {"ksztri": "unit", "package": "unit"}
+
+
+def normalise_convention(name):
+    """Canonical name of a normalisation convention string (None stays None)."""
+    if name is None:
+        return None
+    s = str(name).strip().lower()
+    return _CONVENTION_ALIASES.get(s, s) or None
+
+
+@dataclass
+class Measurement:
+    """Binned C_L^KK: ``L_centers`` (n), ``clkk`` (n), ``cov`` (n, n), optional ``L_edges``
+    (n + 1), ``n_sims`` and normalisation ``convention``; ``source`` names the file."""
+
+    L_centers: np.ndarray
+    clkk: np.ndarray
+    cov: np.ndarray
+    L_edges: np.ndarray | None = None
+    n_sims: int | None = None
+    convention: str | None = None
+    source: str = ""
+    extra: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        src = f"measurement {self.source}" if self.source else "measurement"
+        self.L_centers = _float_array(self.L_centers, "L_centers", src)
+        self.clkk = _float_array(self.clkk, "clkk", src)
+        self.cov = np.asarray(self.cov, dtype=float)
+        n = self.clkk.size
+        if self.clkk.ndim != 1 or n < 1:
+            raise ValueError(f"{src}: clkk must be a non-empty 1D array, got shape {self.clkk.shape}")
+        if self.L_centers.shape != (n,):
+            raise ValueError(f"{src}: L_centers has {self.L_centers.size} entries but clkk has {n}")
+        if self.L_edges is not None:
+            self.L_edges = _float_array(self.L_edges, "L_edges", src)
+            if self.L_edges.shape != (n + 1,):
+                raise ValueError(f"{src}: L_edges has {self.L_edges.size} entries but clkk has {n} "
+                                 f"bins (needs {n + 1} edges)")
+            if np.any(np.diff(self.L_edges) <= 0):
+                raise ValueError(f"{src}: L_edges must be strictly increasing")
+        if self.cov.ndim == 1 and self.cov.shape == (n,):
+            raise ValueError(f"{src}: cov must be the full {n}x{n} matrix, got a 1D array "
+                             f"(write np.diag(err**2) for independent bins)")
+        if self.cov.shape != (n, n):
+            raise ValueError(f"{src}: cov has shape {self.cov.shape} but clkk has {n} bins")
+        for name, arr in (("L_centers", self.L_centers), ("clkk", self.clkk), ("cov", self.cov)):
+            bad = ~np.isfinite(arr)
+            if np.any(bad):
+                where = np.argwhere(bad)[0].tolist()
+                raise ValueError(f"{src}: {name} has a non-finite value (NaN or inf) at index {where}")
+        if np.any(self.L_centers <= 0) or np.any(np.diff(self.L_centers) <= 0):
+            raise ValueError(f"{src}: L_centers must be positive and strictly increasing")
+        if not np.allclose(self.cov, self.cov.T, rtol=1e-8, atol=0.0):
+            raise ValueError(f"{src}: cov is not symmetric")
+        try:
+            np.linalg.cholesky(self.cov)
+        except np.linalg.LinAlgError:
+            ev = np.linalg.eigvalsh(self.cov)
+            raise ValueError(f"{src}: cov is not positive definite (smallest eigenvalue "
+                             f"{ev[0]:.3g})") from None
+        if self.n_sims is not None:
+            v = self.n_sims
+            if isinstance(v, bool) or not float(v).is_integer() or int(v) < 1:
+                raise ValueError(f"{src}: n_sims must be a positive integer, got {v!r}")
+            self.n_sims = int(v)
+        self.convention = normalise_convention(self.convention)
+
+    @property
+    def n_bins(self) -> int:
+        return int(self.clkk.size)
+
+    @property
+    def err(self) -> np.ndarray:
+        return np.sqrt(np.diag(self.cov))
+
+    def cut(self, lmin=None, lmax=None) -> Measurement:
+        """Keep the bins whose centre lies in [lmin, lmax] (None: no bound)."""
+        if lmin is None and lmax is None:
+            return self
+        lo = -np.inf if lmin is None else float(lmin)
+        hi = np.inf if lmax is None else float(lmax)
+        keep = (self.L_centers >= lo) & (self.L_centers <= hi)
+        if not np.any(keep):
+            raise ValueError(f"L cut [{lo:g}, {hi:g}] leaves no bin of {self.source or 'the measurement'} "
+                             f"(bin centres {self.L_centers.min():g}..{self.L_centers.max():g})")
+        idx = np.flatnonzero(keep)
+        if np.any(np.diff(idx) != 1):  # pragma: no cover - centres are increasing
+            raise ValueError("L cut must keep contiguous bins")
+        edges = None if self.L_edges is None else self.L_edges[idx[0]: idx[-1] + 2]
+        return Measurement(self.L_centers[idx], self.clkk[idx], self.cov[np.ix_(idx, idx)],
+                           L_edges=edges, n_sims=self.n_sims, convention=self.convention,
+                           source=self.source, extra=dict(self.extra))
+
+
+def _float_array(v, name, src):
+    try:
+        a = np.asarray(v, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{src}: {name} is not numeric ({exc})") from None
+    if a.ndim != 1:
+        raise ValueError(f"{src}: {name} must be 1D, got shape {a.shape}")
+    return a
+
+
+def _from_mapping(d: dict, src: str) -> Measurement:
+    missing = [k for k in ("clkk", "cov") if k not in d]
+    if missing:
+        raise ValueError(f"measurement {src}: missing {missing[0]!r} (needs clkk, cov and "
+                         f"L_centers or L_edges)")
+    edges = d.get("L_edges")
+    centers = d.get("L_centers")
+    if centers is None and edges is None:
+        raise ValueError(f"measurement {src}: needs L_centers or L_edges")
+    if edges is not None:
+        edges = _float_array(edges, "L_edges", f"measurement {src}")
+        if centers is None:
+            centers = 0.5 * (edges[1:] + edges[:-1])
+    n_sims = d.get("n_sims")
+    conv = d.get("convention")
+    extra = {k: d[k] for k in ("estimator", "fingerprint", "version", "cross_only") if k in d}
+    return Measurement(centers, d["clkk"], d["cov"], L_edges=edges,
+                       n_sims=None if n_sims is None else n_sims,
+                       convention=None if conv is None else str(conv), source=src, extra=extra)
+
+
+def load_measurement(path, lmin=None, lmax=None) -> Measurement:
+    """Read a measurement JSON/NPZ (module doc) and apply the L cut [lmin, lmax]."""
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"measurement file {path} does not exist")
+    src = str(path)
+    if path.suffix == ".npz":
+        with np.load(path, allow_pickle=False) as z:
+            d = {}
+            for k in z.files:
+                a = z[k]
+                d[k] = a.item() if a.ndim == 0 else a
+    elif path.suffix == ".json":
+        try:
+            d = json.loads(path.read_text())
+        except json.JSONDecodeError as exc:
+            raise ValueError(f"measurement file {path} is not valid JSON: {exc}") from None
+        if not isinstance(d, dict):
+            raise ValueError(f"measurement file {path} must hold a JSON object")
+        if "clkk" in d and isinstance(d["clkk"], list):
+            d["clkk"] = [np.nan if v is None else v for v in d["clkk"]]
+    else:
+        raise ValueError(f"measurement file {path} must be .json or .npz")
+    return _from_mapping(d, src).cut(lmin, lmax)

@@ -1,0 +1,239 @@
+"""Sampling: maximum posterior, a walker ball, emcee with an HDF5 backend that resumes.
+
+(docs/inference.md, "Sampling".)
+
+1. MAP: ``scipy.optimize.minimize`` (Nelder–Mead, then Powell) of −ln posterior from the
+   prior centres (or a feasible point of the constraints when the centre is excluded).
+2. Walkers in a small ball around the MAP (``ball`` × each prior's width), every one inside
+   the prior support and the constraints.
+3. ``emcee.EnsembleSampler`` with ``emcee.backends.HDFBackend`` in ``OUT/chain.h5``: a rerun
+   on the same folder continues the same chain (same likelihood fingerprint required).
+   Every ``check_every`` steps the integrated autocorrelation time τ is estimated
+   (``get_autocorr_time(tol=0)``); the run stops when the chain is longer than
+   ``tau_factor`` × max τ (``converged`` true) or at ``max_steps`` (``converged`` false).
+4. Seeded: the ball and emcee's generator come from ``sampler.seed``.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["find_map", "initial_ball", "run_emcee", "ChainResult", "chain_samples"]
+
+_FINGERPRINT_ATTR = "ksztri_fingerprint"
+_GLOBAL = {}
+
+
+@dataclass
+class ChainResult:
+    """What a sampling run produced (the chain itself is in ``path``)."""
+
+    path: Path
+    n_steps: int
+    n_walkers: int
+    autocorr_time: np.ndarray
+    converged: bool
+    map_x: np.ndarray
+    map_logpost: float
+    resumed: bool
+    tau_factor: float
+
+
+def _neg(lik):
+    def f(x):
+        v = lik.logpost(np.asarray(x, dtype=float))
+        return 1e300 if not math.isfinite(v) else -v
+    return f
+
+
+def find_map(lik, starts=None) -> tuple[np.ndarray, float]:
+    """Maximum of the posterior (``x``, ln posterior) by Nelder–Mead then Powell."""
+    from scipy.optimize import minimize  # noqa: PLC0415
+
+    space = lik.space
+    cands = [np.array([space.priors[n].centre() for n in space.free], dtype=float)]
+    fp = getattr(lik, "feasible_point", None)
+    if fp is not None:
+        cands.append(np.asarray(fp, dtype=float))
+    if starts is not None:
+        cands.extend(np.atleast_2d(starts))
+    vals = [lik.logpost(c) for c in cands]
+    best = int(np.argmax(vals))
+    if not math.isfinite(vals[best]):
+        raise ValueError("the posterior is zero at the prior centre and at the constraints' "
+                         "feasible point: check the priors against the templates' ranges")
+    x0 = cands[best]
+    f = _neg(lik)
+    scale = np.array([max(space.priors[n].scale(), 1e-12) for n in space.free])
+    res = minimize(lambda u: f(x0 + u * scale), np.zeros_like(x0), method="Nelder-Mead",
+                   options=dict(xatol=1e-6, fatol=1e-9, maxiter=4000 * x0.size, adaptive=x0.size > 2))
+    x1 = x0 + res.x * scale
+    res2 = minimize(lambda u: f(x1 + u * scale), np.zeros_like(x1), method="Powell",
+                    options=dict(xtol=1e-7, ftol=1e-10, maxiter=4000 * x0.size))
+    x2 = x1 + np.atleast_1d(res2.x) * scale
+    xb = x2 if f(x2) <= f(x1) else x1
+    return xb, lik.logpost(xb)
+
+
+def initial_ball(lik, x_map, n_walkers: int, rng: np.random.Generator, ball: float = 1e-3) -> np.ndarray:
+    """``n_walkers`` points near ``x_map`` with finite posterior (module doc)."""
+    space = lik.space
+    scale = np.array([max(space.priors[n].scale(), 1e-12) for n in space.free]) * ball
+    lo, hi = getattr(lik, "support_box", space.box())
+    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+    eps = 1e-9 * np.where(np.isfinite(hi - lo), hi - lo, 1.0)
+    pts = np.empty((n_walkers, x_map.size))
+    for w in range(n_walkers):
+        s = scale.copy()
+        for attempt in range(2000):
+            p = x_map + s * rng.standard_normal(x_map.size)
+            p = np.clip(p, lo + eps, hi - eps)
+            if math.isfinite(lik.logpost(p)):
+                pts[w] = p
+                break
+            if attempt % 50 == 49:
+                s *= 0.5
+        else:
+            raise ValueError("could not place walkers with a finite posterior near the MAP")
+    return pts
+
+
+def _global_logpost(x):
+    return _GLOBAL["lik"].logpost(x)
+
+
+class _MPILogPost:
+    """Picklable log posterior for MPI workers: each rank builds the analysis once."""
+
+    def __init__(self, likelihood_file, measurement):
+        self.likelihood_file, self.measurement = str(likelihood_file), measurement
+
+    def __call__(self, x):
+        key = (self.likelihood_file, self.measurement)
+        if _GLOBAL.get("mpi_key") != key:
+            from .analysis import load_analysis  # noqa: PLC0415
+
+            _GLOBAL["mpi_lik"] = load_analysis(self.likelihood_file, measurement=self.measurement).likelihood
+            _GLOBAL["mpi_key"] = key
+        return _GLOBAL["mpi_lik"].logpost(x)
+
+
+def _make_pool(pool, lik, analysis):
+    """(pool or None, log-prob function, closer)."""
+    if pool == 1:
+        return None, lik.logpost, lambda: None
+    if pool == "mpi":
+        try:
+            from mpi4py.futures import MPIPoolExecutor  # noqa: PLC0415
+        except ImportError:
+            raise ValueError("sampler.pool: mpi needs mpi4py (pip install 'ksztri_infer[mpi]')") from None
+        if analysis is None or analysis.path is None:
+            raise ValueError("sampler.pool: mpi needs a likelihood file")
+        ex = MPIPoolExecutor()
+        meas = None if analysis.measurement.source is None else analysis.measurement.source
+        return ex, _MPILogPost(analysis.path.resolve(), meas), ex.shutdown
+    import multiprocessing as mp  # noqa: PLC0415
+
+    _GLOBAL["lik"] = lik
+    ctx = mp.get_context("fork")
+    p = ctx.Pool(int(pool))
+
+    def close():
+        p.close()
+        p.join()
+    return p, _global_logpost, close
+
+
+def run_emcee(lik, out_dir, walkers: int = 32, max_steps: int = 20000, seed: int = 1,
+              check_every: int = 200, tau_factor: float = 50.0, pool=1, ball: float = 1e-3,
+              progress: bool = False, fingerprint: str = "", analysis=None) -> ChainResult:
+    """Run (or continue) the chain in ``out_dir/chain.h5`` (module doc)."""
+    import emcee  # noqa: PLC0415
+    import h5py  # noqa: PLC0415
+
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    path = out_dir / "chain.h5"
+    ndim = len(lik.free)
+    if walkers < 2 * ndim:
+        raise ValueError(f"sampler.walkers = {walkers} must be at least 2 × {ndim} free parameters")
+    resumed = False
+    if path.exists():
+        with h5py.File(path, "r") as fh:
+            old = fh.attrs.get(_FINGERPRINT_ATTR, "")
+            old = old.decode() if isinstance(old, bytes) else str(old)
+        if old != fingerprint:
+            raise ValueError(f"{path} holds a chain of another likelihood (fingerprint {old!r}, now "
+                             f"{fingerprint!r}); use a new --out folder")
+        backend = emcee.backends.HDFBackend(str(path))
+        if backend.iteration > 0 and backend.shape != (walkers, ndim):
+            raise ValueError(f"{path} holds {backend.shape[0]} walkers × {backend.shape[1]} parameters, "
+                             f"the likelihood file asks for {walkers} × {ndim}")
+        resumed = backend.iteration > 0
+    else:
+        backend = emcee.backends.HDFBackend(str(path))
+        backend.reset(walkers, ndim)
+        with h5py.File(path, "a") as fh:
+            fh.attrs[_FINGERPRINT_ATTR] = fingerprint
+    rng = np.random.default_rng(seed)
+    x_map, lp_map = find_map(lik)
+    if resumed:
+        initial = None
+    else:
+        initial = initial_ball(lik, x_map, walkers, rng, ball)
+    p, fn, close = _make_pool(pool, lik, analysis)
+    try:
+        sampler = emcee.EnsembleSampler(walkers, ndim, fn, pool=p, backend=backend)
+        if not resumed:
+            sampler.random_state = np.random.RandomState(seed).get_state()
+        done = backend.iteration
+        converged = False
+        tau = np.full(ndim, np.nan)
+        if done > 0:
+            tau = backend.get_autocorr_time(tol=0)
+            converged = bool(np.all(np.isfinite(tau)) and done > tau_factor * np.max(tau))
+        if not converged and done < max_steps:
+            if initial is None:
+                initial = backend.get_last_sample()  # carries emcee's generator state
+            for _ in sampler.sample(initial, iterations=max_steps - done, progress=progress,
+                                    progress_kwargs=dict(file=sys.stderr)):
+                it = sampler.iteration
+                if it % check_every:
+                    continue
+                tau = sampler.get_autocorr_time(tol=0)
+                if np.all(np.isfinite(tau)) and it > tau_factor * np.max(tau):
+                    converged = True
+                    break
+        n = backend.iteration
+        if n > 0:
+            tau = backend.get_autocorr_time(tol=0)
+            converged = bool(np.all(np.isfinite(tau)) and n > tau_factor * np.max(tau))
+    finally:
+        close()
+    return ChainResult(path=path, n_steps=int(backend.iteration), n_walkers=walkers,
+                       autocorr_time=np.asarray(tau, dtype=float), converged=converged, map_x=x_map,
+                       map_logpost=float(lp_map), resumed=resumed, tau_factor=tau_factor)
+
+
+def chain_samples(path, autocorr_time=None):
+    """(flat samples, ln posterior, discard, thin) after burn-in: discard 2 max τ (at most half
+    the chain), thin by ½ min τ."""
+    import emcee  # noqa: PLC0415
+
+    backend = emcee.backends.HDFBackend(str(path), read_only=True)
+    n = backend.iteration
+    if n < 2:
+        raise ValueError(f"{path} holds {n} steps: too few for a summary")
+    tau = backend.get_autocorr_time(tol=0) if autocorr_time is None else np.asarray(autocorr_time)
+    tmax = float(np.nanmax(tau)) if np.any(np.isfinite(tau)) else n / 4
+    tmin = float(np.nanmin(tau)) if np.any(np.isfinite(tau)) else 1.0
+    discard = int(min(math.ceil(2 * tmax), n // 2))
+    thin = max(1, int(0.5 * tmin))
+    x = backend.get_chain(discard=discard, thin=thin, flat=True)
+    lp = backend.get_log_prob(discard=discard, thin=thin, flat=True)
+    return x, lp, discard, thin
