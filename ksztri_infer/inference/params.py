@@ -79,8 +79,10 @@ class Prior:
         return 0.0
 
     def describe(self) -> str:
-        return {"uniform": f"uniform [{self.a:g}, {self.b:g}]", "gauss": f"gauss({self.a:g}, {self.b:g})",
-                "loguniform": f"log-uniform [{self.a:g}, {self.b:g}]", "fixed": f"fixed {self.a:g}"}[self.kind]
+        return {"uniform": f"uniform [{self.a:g}, {self.b:g}]",
+                "gauss": f"gauss({self.a:g}, {self.b:g})",
+                "loguniform": f"log-uniform [{self.a:g}, {self.b:g}]",
+                "fixed": f"fixed {self.a:g}"}[self.kind]
 
     def as_dict(self) -> dict:
         return {self.kind: self.a if self.kind == "fixed" else [self.a, self.b]}
@@ -192,8 +194,8 @@ class ParamSpace:
         coeffs, off = self._substitute(spec["linear"], what)
         off += _num(spec.get("offset", 0.0), f"{what}.offset")
         self.derived[name] = (coeffs, off)
-        terms = " + ".join(f"{c:g} {k}" for k, c in spec["linear"].items())
-        self.derived_text[name] = f"{name} = {terms} + {off:g}" if off else f"{name} = {terms}"
+        terms = _affine_text(spec["linear"], off)
+        self.derived_text[name] = f"{name} = {terms}"
         if spec.get("label"):
             self.labels[name] = str(spec["label"])
 
@@ -211,7 +213,7 @@ class ParamSpace:
         if not lo <= hi:
             raise ValueError(f"{what}: min {lo} > max {hi}")
         coeffs, off = self._substitute(spec["linear"], what)
-        text = " + ".join(f"{c:g} {k}" for k, c in spec["linear"].items())
+        text = _affine_text(spec["linear"])
         rng = f"{lo:g} ≤ {text}" if math.isfinite(lo) else text
         rng = f"{rng} ≤ {hi:g}" if math.isfinite(hi) else rng
         self.constraints.append((coeffs, lo - off, hi - off, rng))
@@ -393,6 +395,19 @@ class _SymTanh:
 
     def xe(self, z):
         return 0.5 * (1.0 - np.tanh((np.asarray(z, dtype=float) - self.z_mid) / self.w))
+
+
+def _affine_text(coeffs: dict, offset: float = 0.0) -> str:
+    """'z_mid − 0.5 dz_50 + 0.009' from coefficients and an offset."""
+    out = ""
+    for k, c in coeffs.items():
+        c = float(c)
+        mag = "" if abs(c) == 1.0 else f"{abs(c):g} "
+        sign = "−" if c < 0 else "+"
+        out += (f"{'−' if c < 0 else ''}{mag}{k}" if not out else f" {sign} {mag}{k}")
+    if offset:
+        out += f" {'−' if offset < 0 else '+'} {abs(offset):g}"
+    return out
 
 
 def _check_name(name, where):

@@ -157,11 +157,15 @@ def run_emcee(lik, out_dir, walkers: int = 32, max_steps: int = 20000, seed: int
     import h5py  # noqa: PLC0415
 
     out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
     path = out_dir / "chain.h5"
     ndim = len(lik.free)
+    if ndim < 1:
+        raise ValueError("no free parameter to sample (every parameter is fixed)")
     if walkers < 2 * ndim:
         raise ValueError(f"sampler.walkers = {walkers} must be at least 2 × {ndim} free parameters")
+    rng = np.random.default_rng(seed)
+    x_map, lp_map = find_map(lik)
+    out_dir.mkdir(parents=True, exist_ok=True)
     resumed = False
     if path.exists():
         with h5py.File(path, "r") as fh:
@@ -180,8 +184,6 @@ def run_emcee(lik, out_dir, walkers: int = 32, max_steps: int = 20000, seed: int
         backend.reset(walkers, ndim)
         with h5py.File(path, "a") as fh:
             fh.attrs[_FINGERPRINT_ATTR] = fingerprint
-    rng = np.random.default_rng(seed)
-    x_map, lp_map = find_map(lik)
     if resumed:
         initial = None
     else:

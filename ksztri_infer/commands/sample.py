@@ -1,0 +1,54 @@
+"""MCMC over template amplitudes and reionization parameters.
+
+``ksztri sample --likelihood FILE.yaml --out DIR [--measurement FILE]`` validates the
+likelihood file (likelihoods/README.md), finds the maximum posterior, runs emcee with its
+HDF5 backend in ``DIR/chain.h5`` (rerunning on the same DIR continues the same chain) and
+writes getdist chain files (``chain.txt``, ``.paramnames``, ``.ranges``), ``summary.json``,
+``triangle.png``, ``clkk_fit.png`` and ``report.md``. Bad input: one error line, exit 2,
+nothing written.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+
+
+def add_arguments(p):
+    p.add_argument("--likelihood", required=True, help="likelihood YAML file")
+    p.add_argument("--out", required=True, help="output folder (chain.h5, summary.json, plots, report)")
+    p.add_argument("--measurement", default=None, help="measurement file replacing the YAML's")
+    p.add_argument("--seed", type=int, default=None, help="overrides sampler.seed")
+    p.add_argument("--max-steps", type=int, default=None, help="overrides sampler.max_steps")
+    p.add_argument("--quiet", action="store_true", help="no progress bar or summary lines")
+
+
+def run(args) -> int:
+    from ..inference.analysis import load_analysis  # noqa: PLC0415
+    from ..inference.report import write_outputs  # noqa: PLC0415
+    from ..inference.sampler import run_emcee  # noqa: PLC0415
+
+    t0 = time.perf_counter()
+    overrides = {}
+    if args.seed is not None:
+        overrides.setdefault("sampler", {})["seed"] = args.seed
+    if args.max_steps is not None:
+        if args.max_steps < 1:
+            raise ValueError(f"--max-steps must be ≥ 1, got {args.max_steps}")
+        overrides.setdefault("sampler", {})["max_steps"] = args.max_steps
+    analysis = load_analysis(args.likelihood, measurement=args.measurement, overrides=overrides)
+    s = analysis.sampler
+    progress = s["progress"] and not args.quiet and sys.stderr.isatty()
+    result = run_emcee(analysis.likelihood, args.out, walkers=s["walkers"], max_steps=s["max_steps"],
+                       seed=s["seed"], check_every=s["check_every"], tau_factor=s["tau_factor"],
+                       pool=s["pool"], ball=s["ball"], progress=progress,
+                       fingerprint=analysis.fingerprint, analysis=analysis)
+    summary = write_outputs(analysis, result, args.out, seed=s["seed"])
+    if not args.quiet:
+        print(f"{result.n_steps} steps × {result.n_walkers} walkers"
+              f"{' (resumed)' if result.resumed else ''}, converged: {summary['converged']}, "
+              f"{time.perf_counter() - t0:.1f} s; wrote {args.out}/summary.json, report.md, plots")
+        for n, p in summary["params"].items():
+            lim = f", < {p['upper_95']:.4g} (95%)" if "upper_95" in p else ""
+            print(f"  {n:12s} {p['mean']:.4g} ± {p['std']:.3g}{lim}")
+    return 0

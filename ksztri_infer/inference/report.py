@@ -1,0 +1,367 @@
+"""Outputs of a sampling run: getdist chain files, summary.json, plots and report.md.
+
+(docs/inference.md, "Outputs".) Marginal statistics come from getdist ``MCSamples`` built
+with the prior ranges (``chain.ranges``), so a parameter whose posterior piles up at a
+prior edge gets a one-tail limit. ``upper_95`` (parameters bounded below) is the one-sided
+95% upper limit: the weighted 95% quantile (getdist ``confidence(…, 0.05, upper=True)``).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from ..flatsky.io import atomic_path
+from .fit import chi2_pte, gls_joint, gls_single
+
+__all__ = ["write_getdist", "load_getdist", "param_stats", "build_summary", "write_summary",
+           "render_report", "plot_triangle", "plot_clkk_fit", "write_outputs", "rebuild_report"]
+
+ROOT = "chain"
+_LABELS = {"z_mid": r"z_{\rm mid}", "dz": r"\Delta z", "tau": r"\tau", "dz_25_75": r"z_{25}-z_{75}",
+           "z_end": r"z_{\rm end}"}
+
+
+def _label(name, labels):
+    if name in labels:
+        return labels[name]
+    if name in _LABELS:
+        return _LABELS[name]
+    if name.startswith("A_"):
+        return "A_{\\rm " + name[2:].replace("_", "\\_") + "}"
+    return name.replace("_", "\\_")
+
+
+def _fmt_range(v):
+    return "N" if v is None or not math.isfinite(v) else repr(float(v))
+
+
+def write_getdist(out_dir, names, labels, ranges, samples, minus_logpost, derived_names=()):
+    """``chain.txt`` (weight, −ln posterior, parameters), ``chain.paramnames``, ``chain.ranges``."""
+    out_dir = Path(out_dir)
+    samples = np.atleast_2d(samples)
+    data = np.column_stack([np.ones(samples.shape[0]), minus_logpost, samples])
+    with atomic_path(out_dir / f"{ROOT}.txt") as tmp:
+        np.savetxt(tmp, data, fmt="%.10e")
+    lines = [f"{n}{'*' if n in derived_names else ''}\t{_label(n, labels)}" for n in names]
+    with atomic_path(out_dir / f"{ROOT}.paramnames") as tmp:
+        tmp.write_text("\n".join(lines) + "\n")
+    rl = [f"{n}\t{_fmt_range(ranges.get(n, (None, None))[0])}\t{_fmt_range(ranges.get(n, (None, None))[1])}"
+          for n in names]
+    with atomic_path(out_dir / f"{ROOT}.ranges") as tmp:
+        tmp.write_text("\n".join(rl) + "\n")
+
+
+def load_getdist(chains_dir):
+    """getdist MCSamples from the chain files of a run folder (ranges applied)."""
+    from getdist import loadMCSamples  # noqa: PLC0415
+
+    root = Path(chains_dir) / ROOT
+    for ext in (".txt", ".paramnames"):
+        if not Path(str(root) + ext).is_file():
+            raise ValueError(f"{chains_dir} has no {ROOT}{ext} (run ksztri sample first)")
+    with _quiet():
+        return loadMCSamples(str(root), settings={"ignore_rows": 0})
+
+
+def _quiet():
+    """getdist prints chatter ('Removed no burn in') on stdout: silence it."""
+    import contextlib  # noqa: PLC0415
+    import io  # noqa: PLC0415
+
+    return contextlib.redirect_stdout(io.StringIO())
+
+
+def _mcsamples(names, labels, ranges, samples):
+    from getdist import MCSamples  # noqa: PLC0415
+
+    rng = {n: [None if not math.isfinite(a) else a, None if not math.isfinite(b) else b]
+           for n, (a, b) in ranges.items() if n in names}
+    with _quiet():
+        return MCSamples(samples=np.atleast_2d(samples), names=list(names),
+                         labels=[_label(n, labels) for n in names], ranges=rng,
+                         settings={"ignore_rows": 0}, sampler="mcmc")
+
+
+def param_stats(mc, names, bounded_below=()) -> dict:
+    """Per parameter: mean, std, limits_68, limits_95 (getdist), upper_95 where bounded below."""
+    with _quiet():
+        stats = mc.getMargeStats()
+    out = {}
+    for n in names:
+        p = stats.parWithName(n)
+        d = {"mean": float(p.mean), "std": float(p.err)}
+        for key, lim in (("limits_68", p.limits[0]), ("limits_95", p.limits[1])):
+            d[key] = [float(lim.lower), float(lim.upper)]
+            d[key + "_type"] = lim.limitType()
+        if n in bounded_below:
+            i = mc.index[n]
+            d["upper_95"] = float(mc.confidence(mc.samples[:, i], 0.05, upper=True, weights=mc.weights))
+        out[n] = d
+    return out
+
+
+def _amplitude_fits(lik, x_map):
+    """GLS fits of every component's template at the MAP's template parameters."""
+    T = lik.templates_at(x_map)
+    d, cinv = lik.data, lik.cinv
+    names = [n for n, t in T.items() if t is not None]
+    per = {}
+    for n in names:
+        a, s = gls_single(T[n], d, cinv)
+        per[n] = {"value": a, "sigma": s}
+    joint = {}
+    if len(names) > 1:
+        A, cov = gls_joint(np.array([T[n] for n in names]), d, cinv)
+        for i, n in enumerate(names):
+            joint[n] = {"value": float(A[i]), "sigma": float(math.sqrt(cov[i, i]))}
+        model = A @ np.array([T[n] for n in names])
+        corr = (cov / np.sqrt(np.outer(np.diag(cov), np.diag(cov)))).tolist()
+    else:
+        model = per[names[0]]["value"] * T[names[0]] if names else np.zeros_like(d)
+        corr = [[1.0]]
+    r = d - model
+    chi2 = float(r @ cinv @ r)
+    dof = d.size - len(names)
+    first = lik.components[0].name
+    tp = dict(zip(lik.free, map(float, x_map), strict=True))
+    tparams = {n: tp[n] for c in lik.components for n in c.param_names if n in tp}
+    return {"value": per[first]["value"] if first in per else float("nan"),
+            "sigma": per[first]["sigma"] if first in per else float("nan"),
+            "component": first, "template_params": tparams, "per_component": per,
+            "joint": joint, "joint_correlation": corr, "joint_chi2": chi2, "joint_dof": dof,
+            "joint_pte": chi2_pte(chi2, dof),
+            "cinv": "Hartlap-corrected" if lik.correction == "hartlap" else "uncorrected"}
+
+
+def build_summary(analysis, result, samples, logpost, discard, thin) -> tuple[dict, object]:
+    """summary.json content and the getdist MCSamples (free + derived parameters)."""
+    lik = analysis.likelihood
+    space = lik.space
+    free = list(space.free)
+    der = lik.derived_table(samples)
+    dnames = [n for n in der if np.all(np.isfinite(der[n]))]
+    names = free + dnames
+    allx = np.column_stack([samples] + [der[n] for n in dnames]) if dnames else samples
+    ranges = {n: (space.priors[n].lower, space.priors[n].upper) for n in free}
+    bounded = [n for n in free if math.isfinite(space.priors[n].lower)]
+    mc = _mcsamples(names, space.labels, ranges, allx)
+    stats = param_stats(mc, names, bounded)
+    for n in free:
+        stats[n]["prior"] = space.priors[n].describe()
+        stats[n]["map"] = float(result.map_x[free.index(n)])
+    for n in dnames:
+        stats[n]["derived"] = True
+        if n in space.derived_text:
+            stats[n]["definition"] = space.derived_text[n]
+    chi2_map = lik.chi2(result.map_x)
+    dof = lik.meas.n_bins - len(free)
+    tau = {n: float(t) for n, t in zip(free, result.autocorr_time, strict=True)}
+    tmax = max(tau.values()) if tau and all(math.isfinite(t) for t in tau.values()) else float("nan")
+    n_eff = float(result.n_walkers * (result.n_steps - discard) / tmax) if math.isfinite(tmax) and tmax > 0 \
+        else float("nan")
+    summary = {
+        "params": stats,
+        "amplitude_fit": _amplitude_fits(lik, result.map_x),
+        "autocorr_time": tau,
+        "n_effective": n_eff,
+        "converged": bool(result.converged),
+        "convergence_rule": f"chain longer than {result.tau_factor:g} × max integrated autocorrelation time",
+        "n_steps": int(result.n_steps), "n_walkers": int(result.n_walkers),
+        "discard": int(discard), "thin": int(thin), "n_samples": int(samples.shape[0]),
+        "resumed": bool(result.resumed),
+        "map": {n: float(v) for n, v in zip(free, result.map_x, strict=True)},
+        "map_logpost": float(result.map_logpost),
+        "chi2": {"map": chi2_map, "map_hartlap": chi2_map * lik.hartlap, "dof": dof,
+                 "pte": chi2_pte(chi2_map * lik.hartlap, dof)},
+        "covariance": {"correction": lik.correction, "n_sims": lik.n_sims, "hartlap_factor": lik.hartlap},
+        "measurement": {"source": lik.meas.source, "n_bins": lik.meas.n_bins,
+                        "L_centers": lik.meas.L_centers.tolist()},
+        "components": [{"name": c.name, "kind": c.kind, "amplitude": c.amplitude, "source": c.source,
+                        "params": list(c.param_names)} for c in lik.components],
+        "constraints": [t for *_, t in space.constraints],
+        "dz_convention": analysis.dz_convention,
+        "convention": analysis.convention,
+        "likelihood_file": None if analysis.path is None else str(analysis.path),
+        "fingerprint": analysis.fingerprint,
+    }
+    return summary, mc
+
+
+def write_summary(path, summary):
+    with atomic_path(path) as tmp:
+        tmp.write_text(json.dumps(summary, indent=1, sort_keys=False, default=_json_default) + "\n")
+
+
+def _json_default(o):
+    if isinstance(o, (np.floating, np.integer)):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    raise TypeError(type(o))
+
+
+def _g(v, nd=3):
+    return f"{v:.{nd}g}" if math.isfinite(v) else "nan"
+
+
+def render_report(summary: dict) -> str:
+    """report.md text from a summary (limits as sentences, fits, χ², convergence)."""
+    lines = ["# C_L^KK likelihood report", ""]
+    meas = summary["measurement"]
+    cov = summary["covariance"]
+    lines += [f"Measurement `{meas['source']}`: {meas['n_bins']} bins, L = "
+              f"{meas['L_centers'][0]:g}–{meas['L_centers'][-1]:g}. Covariance correction "
+              f"`{cov['correction']}` (n_sims = {cov['n_sims']}, Hartlap factor "
+              f"{cov['hartlap_factor']:.4f}).",
+              f"Normalisation convention: {summary.get('convention') or 'not stated'}; duration "
+              f"convention of dz: {summary.get('dz_convention') or 'n/a'} (z_p − z_q in % ionized).", ""]
+    comps = ", ".join(f"{c['name']} ({c['kind']}, amplitude {c['amplitude'] or '1'})"
+                      for c in summary["components"])
+    lines += [f"Model: {comps}.", ""]
+    if summary["constraints"]:
+        lines += ["Constraints: " + "; ".join(summary["constraints"]) + ".", ""]
+    lines += ["## Limits", ""]
+    for n, s in summary["params"].items():
+        kind = " (derived)" if s.get("derived") else ""
+        l95 = s["limits_95"]
+        if "upper_95" in s and s.get("limits_95_type", "two") != "two":
+            lines.append(f"- {n} < {_g(s['upper_95'])} at 95%{kind} (one-tail; mean {_g(s['mean'])}, "
+                         f"prior {s.get('prior', '')}).")
+        else:
+            txt = (f"- {n} = {_g(s['mean'])} ± {_g(s['std'], 2)} (68%){kind}; 95% interval "
+                   f"[{_g(l95[0])}, {_g(l95[1])}]")
+            if "upper_95" in s:
+                txt += f"; {n} < {_g(s['upper_95'])} at 95% (one-sided)"
+            lines.append(txt + ".")
+    af = summary["amplitude_fit"]
+    tp = ", ".join(f"{k} = {v:.4g}" for k, v in af["template_params"].items()) or "(none)"
+    lines += ["", "## Amplitude fits (generalised least squares)", "",
+              f"Templates at the MAP parameters {tp}, {af['cinv']} C⁻¹; "
+              "Â = tᵀC⁻¹d / tᵀC⁻¹t, σ = (tᵀC⁻¹t)^−½.", "",
+              "| component | Â (alone) | σ | Â/σ | Â (joint) | σ (joint) |", "|---|---|---|---|---|---|"]
+    for n, v in af["per_component"].items():
+        j = af["joint"].get(n, {"value": float("nan"), "sigma": float("nan")})
+        lines.append(f"| {n} | {_g(v['value'])} | {_g(v['sigma'])} | {_g(v['value'] / v['sigma'], 2)} | "
+                     f"{_g(j['value'])} | {_g(j['sigma'])} |")
+    c2 = summary["chi2"]
+    lines += ["", "## Goodness of fit", "",
+              f"At the MAP: χ² = {c2['map_hartlap']:.2f} (Hartlap-scaled; raw {c2['map']:.2f}) for "
+              f"{c2['dof']} degrees of freedom, probability to exceed {_g(c2['pte'])}.",
+              f"Joint GLS fit: χ² = {af['joint_chi2']:.2f} for {af['joint_dof']} dof, PTE "
+              f"{_g(af['joint_pte'])}.", ""]
+    tau = summary["autocorr_time"]
+    lines += ["## Convergence", "",
+              f"{summary['n_walkers']} walkers × {summary['n_steps']} steps"
+              f"{' (resumed)' if summary.get('resumed') else ''}; burn-in {summary['discard']} steps "
+              f"discarded, thinned by {summary['thin']} → {summary['n_samples']} samples.",
+              "Integrated autocorrelation times: " + ", ".join(f"{n} {_g(t)}" for n, t in tau.items()) + ".",
+              f"Effective samples ≈ {_g(summary['n_effective'])}. Criterion: {summary['convergence_rule']}: "
+              + ("**met** (converged)." if summary["converged"] else
+                 "**not met** (stopped at the step cap; treat the limits as preliminary)."), ""]
+    return "\n".join(lines)
+
+
+def plot_triangle(mc, names, path):
+    import matplotlib  # noqa: PLC0415
+
+    matplotlib.use("Agg")
+    from getdist import plots  # noqa: PLC0415
+
+    g = plots.get_subplot_plotter(width_inch=2.2 * max(len(names), 2) + 1)
+    g.settings.progress = False
+    g.triangle_plot([mc], list(names), filled=True)
+    with atomic_path(path) as tmp:
+        g.fig.savefig(tmp, format="png", dpi=110)
+    import matplotlib.pyplot as plt  # noqa: PLC0415
+
+    plt.close(g.fig)
+
+
+def plot_clkk_fit(lik, samples, x_map, path, rng, n_band: int = 400):
+    """Data (open symbols for negative points), each component at the MAP, posterior band."""
+    import matplotlib  # noqa: PLC0415
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt  # noqa: PLC0415
+
+    L, d, err = lik.meas.L_centers, lik.data, lik.meas.err
+    take = samples[rng.choice(samples.shape[0], size=min(n_band, samples.shape[0]), replace=False)]
+    tot = []
+    for x in take:
+        m = lik.model_v(lik.values(x))
+        if m is not None:
+            tot.append(m)
+    tot = np.array(tot)
+    fig, ax = plt.subplots(figsize=(6.4, 4.4))
+    pos = d > 0
+    ax.errorbar(L[pos], d[pos], err[pos], fmt="o", color="C0", label="data")
+    if np.any(~pos):
+        ax.errorbar(L[~pos], -d[~pos], err[~pos], fmt="o", mfc="none", color="C0", label="data (negative)")
+    if tot.size:
+        for q, alpha in (((2.5, 97.5), 0.2), ((16, 84), 0.35)):
+            lo, hi = np.percentile(tot, q, axis=0)
+            ax.fill_between(L, np.maximum(lo, 1e-300), np.maximum(hi, 1e-300), color="k", alpha=alpha, lw=0)
+        ax.plot(L, np.median(tot, axis=0), "k-", lw=1.2, label="total (posterior median, 68/95%)")
+    for i, (n, v) in enumerate(lik.component_values(x_map).items()):
+        ax.plot(L, np.abs(v), "--", color=f"C{i + 1}", label=f"{n} (MAP)")
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("$L$")
+    ax.set_ylabel(r"$|C_L^{KK}|$")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, format="png", dpi=110)
+    plt.close(fig)
+
+
+def write_outputs(analysis, result, out_dir, seed: int = 0) -> dict:
+    """Everything after sampling: getdist files, summary.json, triangle.png, clkk_fit.png, report.md."""
+    from .sampler import chain_samples  # noqa: PLC0415
+
+    out_dir = Path(out_dir)
+    lik = analysis.likelihood
+    samples, logpost, discard, thin = chain_samples(result.path, result.autocorr_time)
+    summary, mc = build_summary(analysis, result, samples, logpost, discard, thin)
+    der = lik.derived_table(samples)
+    dnames = [n for n in der if np.all(np.isfinite(der[n]))]
+    names = list(lik.free) + dnames
+    allx = np.column_stack([samples] + [der[n] for n in dnames]) if dnames else samples
+    ranges = {n: (lik.space.priors[n].lower, lik.space.priors[n].upper) for n in lik.free}
+    write_getdist(out_dir, names, lik.space.labels, ranges, allx, -logpost, derived_names=dnames)
+    write_summary(out_dir / "summary.json", summary)
+    plot_triangle(mc, list(lik.free), out_dir / "triangle.png")
+    plot_clkk_fit(lik, samples, result.map_x, out_dir / "clkk_fit.png", np.random.default_rng(seed))
+    with atomic_path(out_dir / "report.md") as tmp:
+        tmp.write_text(render_report(summary))
+    return summary
+
+
+def rebuild_report(chains_dir, out_path) -> dict:
+    """``ksztri report``: recompute the marginal statistics from the getdist files of a run
+    folder, merge them into its summary.json and write the report."""
+    chains_dir = Path(chains_dir)
+    spath = chains_dir / "summary.json"
+    if not spath.is_file():
+        raise ValueError(f"{chains_dir} has no summary.json (run ksztri sample --out {chains_dir} first)")
+    try:
+        summary = json.loads(spath.read_text())
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"{spath} is not valid JSON: {exc}") from None
+    mc = load_getdist(chains_dir)
+    names = [p.name for p in mc.paramNames.names]
+    bounded = [n for n in names if "upper_95" in summary.get("params", {}).get(n, {})]
+    stats = param_stats(mc, names, bounded)
+    for n, s in stats.items():
+        old = summary["params"].get(n, {})
+        for k in ("prior", "map", "derived", "definition"):
+            if k in old:
+                s[k] = old[k]
+    summary["params"] = stats
+    with atomic_path(out_path) as tmp:
+        tmp.write_text(render_report(summary))
+    return summary
