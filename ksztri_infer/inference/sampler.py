@@ -103,6 +103,54 @@ def initial_ball(lik, x_map, n_walkers: int, rng: np.random.Generator, ball: flo
     return pts
 
 
+def _buffered_backend_class():
+    import emcee  # noqa: PLC0415
+
+    class BufferedHDFBackend(emcee.backends.HDFBackend):
+        """emcee's HDF5 backend writing ``flush_every`` steps per file opening (the stock one
+        opens the file for every step: milliseconds per step). :meth:`flush` writes what is
+        buffered; the sampler flushes on every convergence check and when it stops (also on
+        an exception or KeyboardInterrupt), so a rerun continues from the last flushed step."""
+
+        def __init__(self, filename, flush_every: int = 200, **kw):
+            super().__init__(filename, **kw)
+            self.flush_every = int(flush_every)
+            self._buf = []
+
+        @property
+        def iteration(self):
+            return emcee.backends.HDFBackend.iteration.fget(self) + len(self._buf)
+
+        def save_step(self, state, accepted):
+            rs = state.random_state
+            self._buf.append((np.array(state.coords, dtype=float), np.array(state.log_prob, dtype=float),
+                              np.array(accepted), None if rs is None else tuple(rs)))
+            if len(self._buf) >= self.flush_every:
+                self.flush()
+
+        def flush(self):
+            if not self._buf:
+                return
+            buf, self._buf = self._buf, []
+            with self.open("a") as f:
+                g = f[self.name]
+                it = int(g.attrs["iteration"])
+                k = len(buf)
+                if g["chain"].shape[0] < it + k:
+                    g["chain"].resize(it + k, axis=0)
+                    g["log_prob"].resize(it + k, axis=0)
+                g["chain"][it: it + k] = np.array([b[0] for b in buf])
+                g["log_prob"][it: it + k] = np.array([b[1] for b in buf])
+                g["accepted"][:] += np.sum([b[2] for b in buf], axis=0)
+                rs = buf[-1][3]
+                if rs is not None:
+                    for i, v in enumerate(rs):
+                        g.attrs[f"random_state_{i}"] = v
+                g.attrs["iteration"] = it + k
+
+    return BufferedHDFBackend
+
+
 def _global_logpost(x):
     return _GLOBAL["lik"].logpost(x)
 
@@ -167,6 +215,7 @@ def run_emcee(lik, out_dir, walkers: int = 32, max_steps: int = 20000, seed: int
     x_map, lp_map = find_map(lik)
     out_dir.mkdir(parents=True, exist_ok=True)
     resumed = False
+    Backend = _buffered_backend_class()
     if path.exists():
         with h5py.File(path, "r") as fh:
             old = fh.attrs.get(_FINGERPRINT_ATTR, "")
@@ -174,13 +223,13 @@ def run_emcee(lik, out_dir, walkers: int = 32, max_steps: int = 20000, seed: int
         if old != fingerprint:
             raise ValueError(f"{path} holds a chain of another likelihood (fingerprint {old!r}, now "
                              f"{fingerprint!r}); use a new --out folder")
-        backend = emcee.backends.HDFBackend(str(path))
-        if backend.iteration > 0 and backend.shape != (walkers, ndim):
+        backend = Backend(str(path), flush_every=check_every)
+        if backend.iteration > 0 and tuple(backend.shape) != (walkers, ndim):
             raise ValueError(f"{path} holds {backend.shape[0]} walkers × {backend.shape[1]} parameters, "
                              f"the likelihood file asks for {walkers} × {ndim}")
         resumed = backend.iteration > 0
-    else:
-        backend = emcee.backends.HDFBackend(str(path))
+    if not resumed:
+        backend = Backend(str(path), flush_every=check_every)
         backend.reset(walkers, ndim)
         with h5py.File(path, "a") as fh:
             fh.attrs[_FINGERPRINT_ATTR] = fingerprint
@@ -202,20 +251,24 @@ def run_emcee(lik, out_dir, walkers: int = 32, max_steps: int = 20000, seed: int
         if not converged and done < max_steps:
             if initial is None:
                 initial = backend.get_last_sample()  # carries emcee's generator state
+            it = done
             for _ in sampler.sample(initial, iterations=max_steps - done, progress=progress,
                                     progress_kwargs=dict(file=sys.stderr)):
-                it = sampler.iteration
+                it += 1
                 if it % check_every:
                     continue
-                tau = sampler.get_autocorr_time(tol=0)
+                backend.flush()
+                tau = backend.get_autocorr_time(tol=0)
                 if np.all(np.isfinite(tau)) and it > tau_factor * np.max(tau):
                     converged = True
                     break
+        backend.flush()
         n = backend.iteration
         if n > 0:
             tau = backend.get_autocorr_time(tol=0)
             converged = bool(np.all(np.isfinite(tau)) and n > tau_factor * np.max(tau))
     finally:
+        backend.flush()
         close()
     return ChainResult(path=path, n_steps=int(backend.iteration), n_walkers=walkers,
                        autocorr_time=np.asarray(tau, dtype=float), converged=converged, map_x=x_map,
