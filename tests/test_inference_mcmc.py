@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
 from inference_helpers import (
     EDGES8,
     L8,
@@ -17,6 +16,7 @@ from inference_helpers import (
     write_table,
     write_yaml,
 )
+
 from ksztri_infer.inference.analysis import load_analysis
 from ksztri_infer.inference.fit import gls_joint
 from ksztri_infer.inference.report import build_summary

@@ -161,7 +161,7 @@ class Likelihood:
             tf = self.builtins.tau_fast
             mu, sig = float(t["value"]), float(t["sigma"])
 
-            def tau_term(v):
+            def tau_term(v, iz=iz, idz=idz, mu=mu, sig=sig):
                 x = tf(v[iz], v[idz])
                 if x != x:
                     return -math.inf
@@ -182,7 +182,7 @@ class Likelihood:
             mu, sig = float(t["value"]), float(t["sigma"])
             ev = tab.eval
 
-            def d3000_term(v):
+            def d3000_term(v, iz=iz, idz=idz, mu=mu, sig=sig):
                 z, d = v[iz], v[idz]
                 if z < zlo or z > zhi or d < dlo or d > dhi:
                     return -math.inf
