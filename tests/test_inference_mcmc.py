@@ -88,7 +88,7 @@ def test_bounded_amplitude_upper_limit_matches_dense_grid(tmp_path):
     p = np.exp(-0.5 * (chi2 - chi2.min()))
     up = quantile(A, p, 0.95)
     assert s["params"]["A_kSZ"]["upper_95"] == pytest.approx(up, rel=0.02)
-    assert s["params"]["A_kSZ"]["limits_95_type"] != "two"  # getdist one-tail at the prior edge
+    assert s["params"]["A_kSZ"]["limits_95_type"] == "one tail upper limit"  # getdist, prior edge
     m = float(np.sum(A * p) / p.sum())
     assert s["params"]["A_kSZ"]["mean"] == pytest.approx(m, rel=0.02)
 
@@ -164,4 +164,5 @@ def test_power_law_table_with_constraint_matches_brute_force(tmp_path):
         np.testing.assert_allclose(s["params"][name]["limits_95"], [lo, hi], rtol=0.03)
     dz50 = s["params"]["dz_50"]
     assert dz50["mean"] == pytest.approx(0.387 * s["params"]["dz"]["mean"] + 0.009, rel=1e-6)
+    assert dz50["limits_95"][0] >= 0.387 * 0.1 + 0.009 - 1e-12  # range carried to the derived one
     assert s["constraints"] == ["5.5 ≤ z_mid − 0.5 dz_50"]

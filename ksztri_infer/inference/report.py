@@ -104,6 +104,26 @@ def param_stats(mc, names, bounded_below=()) -> dict:
     return out
 
 
+def param_ranges(lik) -> dict:
+    """Hard ranges for getdist: the priors' supports; for affine derived parameters and
+    z_25 − z_75 the image of the prior support (interval arithmetic)."""
+    space = lik.space
+    out = {n: (space.priors[n].lower, space.priors[n].upper) for n in space.free}
+    for n, (coeffs, off) in space.derived.items():
+        lo = hi = off
+        for k, c in coeffs.items():
+            p = space.priors[k]
+            a, b = (c * p.lower, c * p.upper) if c >= 0 else (c * p.upper, c * p.lower)
+            lo, hi = lo + a, hi + b
+        out[n] = (lo, hi)
+    if lik.history is not None:
+        dn = lik.history[1]
+        a, b = out.get(dn, (0.0, math.inf))
+        f = float(lik.builtins.dz_25_75(10.0, 1.0))  # z_25 − z_75 per unit duration
+        out["dz_25_75"] = (max(a, 0.0) * f, b * f)
+    return out
+
+
 def _amplitude_fits(lik, x_map):
     """GLS fits of every component's template at the MAP's template parameters."""
     T = lik.templates_at(x_map)
@@ -146,7 +166,7 @@ def build_summary(analysis, result, samples, logpost, discard, thin) -> tuple[di
     dnames = [n for n in der if np.all(np.isfinite(der[n]))]
     names = free + dnames
     allx = np.column_stack([samples] + [der[n] for n in dnames]) if dnames else samples
-    ranges = {n: (space.priors[n].lower, space.priors[n].upper) for n in free}
+    ranges = param_ranges(lik)
     bounded = [n for n in free if math.isfinite(space.priors[n].lower)]
     mc = _mcsamples(names, space.labels, ranges, allx)
     stats = param_stats(mc, names, bounded)
@@ -228,7 +248,7 @@ def render_report(summary: dict) -> str:
     for n, s in summary["params"].items():
         kind = " (derived)" if s.get("derived") else ""
         l95 = s["limits_95"]
-        if "upper_95" in s and s.get("limits_95_type", "two") != "two":
+        if "upper_95" in s and "upper" in s.get("limits_95_type", ""):
             lines.append(f"- {n} < {_g(s['upper_95'])} at 95%{kind} (one-tail; mean {_g(s['mean'])}, "
                          f"prior {s.get('prior', '')}).")
         else:
@@ -331,7 +351,7 @@ def write_outputs(analysis, result, out_dir, seed: int = 0) -> dict:
     dnames = [n for n in der if np.all(np.isfinite(der[n]))]
     names = list(lik.free) + dnames
     allx = np.column_stack([samples] + [der[n] for n in dnames]) if dnames else samples
-    ranges = {n: (lik.space.priors[n].lower, lik.space.priors[n].upper) for n in lik.free}
+    ranges = param_ranges(lik)
     write_getdist(out_dir, names, lik.space.labels, ranges, allx, -logpost, derived_names=dnames)
     write_summary(out_dir / "summary.json", summary)
     plot_triangle(mc, list(lik.free), out_dir / "triangle.png")

@@ -1,0 +1,21 @@
+# The likelihood-file example of the likelihood issue (a public contract: keep it valid).
+# Inputs are synthetic (scripts/make_example_likelihood.py); see likelihoods/README.md.
+# Run:  ksztri sample --likelihood likelihoods/example_power_law.yaml --out chains/example
+measurement: bandpowers.json          # paths relative to this file
+covariance: {correction: hartlap}     # hartlap | sellentin_heavens | none
+components:
+  - name: ksz
+    template: {table: ksz_template.txt,
+               scaling: {power_law: {pivot: {z_mid: 8.0, dz: 4.0}, index: {z_mid: 2.519, dz: 1.737}}}}
+  - name: foregrounds
+    template: {table: fg_template.txt}
+    amplitude: A_fg
+params:
+  A_fg: {uniform: [0.0, 3.0]}
+  z_mid: {gauss: [7.69, 0.75]}
+  dz: {uniform: [0.1, 40.0]}
+derived:
+  dz_50: {linear: {dz: 0.387}, offset: 0.009}
+constraints:
+  - {linear: {z_mid: 1.0, dz_50: -0.5}, min: 5.5}
+sampler: {walkers: 32, max_steps: 20000, seed: 1}
