@@ -139,7 +139,10 @@ def build_analysis(raw: dict, base: Path | None = None, measurement=None,
                    path: Path | None = None) -> Analysis:
     """Build an :class:`Analysis` from a likelihood-file mapping (see module doc)."""
     cfg = validate(raw, ANALYSIS_SCHEMA)
-    h = hashlib.sha256(json.dumps(cfg, sort_keys=True, default=str).encode())
+    # the fingerprint covers what defines the posterior (not the sampler's run settings, so
+    # a rerun with a larger step cap continues the chain), plus every input file's bytes
+    ident = {k: v for k, v in cfg.items() if k != "sampler"}
+    h = hashlib.sha256(json.dumps(ident, sort_keys=True, default=str).encode())
     if measurement is not None:
         mpath = Path(measurement)
     elif cfg["measurement"] is not None:

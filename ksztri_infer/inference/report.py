@@ -289,12 +289,18 @@ def plot_triangle(mc, names, path):
     import matplotlib  # noqa: PLC0415
 
     matplotlib.use("Agg")
+    import warnings  # noqa: PLC0415
+
     from getdist import plots  # noqa: PLC0415
 
-    g = plots.get_subplot_plotter(width_inch=2.2 * max(len(names), 2) + 1)
-    g.settings.progress = False
-    g.triangle_plot([mc], list(names), filled=True)
-    with atomic_path(path) as tmp:
+    with warnings.catch_warnings():
+        # getdist's tick formatter uses a matplotlib attribute deprecated in 3.11
+        warnings.simplefilter("ignore", DeprecationWarning)
+        g = plots.get_subplot_plotter(width_inch=2.2 * max(len(names), 2) + 1)
+        g.settings.progress = False
+        g.triangle_plot([mc], list(names), filled=True)
+    with atomic_path(path) as tmp, warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)
         g.fig.savefig(tmp, format="png", dpi=110)
     import matplotlib.pyplot as plt  # noqa: PLC0415
 
