@@ -3,7 +3,7 @@
 Prints a table (or JSON with --json): the FFT time of an N×N grid (the unit) and, for a
 K reconstruction, K normalisation, analytic N0, lensing normalisation, lensing-hardened
 K and an M-split K set with its cross-only spectrum, the seconds, FFT units and number
-of transforms each takes.
+of transforms each takes; and the time of one likelihood call (8 bins, grid templates).
 """
 
 from __future__ import annotations
@@ -29,6 +29,9 @@ def run(args) -> int:
 
     res = run_core_bench(args.grid, args.splits, args.res, args.lmin, args.lmax, args.Lmax,
                          args.repeats)
+    from ksztri_infer.benchmarks.likelihood import time_likelihood_call  # noqa: PLC0415
+
+    res["likelihood_call_seconds"] = time_likelihood_call()
     text = json.dumps(res, indent=2)
     if args.out:
         with atomic_path(args.out) as tmp:
@@ -44,6 +47,8 @@ def run(args) -> int:
           f"of the work grid {res['work_fft_seconds'] * 1e3:.2f} ms")
     print(f"C^KK template interpolator: {res['template_interpolator_seconds'] * 1e6:.1f} µs per "
           "evaluation (target < 20 µs)")
+    print(f"likelihood (8 bins, grid templates, Hartlap): {res['likelihood_call_seconds'] * 1e6:.1f} µs "
+          "per call (target ≤ 20 µs)")
     print(f"{'operation':34s} {'seconds':>9s} {'FFT units':>10s} {'work units':>11s} {'transforms':>11s}")
     for name, v in res.items():
         if isinstance(v, dict):

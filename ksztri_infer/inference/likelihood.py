@@ -229,6 +229,16 @@ class Likelihood:
                 return -math.inf
         return lp
 
+    def in_support_v(self, v) -> bool:
+        """Inside the linear constraints (the prior densities aside)."""
+        for terms, lo, hi in self._constraints:
+            s = 0.0
+            for k, c in terms:
+                s += c * v[k]
+            if s < lo or s > hi:
+                return False
+        return True
+
     def model_v(self, v):
         """Total model on the bins for parameter list v, or None outside a template's support."""
         m = None
