@@ -158,6 +158,14 @@ def test_interrupted_run_resumes_identically(tmp_path):
     np.testing.assert_array_equal(_chain(tmp_path / "x"), _chain(tmp_path / "y"))
 
 
+def test_process_pool_gives_the_same_chain(tmp_path):
+    an = load_analysis(_small_problem(tmp_path))
+    kw = dict(walkers=12, max_steps=40, seed=7, check_every=20, tau_factor=1000, fingerprint=an.fingerprint)
+    run_emcee(an.likelihood, tmp_path / "serial", **kw)
+    run_emcee(an.likelihood, tmp_path / "pool", pool=2, **kw)
+    np.testing.assert_array_equal(_chain(tmp_path / "serial"), _chain(tmp_path / "pool"))
+
+
 # ---- bad input: one clear line, exit code 2, nothing written ------------------------------
 def _bad_case(tmp_path, case):
     t = (L8 / 100) ** -0.7

@@ -313,6 +313,7 @@ def plot_clkk_fit(lik, samples, x_map, path, rng, n_band: int = 400):
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt  # noqa: PLC0415
+    import matplotlib.ticker  # noqa: PLC0415, F401
 
     L, d, err = lik.meas.L_centers, lik.data, lik.meas.err
     take = samples[rng.choice(samples.shape[0], size=min(n_band, samples.shape[0]), replace=False)]
@@ -336,6 +337,7 @@ def plot_clkk_fit(lik, samples, x_map, path, rng, n_band: int = 400):
         ax.plot(L, np.abs(v), "--", color=f"C{i + 1}", label=f"{n} (MAP)")
     ax.set_xscale("log")
     ax.set_yscale("log")
+    ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
     ax.set_xlabel("$L$")
     ax.set_ylabel(r"$|C_L^{KK}|$")
     ax.legend(fontsize=8)
