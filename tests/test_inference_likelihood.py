@@ -132,10 +132,10 @@ def test_read_table_formats(tmp_path):
     (tmp_path / "b.txt").write_text("# made by hand\n# convention: unit\n10 1e-3\n20   2e-3\n")
     L, v, h = read_table(tmp_path / "b.txt")
     np.testing.assert_allclose(L, [10, 20])
-    from ksztri_infer.inference.templates import _header_convention
+    from ksztri_infer.inference.templates import header_convention
 
-    assert _header_convention(h) == "unit"
-    assert _header_convention('{"config": {"convention": "r24"}}') == "r24"
+    assert header_convention(h) == "unit"
+    assert header_convention('{"config": {"convention": "r24"}}') == "r24"
     L, v, _ = read_table(tmp_path / "a.csv", column="clkk_late")
     np.testing.assert_allclose(v, [1, 3])
 

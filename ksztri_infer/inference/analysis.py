@@ -19,7 +19,14 @@ from ..config import ConfigError, Field, load_yaml, validate
 from .likelihood import CORRECTIONS, Likelihood
 from .measurement import Measurement, load_measurement
 from .params import ParamSpace
-from .templates import DEFAULT_DZ_CONVENTION, Component, load_grid, match_table, read_table
+from .templates import (
+    DEFAULT_DZ_CONVENTION,
+    Component,
+    header_convention,
+    load_grid,
+    match_table,
+    read_table,
+)
 
 __all__ = ["ANALYSIS_SCHEMA", "Analysis", "load_analysis", "build_analysis"]
 
@@ -179,9 +186,7 @@ def build_analysis(raw: dict, base: Path | None = None, measurement=None,
             L, vals, header = read_table(tpath, column=t["column"])
             _file_digest(h, tpath)
             values = match_table(L, vals, meas, f"{what} table {tpath}")
-            from .templates import _header_convention  # noqa: PLC0415
-
-            conv = t["convention"] or _header_convention(header)
+            conv = t["convention"] or header_convention(header)
             if t["scaling"] is None:
                 comp = Component(c["name"], "table", meas, amplitude=c["amplitude"], values=values,
                                  convention=conv, source=str(tpath))

@@ -324,53 +324,68 @@ class TanhBuiltins:
 
     ``dz_convention``: what the analysis' duration parameter means ('10-90', '05-95', ...);
     converted to the package's z_10 − z_90 with :meth:`TanhHistory.duration`. τ comes from
-    :func:`optical_depth`, tabulated over (z_mid, Δz) once and interpolated (local cubic, as
-    the template grids; relative error < 1e-4), direct calls outside the table.
+    :func:`optical_depth`, tabulated over (z_mid, Δz) and interpolated (local cubic, as the
+    template grids; relative error < 1e-4): over ``z_range`` × ``dz_range`` (built on first
+    use) for the likelihood's τ term, over the samples' own range for chains.
     """
 
-    def __init__(self, dz_convention: str = "10-90", z_range=(4.0, 16.0), dz_range=(0.3, 12.0),
-                 n_z: int = 25, n_dz: int = 14):
+    def __init__(self, dz_convention: str = "10-90", z_range=(4.0, 16.0), dz_range=(0.3, 12.0)):
         self.dz_convention = dz_convention
         self.to_1090 = 1.0 / TanhHistory(z_mid=10.0, dz=1.0).duration(dz_convention)
         self._half_2575 = TanhHistory(z_mid=10.0, dz=1.0).duration("25-75")
         self._w99 = float(np.arctanh(0.98))  # z_99 = z_mid − w atanh(0.98), w = Δz_10-90/(2 atanh 0.8)
         self._c10 = float(np.arctanh(0.8))
-        zlo, zhi = float(max(z_range[0], 0.5)), float(z_range[1])
-        dlo, dhi = float(max(dz_range[0], 0.05)), float(dz_range[1])
-        if not (zhi > zlo and dhi > dlo):
-            zlo, zhi, dlo, dhi = 4.0, 16.0, 0.3, 12.0
-        zs = np.linspace(zlo, zhi, n_z)
-        ds = np.geomspace(dlo, dhi, n_dz)  # in the 10-90 convention
-        tab = np.array([[self._tau_direct(z, d) for d in ds] for z in zs])
-        self._tab = TemplateGrid([1.0], zs, ds, tab[..., None])
-        self._zr, self._dr = (zlo, zhi), (dlo, dhi)
+        self._range = (tuple(map(float, z_range)), tuple(float(v) * self.to_1090 for v in dz_range))
+        self._table = None
 
     @staticmethod
     def _tau_direct(z_mid, dz_1090):
         return optical_depth(_SymTanh(z_mid, dz_1090), n=2000)
+
+    @classmethod
+    def _make_table(cls, zr, dr):
+        """(TemplateGrid of τ over z_mid × Δz_10-90, z range, Δz range) or None if degenerate."""
+        zlo, zhi = max(zr[0], 0.5), zr[1]
+        dlo, dhi = max(dr[0], 0.02), dr[1]
+        if not (zhi > zlo and dhi > dlo):
+            return None
+        # node spacing ≤ 0.35 in z_mid and ≤ 1/6 in ln Δz: interpolation error < 1e-4
+        zs = np.linspace(zlo, zhi, max(4, math.ceil((zhi - zlo) / 0.35) + 1))
+        ds = np.geomspace(dlo, dhi, max(4, math.ceil(6.0 * math.log(dhi / dlo)) + 1))
+        tab = np.array([[cls._tau_direct(z, d) for d in ds] for z in zs])
+        return TemplateGrid([1.0], zs, ds, tab[..., None]), (zlo, zhi), (dlo, dhi)
+
+    def _eval(self, table, z, d):
+        if table is not None:
+            g, (zlo, zhi), (dlo, dhi) = table
+            if zlo <= z <= zhi and dlo <= d <= dhi:
+                return float(g.eval(z, d)[0])
+        if z > 0 and d > 0:
+            return float(self._tau_direct(z, d))
+        return math.nan
 
     def tau(self, z_mid, dz):
         """Optical depth for arrays of (z_mid, duration in ``dz_convention``)."""
         z = np.atleast_1d(np.asarray(z_mid, dtype=float))
         d = np.atleast_1d(np.asarray(dz, dtype=float)) * self.to_1090
         z, d = np.broadcast_arrays(z, d)
-        out = np.empty(z.shape)
-        (zlo, zhi), (dlo, dhi) = self._zr, self._dr
-        ev = self._tab.eval
-        for i, (zi, di) in enumerate(zip(z.ravel().tolist(), d.ravel().tolist(), strict=True)):
-            if zlo <= zi <= zhi and dlo <= di <= dhi:
-                out.flat[i] = ev(zi, di)[0]
-            elif zi > 0 and di > 0:
-                out.flat[i] = self._tau_direct(zi, di)
-            else:
-                out.flat[i] = np.nan
-        return out
+        ok = (z > 0) & (d > 0) & np.isfinite(z) & np.isfinite(d)
+        table = None
+        if np.count_nonzero(ok) > 64:
+            table = self._make_table((z[ok].min(), z[ok].max()), (d[ok].min(), d[ok].max()))
+        out = np.array([self._eval(table, zi, di)
+                        for zi, di in zip(z.ravel().tolist(), d.ravel().tolist(), strict=True)])
+        return out.reshape(z.shape)
 
     def tau_fast(self, z_mid: float, dz: float) -> float:
         """Scalar τ for the likelihood's τ term (NaN where the history is undefined)."""
+        if self._table is None:
+            self._table = self._make_table(*self._range) or (None, (1.0, 0.0), (1.0, 0.0))
+        tab = self._table
         d = dz * self.to_1090
-        if self._zr[0] <= z_mid <= self._zr[1] and self._dr[0] <= d <= self._dr[1]:
-            return float(self._tab.eval(z_mid, d)[0])
+        (zlo, zhi), (dlo, dhi) = tab[1], tab[2]
+        if zlo <= z_mid <= zhi and dlo <= d <= dhi:
+            return float(tab[0].eval(z_mid, d)[0])
         if z_mid > 0 and d > 0:
             return float(self._tau_direct(z_mid, d))
         return math.nan

@@ -28,13 +28,14 @@ import numpy as np
 from ..theory.templates import Template1D, TemplateGrid, load_template
 from .measurement import Measurement, normalise_convention
 
-__all__ = ["Component", "read_table", "load_grid", "match_table", "DEFAULT_DZ_CONVENTION"]
+__all__ = ["Component", "read_table", "load_grid", "match_table", "header_convention",
+           "DEFAULT_DZ_CONVENTION"]
 
 #: duration convention of a grid's ``dz`` axis when the file does not say (today's grids)
 DEFAULT_DZ_CONVENTION = "10-90"
 
 
-def _header_convention(header: str):
+def header_convention(header: str):
     """A normalisation ``convention`` named in a table's ``#`` header (JSON or ``key: value``)."""
     try:
         meta = json.loads(header)
@@ -151,7 +152,8 @@ def load_grid(path, component: str = "clkk_reion"):
     g = TemplateGrid.from_npz(path, component=component)
     extra = {}
     with np.load(path, allow_pickle=False) as d:
-        dzc = str(d["dz_convention"]) if "dz_convention" in d.files else DEFAULT_DZ_CONVENTION
+        dzc = str(d["dz_convention"]) if "dz_convention" in d.files else None
+        dzc = dzc or getattr(g, "dz_convention", None) or DEFAULT_DZ_CONVENTION
         for k in ("d3000_pksz", "tau"):
             if k in d.files:
                 extra[k] = np.asarray(d[k], dtype=float)
@@ -214,8 +216,11 @@ class Component:
                                                                                  rtol=1e-6)):
                 raise ValueError(f"component {self.name}: the grid's L bin edges differ from the "
                                  "measurement's (same centres, other edges)")
-        vals = np.exp(grid._lnv)[..., idx]
-        axes = grid.axes
+        axes = [np.asarray(a, dtype=float) for a in grid.axes]
+        # node values through the public interpolator (exact at the nodes)
+        vals = np.empty(tuple(a.size for a in axes) + (idx.size,))
+        for nodes in np.ndindex(*vals.shape[:-1]):
+            vals[nodes] = np.asarray(grid.eval(*(float(a[i]) for a, i in zip(axes, nodes, strict=True))))[idx]
         a_z = axes[2] if len(axes) == 3 else None
         self.grid = TemplateGrid(L[idx], axes[0], axes[1], vals, a_z=a_z, provenance=grid.provenance,
                                  convention=grid.convention)
