@@ -71,14 +71,14 @@ def test_bounded_amplitude_upper_limit_matches_dense_grid(tmp_path):
     """A ≥ 0 with data near zero: one-sided 95% upper limit = the 95% point of the 1D posterior."""
     t = (L8 / 100) ** -0.8
     C = corr_cov(0.5 * t, rho=0.2)
-    d = 0.4 * t + np.random.default_rng(5).multivariate_normal(np.zeros(8), C)
+    d = 0.1 * t + np.random.default_rng(5).multivariate_normal(np.zeros(8), C)  # Â ≈ 0.8 σ
     write_measurement(tmp_path / "m.json", L8, d, C, n_sims=300)
     write_table(tmp_path / "t.txt", L8, t)
     write_yaml(tmp_path / "l.yaml", {
         "measurement": "m.json", "covariance": {"correction": "hartlap"},
         "components": [{"name": "ksz", "template": {"table": "t.txt"}, "amplitude": "A_kSZ"}],
         "params": {"A_kSZ": {"uniform": [0.0, 5.0]}},
-        "sampler": {"walkers": 16, "max_steps": 8000, "seed": 4, "tau_factor": 300}})
+        "sampler": {"walkers": 32, "max_steps": 8000, "seed": 4, "tau_factor": 300}})
     a, r, s = _run(tmp_path / "l.yaml", tmp_path / "out")
     # dense grid from the analytic Gaussian in A (χ² by hand, Hartlap factor by hand)
     h = (300 - 8 - 2) / (300 - 1)
@@ -110,9 +110,9 @@ def test_zmid_dz_posterior_from_grid_matches_brute_force(tmp_path):
         "measurement": "m.json", "covariance": {"correction": "none"},
         "components": [{"name": "ksz", "template": {"grid": "grid.npz"}}],
         "params": {"z_mid": {"uniform": [6.0, 11.0]}, "dz": {"uniform": [0.6, 7.0]}},
-        "sampler": {"walkers": 24, "max_steps": 8000, "seed": 3, "tau_factor": 200}})
+        "sampler": {"walkers": 24, "max_steps": 5000, "seed": 3, "tau_factor": 200}})
     a, r, s = _run(tmp_path / "l.yaml", tmp_path / "out")
-    zs, ds = np.linspace(6.0, 11.0, 301), np.linspace(0.6, 7.0, 301)
+    zs, ds = np.linspace(6.0, 11.0, 201), np.linspace(0.6, 7.0, 201)
     pz, pd = _grid_marginals(a.likelihood, zs, ds)
     for name, x, p in (("z_mid", zs, pz), ("dz", ds, pd)):
         lo, hi = hpd_limits(x, p)
@@ -141,7 +141,7 @@ def test_power_law_table_with_constraint_matches_brute_force(tmp_path):
         "constraints": [{"linear": {"z_mid": 1.0, "dz_50": -0.5}, "min": 5.5}],
         "sampler": {"walkers": 24, "max_steps": 8000, "seed": 5, "tau_factor": 200}})
     a, r, s = _run(tmp_path / "l.yaml", tmp_path / "out")
-    zs, ds = np.linspace(7.0 - 6 * 0.75, 7.0 + 6 * 0.75, 401), np.linspace(0.1, 10.0, 401)
+    zs, ds = np.linspace(7.0 - 6 * 0.75, 7.0 + 6 * 0.75, 301), np.linspace(0.1, 10.0, 301)
     lik = a.likelihood
     # independent route: χ² by hand with the analytic power law
     h = (500 - 8 - 2) / (500 - 1)

@@ -213,6 +213,8 @@ def run_emcee(lik, out_dir, walkers: int = 32, max_steps: int = 20000, seed: int
         raise ValueError(f"sampler.walkers = {walkers} must be at least 2 × {ndim} free parameters")
     rng = np.random.default_rng(seed)
     x_map, lp_map = find_map(lik)
+    # everything that can fail on bad input happens before anything is written
+    ball_pts = initial_ball(lik, x_map, walkers, rng, ball)
     out_dir.mkdir(parents=True, exist_ok=True)
     resumed = False
     Backend = _buffered_backend_class()
@@ -233,10 +235,7 @@ def run_emcee(lik, out_dir, walkers: int = 32, max_steps: int = 20000, seed: int
         backend.reset(walkers, ndim)
         with h5py.File(path, "a") as fh:
             fh.attrs[_FINGERPRINT_ATTR] = fingerprint
-    if resumed:
-        initial = None
-    else:
-        initial = initial_ball(lik, x_map, walkers, rng, ball)
+    initial = None if resumed else ball_pts
     p, fn, close = _make_pool(pool, lik, analysis)
     try:
         sampler = emcee.EnsembleSampler(walkers, ndim, fn, pool=p, backend=backend)
