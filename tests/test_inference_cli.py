@@ -84,6 +84,7 @@ def test_issue_yaml_example_runs_as_written(tmp_path, capsys):
     assert ISSUE_YAML in shipped
     a = load_analysis(ROOT / "likelihoods" / "example_power_law.yaml")
     assert a.likelihood.free == ["A_fg", "z_mid", "dz"]
+    assert load_analysis("example_power_law").fingerprint == a.fingerprint  # found by name
 
 
 def _small_problem(tmp_path):

@@ -28,7 +28,7 @@ from .templates import (
     read_table,
 )
 
-__all__ = ["ANALYSIS_SCHEMA", "Analysis", "load_analysis", "build_analysis"]
+__all__ = ["ANALYSIS_SCHEMA", "Analysis", "load_analysis", "build_analysis", "shipped_likelihood"]
 
 
 def _pos(v):
@@ -131,9 +131,29 @@ def _file_digest(h, path: Path):
     h.update(path.read_bytes())
 
 
+def shipped_likelihood(name) -> Path:
+    """``name`` if it is a file, else the shipped likelihood file of that name (if any)."""
+    p = Path(name)
+    if p.is_file() or p.parent != Path("."):
+        return p
+    here = Path(__file__).resolve().parents[2] / "likelihoods"
+    cands = [here / p.name, here / f"{p.name}.yaml"]
+    try:
+        from importlib.resources import files  # noqa: PLC0415
+
+        root = Path(str(files("ksztri_infer.likelihoods")))
+        cands += [root / p.name, root / f"{p.name}.yaml"]
+    except (ModuleNotFoundError, TypeError):
+        pass
+    return next((c for c in cands if c.is_file()), p)
+
+
 def load_analysis(path, measurement=None, overrides: dict | None = None) -> Analysis:
-    """Read and validate a likelihood file; ``measurement`` replaces its measurement path."""
-    path = Path(path)
+    """Read and validate a likelihood file; ``measurement`` replaces its measurement path.
+
+    A name that is not a file is looked up among the shipped ``likelihoods/`` (with or
+    without ``.yaml``), so the installed package finds e.g. ``example_power_law``."""
+    path = shipped_likelihood(path)
     raw = load_yaml(path)
     if overrides:
         from ..config import merge  # noqa: PLC0415
