@@ -226,3 +226,14 @@ def test_schema_errors_name_the_key(tmp_path):
     with pytest.raises(ConfigError, match="components\\[0\\] \\(a\\).template needs exactly one"):
         build_analysis({"measurement": "m.json", "components": [{"name": "a", "template": {}}],
                         "params": {"A": {"fixed": 1}}}, base=tmp_path)
+
+
+def test_measurement_override_and_L_cut(tmp_path):
+    lik, t, C, d = _setup(tmp_path, "none")
+    write_measurement(tmp_path / "other.json", L8, 2 * d, C)
+    cfg = (tmp_path / "l.yaml").read_text() + "L_min: 50\nL_max: 400\n"
+    (tmp_path / "l2.yaml").write_text(cfg)
+    a = load_analysis(tmp_path / "l2.yaml", measurement=tmp_path / "other.json")
+    np.testing.assert_allclose(a.measurement.L_centers, L8[1:7])
+    np.testing.assert_allclose(a.likelihood.data, 2 * d[1:7])
+    assert a.fingerprint != load_analysis(tmp_path / "l2.yaml").fingerprint
