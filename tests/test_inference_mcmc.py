@@ -32,7 +32,7 @@ def _run(lik_path, out, **kw):
     opts.update(kw)
     r = run_emcee(a.likelihood, out, **opts)
     x, lp, dis, th = chain_samples(r.path, r.autocorr_time)
-    summary, _ = build_summary(a, r, x, lp, dis, th)
+    summary, _, _ = build_summary(a, r, x, lp, dis, th)
     return a, r, summary
 
 

@@ -157,13 +157,15 @@ def _amplitude_fits(lik, x_map):
             "cinv": "Hartlap-corrected" if lik.correction == "hartlap" else "uncorrected"}
 
 
-def build_summary(analysis, result, samples, logpost, discard, thin) -> tuple[dict, object]:
-    """summary.json content and the getdist MCSamples (free + derived parameters)."""
+def build_summary(analysis, result, samples, logpost, discard, thin) -> tuple[dict, object, dict]:
+    """summary.json content, the getdist MCSamples (free + derived parameters) and the
+    table behind it (``names``, ``derived_names``, ``samples``, ``ranges``)."""
     lik = analysis.likelihood
     space = lik.space
     free = list(space.free)
     der = lik.derived_table(samples)
-    dnames = [n for n in der if np.all(np.isfinite(der[n]))]
+    # derived columns getdist can summarise: finite everywhere and not constant
+    dnames = [n for n in der if np.all(np.isfinite(der[n])) and np.ptp(der[n]) > 0]
     names = free + dnames
     allx = np.column_stack([samples] + [der[n] for n in dnames]) if dnames else samples
     ranges = param_ranges(lik)
@@ -208,7 +210,8 @@ def build_summary(analysis, result, samples, logpost, discard, thin) -> tuple[di
         "likelihood_file": None if analysis.path is None else str(analysis.path),
         "fingerprint": analysis.fingerprint,
     }
-    return summary, mc
+    summary_tables = {"names": names, "derived_names": dnames, "samples": allx, "ranges": ranges}
+    return summary, mc, summary_tables
 
 
 def write_summary(path, summary):
@@ -269,8 +272,9 @@ def render_report(summary: dict) -> str:
                      f"{_g(j['value'])} | {_g(j['sigma'])} |")
     c2 = summary["chi2"]
     lines += ["", "## Goodness of fit", "",
-              f"At the MAP: χ² = {c2['map_hartlap']:.2f} (Hartlap-scaled; raw {c2['map']:.2f}) for "
-              f"{c2['dof']} degrees of freedom, probability to exceed {_g(c2['pte'])}.",
+              f"At the MAP: χ² = {c2['map_hartlap']:.2f}"
+              + (f" (× Hartlap factor; {c2['map']:.2f} without)" if c2["map_hartlap"] != c2["map"] else "")
+              + f" for {c2['dof']} degrees of freedom, probability to exceed {_g(c2['pte'])}.",
               f"Joint GLS fit: χ² = {af['joint_chi2']:.2f} for {af['joint_dof']} dof, PTE "
               f"{_g(af['joint_pte'])}.", ""]
     tau = summary["autocorr_time"]
@@ -354,13 +358,9 @@ def write_outputs(analysis, result, out_dir, seed: int = 0) -> dict:
     out_dir = Path(out_dir)
     lik = analysis.likelihood
     samples, logpost, discard, thin = chain_samples(result.path, result.autocorr_time)
-    summary, mc = build_summary(analysis, result, samples, logpost, discard, thin)
-    der = lik.derived_table(samples)
-    dnames = [n for n in der if np.all(np.isfinite(der[n]))]
-    names = list(lik.free) + dnames
-    allx = np.column_stack([samples] + [der[n] for n in dnames]) if dnames else samples
-    ranges = param_ranges(lik)
-    write_getdist(out_dir, names, lik.space.labels, ranges, allx, -logpost, derived_names=dnames)
+    summary, mc, tab = build_summary(analysis, result, samples, logpost, discard, thin)
+    write_getdist(out_dir, tab["names"], lik.space.labels, tab["ranges"], tab["samples"], -logpost,
+                  derived_names=tab["derived_names"])
     write_summary(out_dir / "summary.json", summary)
     plot_triangle(mc, list(lik.free), out_dir / "triangle.png")
     plot_clkk_fit(lik, samples, result.map_x, out_dir / "clkk_fit.png", np.random.default_rng(seed))
