@@ -9,6 +9,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 import pytest
+import yaml
 from inference_helpers import EDGES8, L8, corr_cov, synthetic_grid, write_measurement, write_table, write_yaml
 
 from ksztri_infer.cli import main
@@ -240,3 +241,20 @@ def test_report_without_chains_is_one_line(tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "no summary.json" in err[0]
     assert not (tmp_path / "r.md").exists()
+
+
+def test_mpi_pool_without_mpi4py_is_one_line(tmp_path, capsys):
+    try:
+        import mpi4py  # noqa: F401
+        pytest.skip("mpi4py is installed: this checks the message without it")
+    except ImportError:
+        pass
+    lik = _small_problem(tmp_path)
+    cfg = yaml.safe_load(lik.read_text())
+    cfg["sampler"]["pool"] = "mpi"
+    write_yaml(tmp_path / "m.yaml", cfg)
+    out = tmp_path / "out"
+    assert main(["sample", "--likelihood", str(tmp_path / "m.yaml"), "--out", str(out), "--quiet"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "needs mpi4py" in err[0]
+    assert not out.exists()

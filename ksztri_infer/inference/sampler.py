@@ -4,8 +4,8 @@
 
 1. MAP: ``scipy.optimize.minimize`` (Nelder–Mead, then Powell) of −ln posterior from the
    prior centres (or a feasible point of the constraints when the centre is excluded).
-2. Walkers in a small ball around the MAP (``ball`` × each prior's width), every one inside
-   the prior support and the constraints.
+2. Walkers in a small ball around the MAP (``ball`` × each prior's width), mirrored into
+   the prior support, every one with finite posterior (inside the constraints).
 3. ``emcee.EnsembleSampler`` with ``emcee.backends.HDFBackend`` in ``OUT/chain.h5``: a rerun
    on the same folder continues the same chain (same likelihood fingerprint required).
    Every ``check_every`` steps the integrated autocorrelation time τ is estimated
@@ -92,6 +92,9 @@ def initial_ball(lik, x_map, n_walkers: int, rng: np.random.Generator, ball: flo
         s = scale.copy()
         for attempt in range(2000):
             p = x_map + s * rng.standard_normal(x_map.size)
+            # mirror at the support's edges (a MAP on a prior bound keeps a spread ball)
+            p = np.where(p < lo, 2 * lo - p, p)
+            p = np.where(p > hi, 2 * hi - p, p)
             p = np.clip(p, lo + eps, hi - eps)
             if math.isfinite(lik.logpost(p)):
                 pts[w] = p
@@ -171,17 +174,23 @@ class _MPILogPost:
         return _GLOBAL["mpi_lik"].logpost(x)
 
 
+def _check_mpi(analysis):
+    try:
+        import mpi4py.futures  # noqa: F401, PLC0415
+    except ImportError:
+        raise ValueError("sampler.pool: mpi needs mpi4py (pip install 'ksztri_infer[mpi]')") from None
+    if analysis is None or analysis.path is None:
+        raise ValueError("sampler.pool: mpi needs a likelihood file")
+
+
 def _make_pool(pool, lik, analysis):
     """(pool or None, log-prob function, closer)."""
     if pool == 1:
         return None, lik.logpost, lambda: None
     if pool == "mpi":
-        try:
-            from mpi4py.futures import MPIPoolExecutor  # noqa: PLC0415
-        except ImportError:
-            raise ValueError("sampler.pool: mpi needs mpi4py (pip install 'ksztri_infer[mpi]')") from None
-        if analysis is None or analysis.path is None:
-            raise ValueError("sampler.pool: mpi needs a likelihood file")
+        _check_mpi(analysis)
+        from mpi4py.futures import MPIPoolExecutor  # noqa: PLC0415
+
         ex = MPIPoolExecutor()
         meas = None if analysis.measurement.source is None else analysis.measurement.source
         return ex, _MPILogPost(analysis.path.resolve(), meas), ex.shutdown
@@ -211,6 +220,8 @@ def run_emcee(lik, out_dir, walkers: int = 32, max_steps: int = 20000, seed: int
         raise ValueError("no free parameter to sample (every parameter is fixed)")
     if walkers < 2 * ndim:
         raise ValueError(f"sampler.walkers = {walkers} must be at least 2 × {ndim} free parameters")
+    if pool == "mpi":
+        _check_mpi(analysis)
     rng = np.random.default_rng(seed)
     x_map, lp_map = find_map(lik)
     # everything that can fail on bad input happens before anything is written
