@@ -97,6 +97,10 @@ class Likelihood:
             self.builtins = TanhBuiltins(conv, z_range=lo, dz_range=hi)
         self.external = external or {}
         self._ext = self._bind_external(self.external)
+        # set by the analysis: the prior box narrowed to the templates' ranges, and an
+        # interior point of the constraints (start of the optimiser)
+        self.support_box = space.box()
+        self.feasible_point = None
 
     # ---- set-up ------------------------------------------------------------------------
     def _range_of(self, name):

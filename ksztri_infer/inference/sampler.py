@@ -57,7 +57,7 @@ def find_map(lik, starts=None) -> tuple[np.ndarray, float]:
 
     space = lik.space
     cands = [np.array([space.priors[n].centre() for n in space.free], dtype=float)]
-    fp = getattr(lik, "feasible_point", None)
+    fp = lik.feasible_point
     if fp is not None:
         cands.append(np.asarray(fp, dtype=float))
     if starts is not None:
@@ -84,7 +84,7 @@ def initial_ball(lik, x_map, n_walkers: int, rng: np.random.Generator, ball: flo
     """``n_walkers`` points near ``x_map`` with finite posterior (module doc)."""
     space = lik.space
     scale = np.array([max(space.priors[n].scale(), 1e-12) for n in space.free]) * ball
-    lo, hi = getattr(lik, "support_box", space.box())
+    lo, hi = lik.support_box
     lo, hi = np.asarray(lo, float), np.asarray(hi, float)
     eps = 1e-9 * np.where(np.isfinite(hi - lo), hi - lo, 1.0)
     pts = np.empty((n_walkers, x_map.size))
