@@ -236,10 +236,12 @@ def render_report(summary: dict) -> str:
     lines = ["# C_L^KK likelihood report", ""]
     meas = summary["measurement"]
     cov = summary["covariance"]
+    corr = {"hartlap": f"Gaussian, inverse covariance × Hartlap factor {cov['hartlap_factor']:.4f}",
+            "sellentin_heavens": "Sellentin–Heavens t-likelihood (no Hartlap factor)",
+            "none": "Gaussian, no correction"}.get(cov["correction"], cov["correction"])
     lines += [f"Measurement `{meas['source']}`: {meas['n_bins']} bins, L = "
-              f"{meas['L_centers'][0]:g}–{meas['L_centers'][-1]:g}. Covariance correction "
-              f"`{cov['correction']}` (n_sims = {cov['n_sims']}, Hartlap factor "
-              f"{cov['hartlap_factor']:.4f}).",
+              f"{meas['L_centers'][0]:g}–{meas['L_centers'][-1]:g}. Likelihood: {corr} "
+              f"(n_sims = {cov['n_sims']}).",
               f"Normalisation convention: {summary.get('convention') or 'not stated'}; duration "
               f"convention of dz: {summary.get('dz_convention') or 'n/a'} (z_p − z_q in % ionized).", ""]
     comps = ", ".join(f"{c['name']} ({c['kind']}, amplitude {c['amplitude'] or '1'})"
@@ -248,6 +250,7 @@ def render_report(summary: dict) -> str:
     if summary["constraints"]:
         lines += ["Constraints: " + "; ".join(summary["constraints"]) + ".", ""]
     lines += ["## Limits", ""]
+    amps = {c["amplitude"] for c in summary["components"] if c.get("amplitude")}
     for n, s in summary["params"].items():
         kind = " (derived)" if s.get("derived") else ""
         l95 = s["limits_95"]
@@ -257,7 +260,7 @@ def render_report(summary: dict) -> str:
         else:
             txt = (f"- {n} = {_g(s['mean'])} ± {_g(s['std'], 2)} (68%){kind}; 95% interval "
                    f"[{_g(l95[0])}, {_g(l95[1])}]")
-            if "upper_95" in s:
+            if "upper_95" in s and n in amps:
                 txt += f"; {n} < {_g(s['upper_95'])} at 95% (one-sided)"
             lines.append(txt + ".")
     af = summary["amplitude_fit"]
