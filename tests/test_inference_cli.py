@@ -258,3 +258,20 @@ def test_mpi_pool_without_mpi4py_is_one_line(tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "needs mpi4py" in err[0]
     assert not out.exists()
+
+
+def test_negative_bandpowers_plot_and_report(tmp_path):
+    """Bandpowers scattering below zero (an upper-limit measurement): plots and report work."""
+    t = (L8 / 100) ** -0.8
+    C = corr_cov(t, rho=0.1)
+    d = np.array([0.5, -0.3, 0.8, -0.1, 0.2, -0.4, 0.1, 0.05]) * t
+    write_measurement(tmp_path / "m.json", L8, d, C, n_sims=200)
+    write_table(tmp_path / "t.txt", L8, t)
+    write_yaml(tmp_path / "l.yaml", {
+        "measurement": "m.json",
+        "components": [{"name": "ksz", "template": {"table": "t.txt"}, "amplitude": "A_kSZ"}],
+        "params": {"A_kSZ": {"uniform": [0, 10]}}, "sampler": {"walkers": 8, "max_steps": 300}})
+    out = tmp_path / "o"
+    assert main(["sample", "--likelihood", str(tmp_path / "l.yaml"), "--out", str(out), "--quiet"]) == 0
+    assert (out / "clkk_fit.png").stat().st_size > 0
+    assert "A_kSZ < " in (out / "report.md").read_text()
