@@ -160,6 +160,31 @@ def test_interrupted_run_resumes_identically(tmp_path):
     np.testing.assert_array_equal(_chain(tmp_path / "x"), _chain(tmp_path / "y"))
 
 
+def test_ctrl_c_in_ksztri_sample_then_rerun(tmp_path, monkeypatch, capsys):
+    from ksztri_infer.inference.likelihood import Likelihood
+
+    lik = _small_problem(tmp_path)
+    real = Likelihood.logpost
+    calls = {"n": 0}
+
+    def flaky(self, x):
+        calls["n"] += 1
+        if calls["n"] == 1500:
+            raise KeyboardInterrupt
+        return real(self, x)
+
+    monkeypatch.setattr(Likelihood, "logpost", flaky)
+    out = tmp_path / "o"
+    assert main(["sample", "--likelihood", str(lik), "--out", str(out), "--quiet"]) == 130
+    assert "rerun the same command" in capsys.readouterr().err
+    n_part = _chain(out).shape[0]
+    assert 0 < n_part < 150
+    monkeypatch.setattr(Likelihood, "logpost", real)
+    assert main(["sample", "--likelihood", str(lik), "--out", str(out), "--quiet"]) == 0
+    assert main(["sample", "--likelihood", str(lik), "--out", str(tmp_path / "straight"), "--quiet"]) == 0
+    np.testing.assert_array_equal(_chain(out), _chain(tmp_path / "straight"))
+
+
 def test_process_pool_gives_the_same_chain(tmp_path):
     an = load_analysis(_small_problem(tmp_path))
     kw = dict(walkers=12, max_steps=40, seed=7, check_every=20, tau_factor=1000, fingerprint=an.fingerprint)

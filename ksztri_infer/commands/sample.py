@@ -2,7 +2,8 @@
 
 ``ksztri sample --likelihood FILE.yaml --out DIR [--measurement FILE]`` validates the
 likelihood file (likelihoods/README.md), finds the maximum posterior, runs emcee with its
-HDF5 backend in ``DIR/chain.h5`` (rerunning on the same DIR continues the same chain) and
+HDF5 backend in ``DIR/chain.h5`` (rerunning on the same DIR continues the same chain, also
+after Ctrl-C, which exits with code 130) and
 writes getdist chain files (``chain.txt``, ``.paramnames``, ``.ranges``), ``summary.json``,
 ``triangle.png``, ``clkk_fit.png`` and ``report.md``. Bad input: one error line, exit 2,
 nothing written.
@@ -39,10 +40,15 @@ def run(args) -> int:
     analysis = load_analysis(args.likelihood, measurement=args.measurement, overrides=overrides)
     s = analysis.sampler
     progress = s["progress"] and not args.quiet and sys.stderr.isatty()
-    result = run_emcee(analysis.likelihood, args.out, walkers=s["walkers"], max_steps=s["max_steps"],
-                       seed=s["seed"], check_every=s["check_every"], tau_factor=s["tau_factor"],
-                       pool=s["pool"], ball=s["ball"], progress=progress,
-                       fingerprint=analysis.fingerprint, analysis=analysis)
+    try:
+        result = run_emcee(analysis.likelihood, args.out, walkers=s["walkers"], max_steps=s["max_steps"],
+                           seed=s["seed"], check_every=s["check_every"], tau_factor=s["tau_factor"],
+                           pool=s["pool"], ball=s["ball"], progress=progress,
+                           fingerprint=analysis.fingerprint, analysis=analysis)
+    except KeyboardInterrupt:
+        print(f"ksztri sample: interrupted; the chain so far is in {args.out}/chain.h5 — rerun the "
+              "same command to continue it", file=sys.stderr)
+        return 130
     summary = write_outputs(analysis, result, args.out, seed=s["seed"])
     if not args.quiet:
         print(f"{result.n_steps} steps × {result.n_walkers} walkers"
