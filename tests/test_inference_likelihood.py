@@ -237,3 +237,20 @@ def test_measurement_override_and_L_cut(tmp_path):
     np.testing.assert_allclose(a.measurement.L_centers, L8[1:7])
     np.testing.assert_allclose(a.likelihood.data, 2 * d[1:7])
     assert a.fingerprint != load_analysis(tmp_path / "l2.yaml").fingerprint
+
+
+def test_grid_with_asymmetry_axis(tmp_path):
+    z, dz, az = np.linspace(5, 12, 8), np.geomspace(0.5, 8, 8), np.geomspace(0.5, 2.0, 5)
+    Z, D, A, LL = np.meshgrid(z, dz, az, L8, indexing="ij")
+    vals = 1e-3 * (Z / 8) ** 2 * (D / 3) * A ** 0.5 * (LL / 100) ** -0.5
+    np.savez(tmp_path / "g3.npz", z_mid=z, dz=dz, a_z=az, L_centers=L8, clkk_reion=vals)
+    t = 1e-3 * (L8 / 100) ** -0.5
+    write_measurement(tmp_path / "m.json", L8, t, np.diag(t ** 2))
+    a = build_analysis({"measurement": "m.json",
+                        "components": [{"name": "k", "template": {"grid": "g3.npz"}}],
+                        "params": {"z_mid": {"uniform": [6, 11]}, "dz": {"uniform": [0.6, 7]},
+                                   "a_z": {"uniform": [0.3, 1.8]}}}, base=tmp_path)
+    lik = a.likelihood
+    np.testing.assert_allclose(lik.component_values([8.0, 3.0, 1.0])["k"], t, rtol=1e-3)
+    assert lik.logpost([8.0, 3.0, 0.4]) == -np.inf  # a_z below the grid
+    assert lik.support_box[0][2] == pytest.approx(0.5)
