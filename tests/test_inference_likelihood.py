@@ -254,3 +254,16 @@ def test_grid_with_asymmetry_axis(tmp_path):
     np.testing.assert_allclose(lik.component_values([8.0, 3.0, 1.0])["k"], t, rtol=1e-3)
     assert lik.logpost([8.0, 3.0, 0.4]) == -np.inf  # a_z below the grid
     assert lik.support_box[0][2] == pytest.approx(0.5)
+
+
+def test_unphysical_grid_cells_give_minus_inf():
+    """The shipped grid flags histories that end before z ≈ 5; inside the axes' bounds
+    such a cell is refused (−inf), a physical one is finite."""
+    from ksztri_infer.benchmarks.likelihood import bench_likelihood
+
+    lik = bench_likelihood()
+    free = lik.space.free
+    point = {"A_kSZ": 1.0, "A_late": 1.0, "z_mid": 6.0, "dz": 6.9}
+    assert lik.logpost([point[n] for n in free]) == -np.inf
+    point.update(z_mid=9.0, dz=2.0)
+    assert np.isfinite(lik.logpost([point[n] for n in free]))

@@ -217,13 +217,17 @@ class Component:
                 raise ValueError(f"component {self.name}: the grid's L bin edges differ from the "
                                  "measurement's (same centres, other edges)")
         axes = [np.asarray(a, dtype=float) for a in grid.axes]
-        # node values through the public interpolator (exact at the nodes)
-        vals = np.empty(tuple(a.size for a in axes) + (idx.size,))
-        for nodes in np.ndindex(*vals.shape[:-1]):
-            vals[nodes] = np.asarray(grid.eval(*(float(a[i]) for a, i in zip(axes, nodes, strict=True))))[idx]
+        # the node values (the interpolator is exact at the nodes) restricted to the bins;
+        # nodes the grid flags invalid stay flagged (their cells evaluate to NaN → −inf)
+        vals = np.exp(np.asarray(grid._lnv)[..., idx])
         a_z = axes[2] if len(axes) == 3 else None
+        extra = {}
+        if hasattr(grid, "valid"):
+            extra["valid"] = np.asarray(grid.valid, dtype=bool)
+        if hasattr(grid, "dz_convention"):
+            extra["dz_convention"] = grid.dz_convention
         self.grid = TemplateGrid(L[idx], axes[0], axes[1], vals, a_z=a_z, provenance=grid.provenance,
-                                 convention=grid.convention)
+                                 convention=grid.convention, **extra)
         self.param_names = tuple(grid.param_names)
         for nm, ax in zip(self.param_names, axes, strict=True):
             self.support[nm] = (float(ax[0]), float(ax[-1]))
@@ -266,7 +270,9 @@ class Component:
                 z, d = v[iz], v[idz]
                 if z < zlo or z > zhi or d < dlo or d > dhi:
                     return None
-                return ev(z, d)
+                out = ev(z, d)
+                # NaN: a cell the grid flags unphysical (reionization ending too late)
+                return None if out[0] != out[0] else out
             return f
         alo, ahi = self.support["a_z"]
         ia = index["a_z"]
@@ -275,5 +281,6 @@ class Component:
             z, d, a = v[iz], v[idz], v[ia]
             if z < zlo or z > zhi or d < dlo or d > dhi or a < alo or a > ahi:
                 return None
-            return ev(z, d, a)
+            out = ev(z, d, a)
+            return None if out[0] != out[0] else out
         return f3
