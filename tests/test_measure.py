@@ -420,3 +420,23 @@ def test_noise_files_and_theory_simulations(tmp_path, gauss_dir):
     st = prepare(d, d / "mask.fits", _cfg(**{**cfg, "sims": {**cfg["sims"], "kind": "theory"}}))
     np.testing.assert_allclose(st.spectra.signal[0, 0][100:6000], signal_cl()[100:6000])
     np.testing.assert_allclose(st.spectra.noise[2][0, 0][100:6000], nl[100:6000])
+
+
+def test_maps_masked_auto_follows_ilc_json(tmp_path, gauss_dir):
+    import json as _json
+    import shutil
+
+    from ksztri_infer.biases.pipeline import _maps_masked
+
+    d = tmp_path / "c"
+    shutil.copytree(gauss_dir, d)
+    st = prepare(d, d / "mask.fits", _cfg())
+    assert _maps_masked("auto", d, st.w2)  # no ilc.json: taken as masked
+    (d / "ilc.json").write_text(_json.dumps({"w2": st.w2}))
+    assert _maps_masked("auto", d, st.w2)
+    (d / "ilc.json").write_text(_json.dumps({"w2": 1.0}))
+    assert not _maps_masked("auto", d, st.w2)  # ksztri ilc ran without a mask
+    (d / "ilc.json").write_text(_json.dumps({"w2": 0.5 * st.w2}))
+    with pytest.raises(ValueError, match="another mask"):
+        prepare(d, d / "mask.fits", _cfg())
+    assert _maps_masked(True, d, st.w2) and not _maps_masked(False, d, st.w2)

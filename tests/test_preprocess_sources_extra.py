@@ -117,6 +117,8 @@ def test_sources_command_end_to_end(tmp_path):
     assert summary["n_point_sources"]["f150"] == int(np.sum(t["channel"] == "f150"))
     assert (out / "sources_snr.png").stat().st_size > 1000
     assert (out / "holes.fits").is_file()
+    # the mask travels with the cleaned maps, so `ksztri ilc --maps OUT` masks the splits
+    np.testing.assert_array_equal(read_map(out / "mask.fits")[1], read_map(sky / "mask.fits")[1])
 
 
 def test_sources_command_bad_inputs(tmp_path, capsys):

@@ -56,7 +56,9 @@ MEASURE_SCHEMA = {
         "pksz": Field(
             str, default="fiducial", doc="'fiducial' (theory fiducial C^pkSZ) or 'flat' (D_l const)"
         ),
-        "maps_masked": Field(bool, default=True, doc="the ILC maps already carry the mask"),
+        "maps_masked": Field((bool, str), default="auto", check=lambda v: v in (True, False, "auto"),
+                             why="must be true, false or auto",
+                             doc="whether the ILC maps carry the mask; auto: from ILC/ilc.json's w2"),
     },
     "sims": {
         "seed": Field(int, default=0, **_count(0)),

@@ -13,6 +13,7 @@ computed alongside for comparison.
 
 from __future__ import annotations
 
+import json
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -122,7 +123,7 @@ def prepare(maps_dir, mask_path, config: dict | None = None) -> Setup:
     est_cd = est_ab if (C, D) == (A, B) else _estimator(geom, cl_pksz, cl_tot, C, D, cfg, fmask, cl_grad)
     pair = KPair(est_ab, est_cd, (A, B, C, D), cfg["L_edges"], mode_mask=None)
     w2, w4 = data.w(2), data.w(4)
-    if not cfg["filter"]["maps_masked"]:
+    if not _maps_masked(cfg["filter"]["maps_masked"], Path(maps_dir), w2):
         g = data.geometry
         data.splits = {
             v: [g.map2harm(g.harm2map(h) * data.mask) for h in hs] for v, hs in data.splits.items()
@@ -148,6 +149,24 @@ def prepare(maps_dir, mask_path, config: dict | None = None) -> Setup:
         lib.check(2 * cfg["sims"]["n_rdn0"] + cfg["sims"]["n_cov"])
         sims = sims.with_noise_files("gauss", lib, 0, 2)
     return Setup(cfg, data, pair, sims, cl_pksz, fmask, w2, w4, spectra)
+
+
+def _maps_masked(setting, maps_dir: Path, w2_mask: float) -> bool:
+    """Whether the ILC maps already carry the mask: the setting, or (``auto``) what
+    ``ILC/ilc.json`` says — its w2 is the mask's (masked) or 1 (no mask was applied);
+    without ilc.json the maps are taken as masked."""
+    if setting != "auto":
+        return bool(setting)
+    info = maps_dir / "ilc.json"
+    if not info.is_file():
+        return True
+    w2_ilc = float(json.loads(info.read_text()).get("w2", 1.0))
+    if abs(w2_ilc - w2_mask) < 2e-3 * w2_mask:
+        return True
+    if abs(w2_ilc - 1.0) < 1e-9:
+        return False
+    raise ValueError(f"the ILC maps in {maps_dir} were masked with another mask (w2 {w2_ilc:.4f}, "
+                     f"the given mask has w2 {w2_mask:.4f}); set filter.maps_masked to override")
 
 
 def _records(cache: ResultCache, n: int) -> list:

@@ -8,6 +8,7 @@ leaves no partial output folder.
 from __future__ import annotations
 
 import json
+import shutil
 import time
 from pathlib import Path
 
@@ -47,6 +48,10 @@ def write_sources(result, split_set, out_dir: Path, plots: bool, t0: float) -> N
                      geom, "cluster")
         if result.hole_weight is not None:
             write_map(tmp / "holes.fits", result.hole_weight, geom, unit="")
+        # the analysis mask travels with the maps (``ksztri ilc`` masks the splits with it)
+        mask = Path(split_set.root) / "mask.fits" if getattr(split_set, "root", None) else None
+        if mask is not None and mask.is_file():
+            shutil.copyfile(mask, tmp / "mask.fits")
         if plots:
             _plot(tmp / "sources_snr.png", geom, result.snr_maps, result.point_sources, cl_det, cfg)
         result.summary["elapsed_s"] = round(time.time() - t0, 3)
