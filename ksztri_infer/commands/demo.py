@@ -1,0 +1,29 @@
+"""Run the whole analysis on the built-in simulated sky (docs/demo.md).
+
+simulate → sources → ILC → measure (baseline and lensing-hardened) → kSZ templates for
+that filter → MCMC → report. Writes every step's folder under --out (a rerun reuses
+finished steps) and prints the measured bins, the amplitude fit, the 95% upper limit
+and where the report is. --fast: a 10°×10° patch and fewer simulations (≈ 3 min on 2
+cores); --injection A: inject a patchy-kSZ C_L^KK of A times the fiducial template.
+"""
+
+from __future__ import annotations
+
+
+def add_arguments(p):
+    p.add_argument("--out", default="ksztri_demo", help="output directory (default ./ksztri_demo)")
+    p.add_argument("--fast", action="store_true", help="smaller patch, fewer simulations")
+    p.add_argument("--injection", type=float, default=0.0,
+                   help="injected C^KK in units of the fiducial template (default 0: none)")
+    p.add_argument("--seed", type=int, default=0, help="sky and simulation seed (default 0)")
+    p.add_argument("--quiet", action="store_true", help="no progress output from the steps")
+
+
+def run(args) -> int:
+    from ksztri_infer.demo import format_summary, run_demo  # noqa: PLC0415
+
+    if args.injection < 0:
+        raise ValueError(f"--injection must be ≥ 0, got {args.injection}")
+    res = run_demo(args.out, fast=args.fast, injection=args.injection, seed=args.seed, quiet=args.quiet)
+    print(format_summary(res))
+    return 0

@@ -1,0 +1,205 @@
+"""``ksztri demo``: the whole analysis on the built-in simulated sky (``docs/demo.md``).
+
+simulate (ACT-DR6-like, 4 splits, five channels, lensing, foregrounds, optionally an
+injected patchy-kSZ signal) → sources → ILC → measurement (baseline and
+lensing-hardened) → kSZ templates for that filter and those bins → sampling → report.
+Every step writes its own folder under OUT and is skipped when that folder exists (a
+rerun resumes); each step is the package's own command, so the demo exercises what a
+user runs.
+
+The injection: ``--injection A`` makes the sky's patchy kSZ a field g·sqrt(1+τ) whose
+C_L^KK in the measurement's normalisation is A times the fiducial template. τ is kept
+small (rms ≈ ``TAU_RMS``) and the patchy-kSZ power is raised instead: K̂ responds as
+(C^pkSZ_sky / C^pkSZ_filter) τ, so C^KK = b² C^ττ with b the power ratio. A detectable
+injection on a 400 deg² patch needs b of several tens (the physical signal is far below
+the noise of one such patch, as it is for ACT DR6): the demo says so in its summary.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+__all__ = ["run_demo", "FAST", "DEFAULT"]
+
+TAU_RMS = 0.15
+
+#: the default demo: the built-in 20°×20° sky at 0.5′ and the paper's simulation counts
+DEFAULT = {
+    "sky": {},
+    "measure": {},
+    "sample": {"walkers": 24, "max_steps": 6000},
+}
+#: --fast: a 10°×10° patch at 0.75′ and fewer simulations
+FAST = {
+    "sky": {"geometry": {"shape": [800, 800], "res_arcmin": 0.75}, "lmax": 12000},
+    "measure": {"sims": {"n_rdn0": 16, "n_cov": 40, "n_transfer": 4, "n_n1": 4}},
+    "sample": {"walkers": 16, "max_steps": 3000},
+}
+
+
+def _cli(argv: list) -> None:
+    from .cli import main  # noqa: PLC0415
+
+    rc = main([str(a) for a in argv])
+    if rc != 0:
+        raise RuntimeError(f"ksztri {' '.join(map(str, argv))} failed (exit {rc})")
+
+
+def _step(name: str, path: Path, fn, log: list) -> None:
+    t0 = time.time()
+    if path.exists():
+        log.append((name, "reused", 0.0))
+        return
+    fn()
+    log.append((name, "ran", round(time.time() - t0, 1)))
+
+
+def _injection_files(out: Path, amplitude: float, lmax: int) -> tuple[dict, float]:
+    """Sky config overrides for an injected C^KK = amplitude × fiducial (module doc)."""
+    from .biases.pipeline import filter_pksz  # noqa: PLC0415
+    from .theory.templates import fiducial_template  # noqa: PLC0415
+
+    out.mkdir(parents=True, exist_ok=True)
+    ell = np.arange(lmax + 1, dtype=float)
+    u2 = filter_pksz("fiducial", lmax)
+    fid = fiducial_template()
+    shape = np.zeros(lmax + 1)
+    top = int(min(np.max(fid.L), 1500))
+    shape[2 : top + 1] = fid.at(ell[2 : top + 1])
+    # rms τ for C^ττ = shape on a 1-sr-normalised sky: Σ_L (2L+1)/(4π) C_L
+    var = float(np.sum((2 * ell + 1) / (4 * np.pi) * shape))
+    kappa = TAU_RMS**2 / var
+    b = np.sqrt(amplitude / kappa)
+    np.savez(out / "pksz_cl.npz", cl=b * u2)
+    np.savez(out / "tautau_cl.npz", cl=kappa * shape)
+    d3000 = float(b * u2[3000] * 3000 * 3001 / (2 * np.pi))
+    return {"components": {"patchy_ksz": {"enabled": True, "d3000": d3000,
+                                          "cl_file": str(out / "pksz_cl.npz"),
+                                          "tautau": {"cl_file": str(out / "tautau_cl.npz")}}}}, b
+
+
+def run_demo(out_dir, fast: bool = False, injection: float = 0.0, seed: int = 0, quiet: bool = False) -> dict:
+    """Run the demo (module doc); returns the summary it prints."""
+    from .config import merge  # noqa: PLC0415
+
+    preset = FAST if fast else DEFAULT
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    log = []
+    t_start = time.time()
+    q = ["--quiet"] if quiet else []
+
+    # 1. the sky
+    sky_cfg = merge({"seed": seed}, preset["sky"])
+    boost = None
+    if injection > 0:
+        over, boost = _injection_files(out / "injection", injection, 20000)
+        sky_cfg = merge(sky_cfg, over)
+    (out / "configs").mkdir(exist_ok=True)
+    sky_yaml = out / "configs" / "sky.yaml"
+    sky_yaml.write_text(yaml.safe_dump(sky_cfg))
+    _step("simulate", out / "sky", lambda: _cli(["simulate", "--config", sky_yaml, "--out", out / "sky",
+                                                 "--seed", seed]), log)
+    _step("sources", out / "sources", lambda: _cli(["sources", "--maps", out / "sky", "--out",
+                                                    out / "sources", *q]), log)
+    _step("ilc", out / "ilc", lambda: _cli(["ilc", "--maps", out / "sources", "--out", out / "ilc", *q]), log)
+
+    # 2. measurements
+    results = {}
+    for name, extra in (("baseline", {}), ("lensing_hardened", {"hardening": "lensing"})):
+        cfg = merge(merge(preset["measure"], extra), {"executor": {"kind": "processes", "processes": 2}})
+        path = out / "configs" / f"measure_{name}.yaml"
+        path.write_text(yaml.safe_dump(cfg))
+        mdir = out / f"measure_{name}"
+        _step(f"measure ({name})", mdir / "measurement.json",
+              lambda mdir=mdir, path=path: _cli(["measure", "--maps", out / "ilc", "--mask",
+                                                 out / "sky" / "mask.fits", "--out", mdir, "--config", path,
+                                                 *q]), log)
+        results[name] = json.loads((mdir / "measurement.json").read_text())
+
+    # 3. templates for the measurement's filter and bins
+    m = results["baseline"]
+    with np.load(out / "ilc" / "ilc_spectra.npz", allow_pickle=False) as z:
+        np.savez(out / "configs" / "cltot_mv.npz", cl_tot=z["cl_tot_mv"])
+    tcfg = {"filter": {"lmin": m["config"]["lmin"], "lmax": m["config"]["lmax"],
+                       "cltot": str(out / "configs" / "cltot_mv.npz")},
+            "L_edges": m["L_edges"]}
+    tpath = out / "configs" / "templates.yaml"
+    tpath.write_text(yaml.safe_dump(tcfg))
+    grid = out / "templates" / "ksz_grid.npz"
+    _step("templates", grid, lambda: _cli(["templates", "ksz", "--config", tpath, "--out", grid, *q]), log)
+
+    # 4. likelihood, sampling, report
+    lik = {
+        "measurement": str(out / "measure_baseline" / "measurement.json"),
+        "covariance": {"correction": "hartlap"},
+        "components": [{"name": "ksz", "template": {"grid": str(grid)}, "amplitude": "A_kSZ"}],
+        "params": {"A_kSZ": {"uniform": [0.0, 2.0e4]}, "z_mid": {"uniform": [6.0, 12.0]},
+                   "dz": {"uniform": [1.0, 7.0]}},
+        "sampler": {"walkers": preset["sample"]["walkers"], "max_steps": preset["sample"]["max_steps"],
+                    "seed": seed},
+    }
+    lpath = out / "configs" / "likelihood.yaml"
+    lpath.write_text(yaml.safe_dump(lik, sort_keys=False))
+    _step("sample", out / "chains" / "summary.json",
+          lambda: _cli(["sample", "--likelihood", lpath, "--out", out / "chains", *q]), log)
+    _step("report", out / "report.md", lambda: _cli(["report", "--chains", out / "chains", "--out",
+                                                     out / "report.md"]), log)
+    summary = json.loads((out / "chains" / "summary.json").read_text())
+    fit = _amplitude_fit(m, grid)
+    res = {
+        "out": str(out),
+        "fast": fast,
+        "injection": injection,
+        "pksz_power_boost": boost,
+        "L_centers": m["L_centers"],
+        "clkk": m["clkk"],
+        "clkk_err": m["clkk_err"],
+        "amplitude_fit": fit,
+        "A_kSZ_upper_95": summary.get("A_kSZ", {}).get("upper_95"),
+        "A_kSZ_mean": summary.get("A_kSZ", {}).get("mean"),
+        "converged": summary.get("converged"),
+        "report": str(out / "report.md"),
+        "steps": log,
+        "elapsed_s": round(time.time() - t_start, 1),
+    }
+    (out / "demo_summary.json").write_text(json.dumps(res, indent=1))
+    return res
+
+
+def _amplitude_fit(m: dict, grid_path: Path) -> dict:
+    """GLS amplitude of the measurement against the grid's fiducial-like node (Hartlap)."""
+    from .theory.templates import TemplateGrid  # noqa: PLC0415
+
+    g = TemplateGrid.from_npz(grid_path)
+    t = np.asarray(g.eval(10.0, 2.8), float)  # ≈ the fiducial history (Δz_90 = 1.34 × 2.1)
+    c = np.asarray(m["clkk"], float)
+    cov = np.asarray(m["cov"], float)
+    n, nb = m["n_sims"], c.size
+    icov = np.linalg.inv(cov) * (n - nb - 2) / (n - 1)
+    f = float(t @ icov @ t)
+    return {"value": float(t @ icov @ c) / f, "sigma": f**-0.5, "template": "grid at z_mid=10, dz_90=2.8"}
+
+
+def format_summary(res: dict) -> str:
+    kind = "fast" if res["fast"] else "default"
+    lines = [f"ksztri demo ({kind}) -> {res['out']}  [{res['elapsed_s']:.0f} s]"]
+    lines.append("  L      C_L^KK        σ")
+    for L, c, e in zip(res["L_centers"], res["clkk"], res["clkk_err"]):
+        lines.append(f"  {L:6.1f} {c: .3e}  {e:.3e}")
+    f = res["amplitude_fit"]
+    lines.append(f"A_kSZ (GLS, fiducial shape) = {f['value']:.1f} ± {f['sigma']:.1f}"
+                 + (f"   (injected {res['injection']:g})" if res["injection"] else "   (no injection)"))
+    if res["A_kSZ_upper_95"] is not None:
+        lines.append(f"A_kSZ < {res['A_kSZ_upper_95']:.1f} at 95% (MCMC over A_kSZ, z_mid, Δz; "
+                     f"converged: {res['converged']})")
+    if res["pksz_power_boost"]:
+        lines.append(f"note: the injection raises the sky's patchy-kSZ power {res['pksz_power_boost']:.0f}× "
+                     "over the filter's (τ kept small), so that it is detectable on this patch")
+    lines.append(f"report: {res['report']}")
+    return "\n".join(lines)
