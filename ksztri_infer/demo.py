@@ -47,7 +47,7 @@ def _cli(argv: list) -> None:
 
     rc = main([str(a) for a in argv])
     if rc != 0:
-        raise RuntimeError(f"ksztri {' '.join(map(str, argv))} failed (exit {rc})")
+        raise ValueError(f"ksztri {' '.join(map(str, argv))} failed (exit {rc})")
 
 
 def _step(name: str, path: Path, fn, log: list) -> None:
@@ -78,9 +78,16 @@ def _injection_files(out: Path, amplitude: float, lmax: int) -> tuple[dict, floa
     np.savez(out / "pksz_cl.npz", cl=b * u2)
     np.savez(out / "tautau_cl.npz", cl=kappa * shape)
     d3000 = float(b * u2[3000] * 3000 * 3001 / (2 * np.pi))
-    return {"components": {"patchy_ksz": {"enabled": True, "d3000": d3000,
-                                          "cl_file": str(out / "pksz_cl.npz"),
-                                          "tautau": {"cl_file": str(out / "tautau_cl.npz")}}}}, b
+    return {
+        "components": {
+            "patchy_ksz": {
+                "enabled": True,
+                "d3000": d3000,
+                "cl_file": str(out / "pksz_cl.npz"),
+                "tautau": {"cl_file": str(out / "tautau_cl.npz")},
+            }
+        }
+    }, b
 
 
 def run_demo(out_dir, fast: bool = False, injection: float = 0.0, seed: int = 0, quiet: bool = False) -> dict:
@@ -88,7 +95,7 @@ def run_demo(out_dir, fast: bool = False, injection: float = 0.0, seed: int = 0,
     from .config import merge  # noqa: PLC0415
 
     preset = FAST if fast else DEFAULT
-    out = Path(out_dir)
+    out = Path(out_dir).resolve()
     out.mkdir(parents=True, exist_ok=True)
     log = []
     t_start = time.time()
@@ -103,10 +110,18 @@ def run_demo(out_dir, fast: bool = False, injection: float = 0.0, seed: int = 0,
     (out / "configs").mkdir(exist_ok=True)
     sky_yaml = out / "configs" / "sky.yaml"
     sky_yaml.write_text(yaml.safe_dump(sky_cfg))
-    _step("simulate", out / "sky", lambda: _cli(["simulate", "--config", sky_yaml, "--out", out / "sky",
-                                                 "--seed", seed]), log)
-    _step("sources", out / "sources", lambda: _cli(["sources", "--maps", out / "sky", "--out",
-                                                    out / "sources", *q]), log)
+    _step(
+        "simulate",
+        out / "sky",
+        lambda: _cli(["simulate", "--config", sky_yaml, "--out", out / "sky", "--seed", seed]),
+        log,
+    )
+    _step(
+        "sources",
+        out / "sources",
+        lambda: _cli(["sources", "--maps", out / "sky", "--out", out / "sources", *q]),
+        log,
+    )
     _step("ilc", out / "ilc", lambda: _cli(["ilc", "--maps", out / "sources", "--out", out / "ilc", *q]), log)
 
     # 2. measurements
@@ -116,41 +131,87 @@ def run_demo(out_dir, fast: bool = False, injection: float = 0.0, seed: int = 0,
         path = out / "configs" / f"measure_{name}.yaml"
         path.write_text(yaml.safe_dump(cfg))
         mdir = out / f"measure_{name}"
-        _step(f"measure ({name})", mdir / "measurement.json",
-              lambda mdir=mdir, path=path: _cli(["measure", "--maps", out / "ilc", "--mask",
-                                                 out / "sky" / "mask.fits", "--out", mdir, "--config", path,
-                                                 *q]), log)
+        _step(
+            f"measure ({name})",
+            mdir / "measurement.json",
+            lambda mdir=mdir, path=path: _cli(
+                [
+                    "measure",
+                    "--maps",
+                    out / "ilc",
+                    "--mask",
+                    out / "sky" / "mask.fits",
+                    "--out",
+                    mdir,
+                    "--config",
+                    path,
+                    *q,
+                ]
+            ),
+            log,
+        )
         results[name] = json.loads((mdir / "measurement.json").read_text())
 
     # 3. templates for the measurement's filter and bins
     m = results["baseline"]
     with np.load(out / "ilc" / "ilc_spectra.npz", allow_pickle=False) as z:
         np.savez(out / "configs" / "cltot_mv.npz", cl_tot=z["cl_tot_mv"])
-    tcfg = {"filter": {"lmin": m["config"]["lmin"], "lmax": m["config"]["lmax"],
-                       "cltot": str(out / "configs" / "cltot_mv.npz")},
-            "L_edges": m["L_edges"]}
+    tcfg = {
+        "filter": {
+            "lmin": m["config"]["lmin"],
+            "lmax": m["config"]["lmax"],
+            "cltot": str(out / "configs" / "cltot_mv.npz"),
+        },
+        "L_edges": m["L_edges"],
+    }
     tpath = out / "configs" / "templates.yaml"
     tpath.write_text(yaml.safe_dump(tcfg))
     grid = out / "templates" / "ksz_grid.npz"
     _step("templates", grid, lambda: _cli(["templates", "ksz", "--config", tpath, "--out", grid, *q]), log)
 
-    # 4. likelihood, sampling, report
-    lik = {
-        "measurement": str(out / "measure_baseline" / "measurement.json"),
-        "covariance": {"correction": "hartlap"},
-        "components": [{"name": "ksz", "template": {"grid": str(grid)}, "amplitude": "A_kSZ"}],
-        "params": {"A_kSZ": {"uniform": [0.0, 2.0e4]}, "z_mid": {"uniform": [6.0, 12.0]},
-                   "dz": {"uniform": [1.0, 7.0]}},
-        "sampler": {"walkers": preset["sample"]["walkers"], "max_steps": preset["sample"]["max_steps"],
-                    "seed": seed},
+    # 4. likelihoods, sampling, report: the amplitude of the kSZ template at the fiducial
+    # history (the headline limit), and (z_mid, Δz) at unit amplitude
+    meas_file = str(out / "measure_baseline" / "measurement.json")
+    sampler = {
+        "walkers": preset["sample"]["walkers"],
+        "max_steps": preset["sample"]["max_steps"],
+        "seed": seed,
     }
-    lpath = out / "configs" / "likelihood.yaml"
-    lpath.write_text(yaml.safe_dump(lik, sort_keys=False))
-    _step("sample", out / "chains" / "summary.json",
-          lambda: _cli(["sample", "--likelihood", lpath, "--out", out / "chains", *q]), log)
-    _step("report", out / "report.md", lambda: _cli(["report", "--chains", out / "chains", "--out",
-                                                     out / "report.md"]), log)
-    summary = json.loads((out / "chains" / "summary.json").read_text())
+    fid = {"z_mid": {"fixed": 10.0}, "dz": {"fixed": 2.8}}  # Δz_90 = 1.34 × (z_10 − z_90 = 2.1)
+    likelihoods = {
+        "amplitude": {
+            "measurement": meas_file,
+            "covariance": {"correction": "hartlap"},
+            "components": [{"name": "ksz", "template": {"grid": str(grid)}, "amplitude": "A_kSZ"}],
+            "params": {"A_kSZ": {"uniform": [0.0, 2.0e4]}, **fid},
+            "sampler": sampler,
+        },
+        "reionization": {
+            "measurement": meas_file,
+            "covariance": {"correction": "hartlap"},
+            "components": [{"name": "ksz", "template": {"grid": str(grid)}}],
+            "params": {"z_mid": {"uniform": [6.0, 12.0]}, "dz": {"uniform": [1.0, 7.0]}},
+            "sampler": sampler,
+        },
+    }
+    for name, lik in likelihoods.items():
+        lpath = out / "configs" / f"likelihood_{name}.yaml"
+        lpath.write_text(yaml.safe_dump(lik, sort_keys=False))
+        cdir = out / f"chains_{name}"
+        _step(
+            f"sample ({name})",
+            cdir / "summary.json",
+            lambda lpath=lpath, cdir=cdir: _cli(["sample", "--likelihood", lpath, "--out", cdir, *q]),
+            log,
+        )
+    _step(
+        "report",
+        out / "report.md",
+        lambda: _cli(["report", "--chains", out / "chains_amplitude", "--out", out / "report.md"]),
+        log,
+    )
+    summary = json.loads((out / "chains_amplitude" / "summary.json").read_text())
+    amp = summary["params"]["A_kSZ"]
     fit = _amplitude_fit(m, grid)
     res = {
         "out": str(out),
@@ -161,8 +222,8 @@ def run_demo(out_dir, fast: bool = False, injection: float = 0.0, seed: int = 0,
         "clkk": m["clkk"],
         "clkk_err": m["clkk_err"],
         "amplitude_fit": fit,
-        "A_kSZ_upper_95": summary.get("A_kSZ", {}).get("upper_95"),
-        "A_kSZ_mean": summary.get("A_kSZ", {}).get("mean"),
+        "A_kSZ_upper_95": amp.get("upper_95"),
+        "A_kSZ_mean": amp.get("mean"),
         "converged": summary.get("converged"),
         "report": str(out / "report.md"),
         "steps": log,
@@ -193,13 +254,19 @@ def format_summary(res: dict) -> str:
     for L, c, e in zip(res["L_centers"], res["clkk"], res["clkk_err"]):
         lines.append(f"  {L:6.1f} {c: .3e}  {e:.3e}")
     f = res["amplitude_fit"]
-    lines.append(f"A_kSZ (GLS, fiducial shape) = {f['value']:.1f} ± {f['sigma']:.1f}"
-                 + (f"   (injected {res['injection']:g})" if res["injection"] else "   (no injection)"))
+    lines.append(
+        f"A_kSZ (GLS, fiducial shape) = {f['value']:.1f} ± {f['sigma']:.1f}"
+        + (f"   (injected {res['injection']:g})" if res["injection"] else "   (no injection)")
+    )
     if res["A_kSZ_upper_95"] is not None:
-        lines.append(f"A_kSZ < {res['A_kSZ_upper_95']:.1f} at 95% (MCMC over A_kSZ, z_mid, Δz; "
-                     f"converged: {res['converged']})")
+        lines.append(
+            f"A_kSZ < {res['A_kSZ_upper_95']:.1f} at 95% (MCMC, fiducial history; "
+            f"converged: {res['converged']})"
+        )
     if res["pksz_power_boost"]:
-        lines.append(f"note: the injection raises the sky's patchy-kSZ power {res['pksz_power_boost']:.0f}× "
-                     "over the filter's (τ kept small), so that it is detectable on this patch")
+        lines.append(
+            f"note: the injection raises the sky's patchy-kSZ power {res['pksz_power_boost']:.0f}× "
+            "over the filter's (τ kept small), so that it is detectable on this patch"
+        )
     lines.append(f"report: {res['report']}")
     return "\n".join(lines)
