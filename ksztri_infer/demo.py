@@ -113,13 +113,13 @@ def run_demo(out_dir, fast: bool = False, injection: float = 0.0, seed: int = 0,
     _step(
         "simulate",
         out / "sky",
-        lambda: _cli(["simulate", "--config", sky_yaml, "--out", out / "sky", "--seed", seed]),
+        lambda: _cli(["simulate", "--config", sky_yaml, "--out", out / "sky", "--seed", seed, *q]),
         log,
     )
     _step(
         "sources",
         out / "sources",
-        lambda: _cli(["sources", "--maps", out / "sky", "--out", out / "sources", *q]),
+        lambda: _cli(["sources", "--maps", out / "sky", "--out", out / "sources"]),
         log,
     )
     _step("ilc", out / "ilc", lambda: _cli(["ilc", "--maps", out / "sources", "--out", out / "ilc", *q]), log)
