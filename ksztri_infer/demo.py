@@ -26,7 +26,7 @@ import yaml
 
 __all__ = ["run_demo", "FAST", "DEFAULT"]
 
-TAU_RMS = 0.15
+TAU_RMS = 0.3
 
 #: the default demo: the built-in 20°×20° sky at 0.5′ and the paper's simulation counts
 DEFAULT = {

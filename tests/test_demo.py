@@ -34,9 +34,20 @@ def test_injection_gives_amplitude_times_fiducial(tmp_path):
 def test_summary_and_bad_injection(capsys):
     from ksztri_infer.cli import main
 
-    res = {"fast": True, "out": "x", "elapsed_s": 1.0, "L_centers": [10.0], "clkk": [1e-3], "clkk_err": [2e-3],
-           "amplitude_fit": {"value": 3.0, "sigma": 1.0}, "injection": 0.0, "A_kSZ_upper_95": 5.0,
-           "converged": True, "pksz_power_boost": None, "report": "x/report.md"}
+    res = {
+        "fast": True,
+        "out": "x",
+        "elapsed_s": 1.0,
+        "L_centers": [10.0],
+        "clkk": [1e-3],
+        "clkk_err": [2e-3],
+        "amplitude_fit": {"value": 3.0, "sigma": 1.0},
+        "injection": 0.0,
+        "A_kSZ_upper_95": 5.0,
+        "converged": True,
+        "pksz_power_boost": None,
+        "report": "x/report.md",
+    }
     text = format_summary(res)
     assert "A_kSZ < 5.0 at 95%" in text and "3.0 ± 1.0" in text
     assert main(["demo", "--injection", "-1", "--out", "never"]) == 2
