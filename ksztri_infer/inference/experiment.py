@@ -98,14 +98,16 @@ EXPERIMENT_SCHEMA = {
         "z_mid": Field(float, default=7.7, check=_pos, why="must be > 0"),
         "dz": Field(float, default=4.0, check=_pos, why="must be > 0 (Δz_90 = z_05 − z_95)"),
     },
-    "params": Field(list, default=["A_kSZ", "z_mid", "dz"],
-                    doc="free parameters (A_kSZ, z_mid, dz, A_late, A_ps, A_lens)"),
-    "priors": Field(dict, default={"A_late": 0.3, "A_ps": 0.5, "A_lens": 0.2},
+    "params": Field(list, default=["z_mid", "dz"],
+                    doc="free parameters (A_kSZ, z_mid, dz, A_late, A_ps, A_lens); A_kSZ not "
+                        "free means the template's own amplitude (A_kSZ = 1)"),
+    "priors": Field(dict, default={},
                     doc="Gaussian prior σ per parameter (nuisance amplitudes not in "
                         "params with a prior are marginalised with it)"),
     "tau": {
-        "sigma": Field(float, default=None, nullable=True, check=_pos, why="must be > 0",
-                       doc="add a Gaussian τ measurement of this σ (e.g. Planck 0.007)"),
+        "sigma": Field(float, default=0.007, nullable=True, check=_pos, why="must be > 0",
+                       doc="add a Gaussian τ measurement of this σ (default: Planck 2018's "
+                           "0.007); null: none"),
     },
     "d3000": {
         "sigma": Field(float, default=None, nullable=True, check=_pos, why="must be > 0",
@@ -118,6 +120,9 @@ EXPERIMENT_SCHEMA = {
                           doc="side of the flat-sky grid on which N0 is computed"),
     },
 }
+
+#: Gaussian prior σ on the nuisance amplitudes unless a file overrides them (null: fixed)
+DEFAULT_PRIORS = {"A_late": 0.3, "A_ps": 0.5, "A_lens": 0.2}
 
 PARAM_NAMES = ("A_kSZ", "z_mid", "dz", "A_late", "A_ps", "A_lens")
 
@@ -139,7 +144,7 @@ class Experiment:
     fourier_mask: tuple | None = None
     flux_cut: dict = field(default_factory=dict)
     fiducial: dict = field(default_factory=dict)
-    params: tuple = ("A_kSZ", "z_mid", "dz")
+    params: tuple = ("z_mid", "dz")
     priors: dict = field(default_factory=dict)
     tau_sigma: float | None = None
     d3000_sigma: float | None = None
@@ -216,6 +221,7 @@ def experiment_from_dict(cfg: dict) -> Experiment:
             raise ConfigError(f"config key params: unknown parameter {p!r}; choose from {PARAM_NAMES}")
     if len(set(c["params"])) != len(c["params"]) or not c["params"]:
         raise ConfigError(f"config key params: need distinct names, got {c['params']}")
+    c["priors"] = {**DEFAULT_PRIORS, **c["priors"]}
     for p, s in c["priors"].items():
         if p not in PARAM_NAMES:
             raise ConfigError(f"config key priors.{p}: unknown parameter; choose from {PARAM_NAMES}")
