@@ -442,8 +442,9 @@ def derivative(fn, x0: float, step: float, rtol: float = 0.01, max_halvings: int
     """Central difference of vector ``fn`` at ``x0``, step halved until it changes < rtol.
 
     Returns ``(derivative, step used, relative change at the last halving)``; the
-    derivative is the one at the smaller step of the converged pair. Convergence is
-    measured as max_b |d_h − d_{h/2}| / max_b |d_{h/2}|. Raises if it never converges.
+    derivative is the Richardson combination (4 d_{h/2} − d_h)/3 of the converged pair
+    (its O(h²) error removed). Convergence is measured as
+    max_b |d_h − d_{h/2}| / max_b |d_{h/2}|. Raises if it never converges.
     """
     def cd(h):
         return (np.asarray(fn(x0 + h), float) - np.asarray(fn(x0 - h), float)) / (2 * h)
@@ -458,7 +459,7 @@ def derivative(fn, x0: float, step: float, rtol: float = 0.01, max_halvings: int
         if not np.all(np.isfinite(d)):
             raise ValueError(f"derivative at {x0} is not finite at step {h2}")
         if change < rtol:
-            return d, h2, change
+            return (4 * d - d_prev) / 3, h2, change
         h, d_prev = h2, d
     raise ValueError(f"numerical derivative at {x0} did not converge to {rtol:.0%} "
                      f"(last change {change:.2%} at step {h:g})")
