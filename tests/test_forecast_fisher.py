@@ -99,6 +99,18 @@ def test_lower_flux_cut_lowers_the_poisson_trispectrum():
     assert b.details["flux_cut_mjy"] == pytest.approx(3.0)
 
 
+def test_two_point_terms_and_contaminant_switches():
+    e = experiment_from_dict({"base": "so_baseline", "d3000": {"sigma": 0.3},
+                              "contaminants": {"poisson": False, "lensing": False}})
+    fc = run_forecast(e)
+    s = fc.summary
+    assert np.all(fc.clkk["poisson"] == 0) and np.all(fc.clkk["lensing"] == 0)
+    # C^KK + τ + D_3000 beats each subset (the 2- and 4-point functions are complementary)
+    assert s["sigma_dz_kk_tau_d3000"] < min(s["sigma_dz_kk_tau"], s["sigma_dz_tau_d3000_only"])
+    g = fc.details["observable_derivatives"]
+    assert g["tau"]["z_mid"] > 0 and g["d3000"]["dz"] > 0  # earlier / longer: more τ, more kSZ
+
+
 def test_yaml_files_and_presets_load(tmp_path):
     from pathlib import Path
 

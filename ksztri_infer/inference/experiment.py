@@ -115,6 +115,11 @@ EXPERIMENT_SCHEMA = {
         "late": Field(float, default=2.0, check=_nonneg, why="must be ≥ 0",
                       doc="late-time kSZ D_3000 [μK²] added to the patchy D_3000"),
     },
+    "contaminants": {
+        "poisson": Field(bool, default=True, doc="Poisson-source trispectrum below the flux cut"),
+        "lensing": Field(bool, default=True, doc="primary lensing term (plain K only)"),
+        "late": Field(bool, default=True, doc="late-time kSZ C^KK"),
+    },
     "grid": {
         "side_deg": Field(float, default=15.0, check=_pos, why="must be > 0",
                           doc="side of the flat-sky grid on which N0 is computed"),
@@ -150,6 +155,8 @@ class Experiment:
     d3000_sigma: float | None = None
     d3000_late: float = 2.0
     grid_side_deg: float = 15.0
+    contaminants: dict = field(default_factory=lambda: {"poisson": True, "lensing": True,
+                                                        "late": True})
     config: dict = field(default_factory=dict)
 
     def with_changes(self, **kw) -> Experiment:
@@ -159,7 +166,7 @@ class Experiment:
             if k == "noise_scale":
                 cfg["noise_scale"] = cfg.get("noise_scale", 1.0) * float(v)
             elif k in ("lmax", "lmin", "f_sky", "n_splits", "estimator", "hardening", "ilc",
-                       "params", "priors", "name"):
+                       "params", "priors", "name", "contaminants"):
                 cfg[k] = v if not isinstance(v, tuple) else list(v)
             elif k in ("tau_sigma", "d3000_sigma"):
                 cfg.setdefault(k.split("_")[0], {})["sigma"] = v
@@ -245,7 +252,7 @@ def experiment_from_dict(cfg: dict) -> Experiment:
         flux_cut=dict(c["flux_cut"]), fiducial=dict(c["fiducial"]), params=tuple(c["params"]),
         priors={k: (None if v is None else float(v)) for k, v in c["priors"].items()},
         tau_sigma=c["tau"]["sigma"], d3000_sigma=c["d3000"]["sigma"], d3000_late=c["d3000"]["late"],
-        grid_side_deg=c["grid"]["side_deg"], config=c,
+        grid_side_deg=c["grid"]["side_deg"], contaminants=dict(c["contaminants"]), config=c,
     )
 
 

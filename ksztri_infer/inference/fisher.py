@@ -610,6 +610,9 @@ def run_forecast(exp: Experiment, nongaussian_cov=None, rtol: float = 0.01) -> F
 
     c_reion = reion(fid["z_mid"], fid["dz"])
     c_late = model.clkk_late()
+    on = exp.contaminants
+    c_late, c_ps, c_lens = (c if on[k] else 0 * c for k, c in
+                            (("late", c_late), ("poisson", c_ps), ("lensing", c_lens)))
     comps = {"reion": c_reion, "late": c_late, "poisson": c_ps, "lensing": c_lens}
     c_total = c_reion + c_late + c_ps + c_lens
     m = exp.n_splits
@@ -669,6 +672,17 @@ def run_forecast(exp: Experiment, nongaussian_cov=None, rtol: float = 0.01) -> F
     phys_t = scen(["z_mid", "dz"], [(extra_obs["tau"], tau_sig)])
     summ["sigma_z_mid_kk_tau"], summ["sigma_dz_kk_tau"] = phys_t["z_mid"], phys_t["dz"]
     summ["tau_sigma_used"] = tau_sig
+    if exp.d3000_sigma is not None:
+        phys_d = scen(["z_mid", "dz"], [(extra_obs["tau"], tau_sig),
+                                         (extra_obs["d3000"], exp.d3000_sigma)])
+        summ["sigma_z_mid_kk_tau_d3000"] = phys_d["z_mid"]
+        summ["sigma_dz_kk_tau_d3000"] = phys_d["dz"]
+        # the same without C^KK: τ and D_3000 alone (what the 4-point function adds)
+        g = np.array([[extra_obs[k]["z_mid"], extra_obs[k]["dz"]] for k in ("tau", "d3000")])
+        F2 = g.T @ np.diag([1 / tau_sig**2, 1 / exp.d3000_sigma**2]) @ g
+        s2 = marginalise(F2, ["z_mid", "dz"], ["z_mid", "dz"])[1]
+        summ["sigma_z_mid_tau_d3000_only"], summ["sigma_dz_tau_d3000_only"] = s2
+        summ["d3000_sigma_used"] = exp.d3000_sigma
     summ["sigma_dz_tau_only"] = float(abs(tau_sig / extra_obs["tau"]["dz"]))
     snr = float(1.0 / sA) if np.isfinite(sA) and sA > 0 else 0.0
     details = {
@@ -705,18 +719,25 @@ def _template_model_default(exp):
 
 def forecast_table(forecasts) -> str:
     """Markdown table of σ(A_kSZ), σ(z_mid), σ(Δz) for a list of forecasts."""
+    forecasts = list(forecasts)
+    with_d = any("sigma_dz_kk_tau_d3000" in fc.summary for fc in forecasts)
     rows = ["| experiment | l_max | f_sky | splits | flux cut [mJy] | S/N(A_kSZ) | σ(A_kSZ) "
-            "| σ(z_mid) C^KK | σ(Δz) C^KK | σ(z_mid) C^KK+τ | σ(Δz) C^KK+τ |",
-            "|---|---|---|---|---|---|---|---|---|---|---|"]
+            "| σ(z_mid) C^KK | σ(Δz) C^KK | σ(z_mid) C^KK+τ | σ(Δz) C^KK+τ |"
+            + (" σ(Δz) τ+D_3000 | σ(Δz) C^KK+τ+D_3000 |" if with_d else ""),
+            "|---|---|---|---|---|---|---|---|---|---|---|" + ("---|---|" if with_d else "")]
 
     def f(x, fmt="{:.3g}"):
-        return "∞" if x is None or not np.isfinite(x) else fmt.format(x)
+        if x is None:
+            return "—"
+        return "∞" if not np.isfinite(x) else fmt.format(x)
 
     for fc in forecasts:
         e, s = fc.experiment, fc.summary
         rows.append(f"| {e.name} | {e.lmax} | {e.f_sky:g} | {e.n_splits} "
                     f"| {fc.details['flux_cut_mjy']:.2f} | {f(fc.snr, '{:.1f}')} "
                     f"| {f(s['sigma_A_kSZ'])} | {f(s['sigma_z_mid_kk_only'])} | {f(s['sigma_dz_kk_only'])} "
-                    f"| {f(s['sigma_z_mid_kk_tau'])} | {f(s['sigma_dz_kk_tau'])} |")
+                    f"| {f(s['sigma_z_mid_kk_tau'])} | {f(s['sigma_dz_kk_tau'])} |"
+                    + (f" {f(s.get('sigma_dz_tau_d3000_only'))} | {f(s.get('sigma_dz_kk_tau_d3000'))} |"
+                       if with_d else ""))
     return "\n".join(rows) + "\n"
 
