@@ -89,7 +89,7 @@ def test_forecasts_rank_as_physics_expects(so):
     assert np.all(auto.n0 < more.n0) and np.all(more.n0 < so.n0)
     # hardening removes the primary lensing term and costs N0
     hard = run_forecast(base.with_changes(hardening="lensing"))
-    assert np.all(hard.clkk["lensing"] == 0) and np.all(hard.n0 > so.n0)
+    assert np.all(hard.clkk["lensing"] < 1e-12 * so.clkk["lensing"]) and np.all(hard.n0 > so.n0)
 
 
 def test_lower_flux_cut_lowers_the_poisson_trispectrum():

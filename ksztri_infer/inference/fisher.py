@@ -403,7 +403,6 @@ def poisson_trispectrum_clkk(k_est, geometry, weights, channels, sky: SkyCompone
     freqs = np.array([c.freq_ghz for c in channels], float)
     total = np.zeros(len(edges) - 1)
     parts = {}
-    base = k_est if isinstance(k_est, KEstimator) else k_est.primary
     for name, pop in (("radio", sky.radio), ("dusty", sky.dusty)):
         s_ref = _cut_ref(pop, s_cut_det, nu_det)
         m4 = pop.counts.moment(4, hi=s_ref)
@@ -413,23 +412,26 @@ def poisson_trispectrum_clkk(k_est, geometry, weights, channels, sky: SkyCompone
         r2 = np.maximum(r2, 1e-300)
         fm = None if fmask is None else fourier_mask(geometry, *fmask)
         src = KEstimator(geometry, r2, cl_tot, lmin, lmax, Lmax=Lmax, fourier_mask=fm)
-        resp = k_est.response(src) if hasattr(k_est, "response") else base.response(src)
+        resp = _response(k_est, src)
         parts[name] = m4 * _bin_2d(geometry, resp**2, np.asarray(edges, float), float(edges[-1]))
         total += parts[name]
     return total, parts
 
 
-def _primary(est):
-    return est if isinstance(est, KEstimator) else est.primary
+def _response(est, other) -> np.ndarray:
+    """Response (input grid) of a plain or hardened estimator to ``other``'s coupling kernel:
+    N ∫ g f for plain K, Σ_j c_j N_j ∫ g_j f for a hardened one."""
+    if isinstance(est, KEstimator):
+        return est.response(other)
+    work = sum(c * e.response_work(other.coupling_kernel) for c, e in est._terms())
+    return est.legs.to_input(work).real
 
 
 def lensing_clkk(est, geometry, sky: SkyComponents, cl_tot, lmin, lmax, Lmax, edges, fmask=None):
-    """Primary lensing bias R_L² C^φφ_L of the plain K (zero for the lensing-hardened K)."""
-    if not isinstance(est, KEstimator):
-        return np.zeros(len(edges) - 1)
+    """Primary lensing bias R_L² C^φφ_L (R ≈ 0 for the lensing-hardened K, computed, not assumed)."""
     fm = None if fmask is None else fourier_mask(geometry, *fmask)
     lens = LensingEstimator(geometry, sky.cl_grad, cl_tot, lmin, lmax, Lmax=Lmax, fourier_mask=fm)
-    resp = est.response(lens)
+    resp = _response(est, lens)
     from ..flatsky import spectrum_to_grid
     pp = np.zeros(int(Lmax) + 2)
     pp[: min(pp.size, sky.cl_pp.size)] = sky.cl_pp[: pp.size]
