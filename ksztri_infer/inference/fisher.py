@@ -395,7 +395,7 @@ def poisson_trispectrum_clkk(k_est, geometry, weights, channels, sky: SkyCompone
                              s_cut_det, nu_det, cl_tot, lmin, lmax, Lmax, edges, fmask=None):
     """ΔC_L^KK of unresolved Poisson sources: Σ_pop M4_pop [N_L ∫ W_l W_{L−l} r_l r_{L−l}]².
 
-    ``docs/forecast.md`` ("Poisson trispectrum"). r_ℓ = Σ_i w_i(ℓ) dT_i/dS (mean SED, μK per
+    ``docs/forecast.md`` ("Signal and contaminants"). r_ℓ = Σ_i w_i(ℓ) dT_i/dS (mean SED, μK per
     Jy/sr) is the ILC map's response to a source of unit reference flux, M4 = ∫ S⁴ dN/dS dS
     below the flux cut (the population's counts). The integral is the K estimator's response
     to a field with coupling r_l r_{L−l}, computed exactly on the grid.
