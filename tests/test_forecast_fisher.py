@@ -167,3 +167,18 @@ def test_command_writes_json_table_and_ellipses(tmp_path, capsys):
     table = (out / "forecast.md").read_text()
     assert "| so_baseline |" in table and "| act_dr6_like |" in table
     assert len(json.loads((out / "compare.json").read_text())) == 2
+
+
+def test_nongaussian_covariance_adds_and_is_checked(tmp_path, capsys, so):
+    nb = len(so.L_edges) - 1
+    extra = np.diag(np.diag(so.covariance))  # doubles the variance
+    np.save(tmp_path / "ng.npy", extra)
+    fc = run_forecast(get_experiment("so_baseline"), nongaussian_cov=extra)
+    np.testing.assert_allclose(fc.covariance, 2 * so.covariance)
+    assert fc.summary["sigma_A_kSZ_no_foreground_marginalisation"] == pytest.approx(
+        np.sqrt(2) * so.summary["sigma_A_kSZ_no_foreground_marginalisation"])
+    np.save(tmp_path / "bad.npy", np.eye(nb + 1))
+    out = tmp_path / "o"
+    assert main(["forecast", "--experiment", "so_baseline", "--nongaussian-cov",
+                 str(tmp_path / "bad.npy"), "--out", str(out)]) == 2
+    assert "nongaussian-cov" in capsys.readouterr().err and not out.exists()

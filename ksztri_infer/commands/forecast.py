@@ -22,6 +22,9 @@ def add_arguments(p):
                    help="more presets/YAML files to forecast side by side")
     p.add_argument("--lmax", nargs="+", type=int, default=None,
                    help="l_max values for the table (default: each experiment's own)")
+    p.add_argument("--nongaussian-cov", default=None, metavar="FILE",
+                   help="non-Gaussian covariance to add (n_bins × n_bins; .npy, or JSON with "
+                        "'cov'), e.g. the connected part measured from simulations")
     p.add_argument("--no-plot", action="store_true", help="skip ellipses.png")
     p.add_argument("--quiet", action="store_true", help="no progress output")
 
@@ -58,6 +61,29 @@ def write_ellipses(path, forecasts) -> None:
     g.export(str(path))
 
 
+def read_matrix(path, n: int):
+    """An (n, n) symmetric, finite matrix from .npy or JSON (key 'cov'); ValueError otherwise."""
+    from pathlib import Path
+
+    import numpy as np
+
+    p = Path(path)
+    if not p.is_file():
+        raise ValueError(f"--nongaussian-cov: file {p} does not exist")
+    if p.suffix == ".npy":
+        m = np.load(p, allow_pickle=False)
+    else:
+        try:
+            m = np.asarray(json.loads(p.read_text())["cov"], dtype=float)
+        except (ValueError, KeyError, TypeError) as exc:
+            raise ValueError(f"--nongaussian-cov: {p} is not JSON with a 'cov' matrix") from exc
+    m = np.asarray(m, dtype=float)
+    if m.shape != (n, n) or not np.all(np.isfinite(m)) or not np.allclose(m, m.T):
+        raise ValueError(f"--nongaussian-cov: need a finite symmetric ({n}, {n}) matrix, "
+                         f"got shape {m.shape}")
+    return m
+
+
 def run(args) -> int:
     import numpy as np
 
@@ -72,6 +98,10 @@ def run(args) -> int:
         if v <= main.lmin or v + main.L_edges[-1] / 2 > LMAX_LIMIT:
             raise ValueError(f"--lmax {v}: must be > lmin ({main.lmin}) and l_max + L_max/2 ≤ "
                              f"{LMAX_LIMIT}")
+    extra = None if args.nongaussian_cov is None else read_matrix(args.nongaussian_cov,
+                                                                   len(main.L_edges) - 1)
+    if extra is not None and any(len(e.L_edges) != len(main.L_edges) for e in others):
+        raise ValueError("--nongaussian-cov needs every compared experiment to have the same L bins")
     variants, own = [], []
     for e in [main] + others:
         for v in (args.lmax or [e.lmax]):
@@ -81,12 +111,12 @@ def run(args) -> int:
     results = []
     for e in variants:
         say(f"forecast: {e.name} l_max = {e.lmax} ...")
-        results.append(run_forecast(e))
+        results.append(run_forecast(e, nongaussian_cov=extra))
     head = results[0]
     n_main = len(args.lmax or [main.lmax])
     main_fc = next((r for r, o in zip(results[:n_main], own[:n_main], strict=True) if o), None)
     if main_fc is None:
-        main_fc = run_forecast(main)
+        main_fc = run_forecast(main, nongaussian_cov=extra)
     table = forecast_table(results)
     with atomic_dir(args.out) as tmp:
         (tmp / "forecast.json").write_text(json.dumps(main_fc.to_json(), indent=1))
