@@ -106,8 +106,13 @@ def summarise(rows):
     # optimal-weight amplitude with the Gaussian covariance (the Fisher estimator itself)
     icg = np.diag(1 / sig_gauss**2)
     fits_g = clkk @ icg @ t / (t @ icg @ t)
+    emp = np.cov(clkk, rowvar=False)
+    d = np.sqrt(np.diag(emp))
     return {
         "n_skies": n,
+        "sky_to_sky_correlation": (emp / np.outer(d, d)).tolist(),
+        "sigma_A_with_sky_to_sky_cov": float(1 / np.sqrt(t @ np.linalg.solve(emp, t))),
+        "sigma_A_with_sky_to_sky_diagonal": float(1 / np.sqrt(np.sum(t**2 / d**2))),
         "fisher_sigma_A": sigma_f,
         "scatter_A_pipeline_cov": float(np.std(fits, ddof=1)),
         "scatter_A_gaussian_weights": float(np.std(fits_g, ddof=1)),

@@ -82,6 +82,8 @@ def test_forecasts_rank_as_physics_expects(so):
     wider = _sig(wide)
     assert np.all(deeper <= ref * (1 + 1e-9)), (deeper, ref)
     assert np.all(wider <= ref * (1 + 1e-9)), (wider, ref)
+    goal = _sig(run_forecast(get_experiment("so_goal")))  # SO goal: every channel deeper
+    assert np.all(goal <= ref * (1 + 1e-9)), (goal, ref)
     key = "sigma_A_kSZ_no_foreground_marginalisation"  # no priors: σ ∝ f_sky^−½ exactly
     assert wide.summary[key] == pytest.approx(so.summary[key] / np.sqrt(2), rel=1e-6)
     auto = run_forecast(base.with_changes(estimator="auto"))
