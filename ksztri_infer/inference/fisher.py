@@ -122,21 +122,21 @@ def sky_components(lmax: int, cl_ksz: np.ndarray) -> SkyComponents:
 
 def _cut_ref(pop, s_cut_det: float, nu_det: float) -> float:
     """Flux cut at the population's reference frequency for a cut at ``nu_det`` (mean SED)."""
-    if isinstance_radio(pop):
+    if _is_radio(pop):
         rho = float(radio_flux_ratio(nu_det, pop.nu_ref, pop.alpha_mean))
     else:
         rho = float(mbb_flux_ratio(nu_det, pop.nu_ref, pop.beta_mean, pop.td_mean))
     return s_cut_det / rho
 
 
-def isinstance_radio(pop) -> bool:
+def _is_radio(pop) -> bool:
     return hasattr(pop, "alpha_mean")
 
 
 def _mean_sed(pop, nu) -> np.ndarray:
     """Mean-SED flux ratio S_ν/S_ref times μK/(Jy/sr): the source's temperature per Jy."""
     nu = np.asarray(nu, float)
-    if isinstance_radio(pop):
+    if _is_radio(pop):
         rho = radio_flux_ratio(nu, pop.nu_ref, pop.alpha_mean)
     else:
         rho = mbb_flux_ratio(nu, pop.nu_ref, pop.beta_mean, pop.td_mean)
@@ -408,8 +408,9 @@ def poisson_trispectrum_clkk(k_est, geometry, weights, channels, sky: SkyCompone
         m4 = pop.counts.moment(4, hi=s_ref)
         r = np.einsum("il,i->l", weights, _mean_sed(pop, freqs))
         r2 = np.zeros(int(lmax) + 1)
-        r2[: r.size] = np.minimum(r[: int(lmax) + 1] ** 2, np.inf)
-        r2 = np.maximum(r2, 1e-300)
+        rr = r[: int(lmax) + 1] ** 2
+        r2[: rr.size] = rr
+        r2 = np.maximum(r2, 1e-300)  # K's u² must be > 0 somewhere; zeros stay negligible
         fm = None if fmask is None else fourier_mask(geometry, *fmask)
         src = KEstimator(geometry, r2, cl_tot, lmin, lmax, Lmax=Lmax, fourier_mask=fm)
         resp = _response(k_est, src)
@@ -696,7 +697,6 @@ def run_forecast(exp: Experiment, nongaussian_cov=None, rtol: float = 0.01) -> F
         "cl_tot_3000": float(tp.cl_tot[min(3000, tp.cl_tot.size - 1)]),
         "grid": {"shape": list(geom.shape), "res_arcmin": geom.res_arcmin},
         "seconds": time.perf_counter() - t0,
-        "marginalised_cov_with_nuisances": sub_cov,
     }
     return Forecast(exp, list(exp.params), {p: fid[p] for p in exp.params}, F, sub_cov, sigma, snr,
                     edges, {**comps, "total": c_total}, n0_eff, cov, derivs, steps, summ, details)
@@ -713,6 +713,8 @@ def _schur(F, allp, keep):
 
 
 def _template_model_default(exp):
+    """A template model used only for its kSZ C_ℓ models (patchy, late-time) before the
+    experiment's C^tot exists; its filter is irrelevant there."""
     from ..theory import KSZTemplateModel
 
     return KSZTemplateModel({"filter": {"lmin": exp.lmin, "lmax": exp.lmax, "cltot": "act_dr6_like"},
