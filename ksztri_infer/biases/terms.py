@@ -12,8 +12,10 @@ skipped. With s, s' = parts "a", "b" of index idx and d the data:
 * :class:`MeanFieldSubtractedSpectrum` — C[K(s,s) − K̄₁, K(s,s) − K̄₂] of an injection or
   covariance simulation (the two mean-field halves of :class:`SimTerms`);
 * :class:`TransferInjection` — the response to an injected modulation: maps m·g·sqrt(1+τ)
-  and m·g (the same g), K difference K(x) − K(x₀) (the N0 and mean field of g cancel
-  exactly), spectrum C[ΔK^{AB}, ΔK^{CD}] → w4 T_L C^ττ_L;
+  and m·g (the same g), K difference ΔK = K(x) − K(x₀) (the N0 and mean field of g cancel
+  exactly), for two independent g₁, g₂ modulated by the same τ; the cross-spectrum
+  C[ΔK^{AB}(g₁), ΔK^{CD}(g₂)] → w4 T_L C^ττ_L has no g-noise × τ term (an auto-spectrum
+  of ΔK would carry one, ~n_L/n_band of C^ττ, independent of the τ amplitude);
 * :class:`LensingN1` — MC-N1 = C[K(S₁,S₂),K(S₁,S₂)] + C[K(S₁,S₂),K(S₂,S₁)] minus the same
   with S₂ lensed by an independent φ' (coadd spectra of one noise-free map).
 """
@@ -196,14 +198,15 @@ class TransferInjection:
             self.cl_tautau,
         )
 
-    def maps(self, idx: int):
+    def maps(self, idx: int, g_part: str = "g"):
+        """Harmonic maps {variant: [x]} and {variant: [x₀]} of injection ``idx``: the τ of
+        the index, the Gaussian g of stream ``g_part``."""
         from ..flatsky.random import gaussian_harm  # noqa: PLC0415
         from ..seeding import stream  # noqa: PLC0415
 
         g = self.geometry
-        gk = g.harm2map(
-            gaussian_harm(g, self.cl_pksz, stream(self.seed, "transfer", int(idx), "g"), "cl_pksz")
-        )
+        gk = g.harm2map(gaussian_harm(g, self.cl_pksz, stream(self.seed, "transfer", int(idx), g_part),
+                                      "cl_pksz"))
         tau = g.harm2map(
             gaussian_harm(g, self.cl_tautau, stream(self.seed, "transfer", int(idx), "tau"), "cl_tautau")
         )
@@ -212,12 +215,18 @@ class TransferInjection:
         vs = self.pair.variants
         return {v: [x] for v in vs}, {v: [x0] for v in vs}
 
+    def _delta_k(self, idx: int, g_part: str):
+        p = self.pair
+        mx, mx0 = self.maps(idx, g_part)
+        fx, fx0 = p.filter(mx, "inj"), p.filter(mx0, "inj0")
+        dk = p.kcoadd("ab", fx, fx) - p.kcoadd("ab", fx0, fx0)
+        dl = dk if p.same_cd else p.kcoadd("cd", fx, fx) - p.kcoadd("cd", fx0, fx0)
+        return dk, dl
+
     def __call__(self, idx: int) -> None:
         if self.cache.has(idx):
             return
         p = self.pair
-        mx, mx0 = self.maps(idx)
-        fx, fx0 = p.filter(mx, "inj"), p.filter(mx0, "inj0")
-        dk = p.kcoadd("ab", fx, fx) - p.kcoadd("ab", fx0, fx0)
-        dl = dk if p.same_cd else p.kcoadd("cd", fx, fx) - p.kcoadd("cd", fx0, fx0)
-        self.cache.save(idx, response=p.auto(dk, dl))
+        dk1, _ = self._delta_k(idx, "g")
+        _, dl2 = self._delta_k(idx, "g2")
+        self.cache.save(idx, response=p.auto(dk1, dl2))
