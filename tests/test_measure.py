@@ -440,3 +440,31 @@ def test_maps_masked_auto_follows_ilc_json(tmp_path, gauss_dir):
     with pytest.raises(ValueError, match="another mask"):
         prepare(d, d / "mask.fits", _cfg())
     assert _maps_masked(True, d, st.w2) and not _maps_masked(False, d, st.w2)
+
+
+def test_transfer_is_one_without_a_mask_and_carries_no_noise_term(gauss_dir, tmp_path):
+    """The injections' cross-spectrum of two independent g's recovers the unit response
+    (T_L = 1 without a mask, within the τ cosmic variance); the auto-spectrum of one ΔK
+    would be biased high by its g-noise × τ term."""
+    from ksztri_infer.biases.cache import ResultCache
+    from ksztri_infer.biases.pipeline import _binned_spectrum, _flat_tautau
+    from ksztri_infer.biases.terms import TransferInjection
+
+    st = prepare(gauss_dir, gauss_dir / "mask.fits", _cfg())
+    cl, _ = _flat_tautau(st)
+    ones = np.ones_like(st.data.mask)
+    task = TransferInjection(
+        st.pair, st.data.geometry, ones, st.cl_pksz, cl, 0, ResultCache(tmp_path, "t", {})
+    )
+    cross, auto = [], []
+    for i in range(12):
+        task(i)
+        cross.append(task.cache.load(i)["response"])
+        dk, dl = task._delta_k(i, "g")
+        auto.append(st.pair.auto(dk, dl))
+    inj = _binned_spectrum(st.pair, cl)
+    t_cross = np.array(cross) / inj
+    t_auto = np.array(auto) / inj
+    err = t_cross.std(axis=0, ddof=1) / np.sqrt(len(t_cross))
+    assert np.all(np.abs(t_cross.mean(axis=0) - 1) < 4 * err + 0.02), (t_cross.mean(axis=0), err)
+    assert np.mean(t_auto) > np.mean(t_cross) + 0.05  # the noise term the cross removes
