@@ -276,8 +276,9 @@ class GaussianSimSet:
         return _digest(*parts)
 
     # ---------------------------------------------------------------- drawing
-    def _maps(self, spectra_signal, noise, rng_key) -> dict:
+    def _maps(self, spectra_signal, noise, rng_key, mask=None) -> dict:
         g = self.geometry
+        mask = self.mask if mask is None else mask
         roots = self._grid_roots(spectra_signal, noise)
         sig = roots[0].draw(stream(self.seed, *rng_key, "signal"))
         extra = None
@@ -301,7 +302,7 @@ class GaussianSimSet:
                 mp = g.harm2map(sig[a] + nz[a])
                 if extra is not None:
                     mp += extra
-                mp *= self.mask
+                mp *= mask
                 out[v].append(g.map2harm(mp))
         return out
 
@@ -319,31 +320,47 @@ class GaussianSimSet:
         return self._maps(self._gauss_signal, self._draw_spectra.noise, (self.name, int(idx), part))
 
     def _calibrate(self) -> np.ndarray:
-        """T_v(ℓ) = C^cal_vv / C^target_vv from ``n_cal`` masked draws at the target power."""
+        """T_v(ℓ): the masked (w2-corrected) over the unmasked power of the same ``n_cal``
+        draws at the target power — the mask's effect on the power beyond w2, free of the
+        draws' cosmic variance (a ratio to the target spectrum would imprint the draws'
+        per-ℓ scatter, a few per cent, on every simulation)."""
         from ..flatsky.masks import wn
 
         nv = len(self.spectra.variants)
         if self.n_cal <= 0:
             return np.ones((nv, self.spectra.lmax + 1))
         w2 = wn(self.mask, 2)
-        acc = None
-        for c in range(self.n_cal):
-            maps = self._maps(self.spectra.signal, self.spectra.noise, ("calibration", c))
-            got = measure_split_spectra(self.geometry, maps, w2, self.window, self.mode_mask)
-            tot = np.array(
+        ones = np.ones_like(self.mask)
+
+        def total(got):
+            return np.array(
                 [got.signal[a, a] + np.mean([n[a, a] for n in got.noise], axis=0) for a in range(nv)]
             )
-            acc = tot if acc is None else acc + tot
-        acc /= self.n_cal
-        target = np.array(
-            [
-                self.spectra.signal[a, a] + np.mean([n[a, a] for n in self.spectra.noise], axis=0)
-                for a in range(nv)
-            ]
-        )
-        t = np.ones_like(target)
-        ok = target > 0
-        t[ok] = acc[ok] / target[ok]
+
+        masked = unmasked = 0.0
+        for c in range(self.n_cal):
+            key = ("calibration", c)
+            masked = masked + total(
+                measure_split_spectra(
+                    self.geometry,
+                    self._maps(self.spectra.signal, self.spectra.noise, key),
+                    w2,
+                    self.window,
+                    self.mode_mask,
+                )
+            )
+            unmasked = unmasked + total(
+                measure_split_spectra(
+                    self.geometry,
+                    self._maps(self.spectra.signal, self.spectra.noise, key, mask=ones),
+                    1.0,
+                    self.window,
+                    self.mode_mask,
+                )
+            )
+        t = np.ones((nv, self.spectra.lmax + 1))
+        ok = unmasked > 0
+        t[ok] = masked[ok] / unmasked[ok]
         return np.clip(t, 0.5, 2.0)
 
 
