@@ -82,8 +82,13 @@ def validate(cfg: dict | None, schema: dict, prefix: str = "") -> dict:
         raise ConfigError(f"{prefix.rstrip('.') or 'config'} must be a mapping, got {type(cfg).__name__}")
     unknown = sorted(set(cfg) - set(schema))
     if unknown:
+        import difflib
+
+        bad = str(unknown[0])
+        near = difflib.get_close_matches(bad, [str(k) for k in schema], n=1, cutoff=0.6)
+        hint = f" (did you mean {prefix}{near[0]}?)" if near else ""
         raise ConfigError(
-            f"unknown config key {prefix}{unknown[0]!s}; allowed here: {', '.join(sorted(map(str, schema)))}"
+            f"unknown config key {prefix}{bad}{hint}; allowed here: {', '.join(sorted(map(str, schema)))}"
         )
     out = {}
     for key, spec in schema.items():

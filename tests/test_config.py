@@ -74,3 +74,11 @@ def test_config_hash_long_arrays_differing_in_the_middle():
 def test_config_hash_refuses_unhashable_objects():
     with pytest.raises(TypeError, match="cannot hash"):
         config_hash({"x": object()})
+
+
+def test_unknown_key_suggests_the_nearest_valid_one():
+    with pytest.raises(ConfigError, match=r"unknown config key seeed \(did you mean seed\?\)"):
+        validate({"seeed": 3}, SCHEMA)
+    with pytest.raises(ConfigError) as err:
+        validate({"zzz": 3}, SCHEMA)
+    assert "did you mean" not in str(err.value)
