@@ -244,6 +244,8 @@ def test_injected_patchy_ksz_is_recovered(tmp_path):
     for seed in range(10):
         root = tmp_path / f"k{seed}"
         make_ilc_dir(root, seed=300 + seed, noise_uk=5.0, cl_sig=0.02 * signal_cl(), tau=(cl_pksz, cl_tt))
+        # each sky its own simulations: with shared seeds the bias terms’ MC error is common to all skies
+        cfg["sims"]["seed"] = seed
         m = run_measurement(root, root / "mask.fits", tmp_path / f"ko{seed}", cfg)["measurement"]
         c, cov = np.array(m["clkk"]), np.array(m["cov"])
         t = np.full(c.size, amp * boost**2)
