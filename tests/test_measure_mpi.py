@@ -70,3 +70,48 @@ def test_two_rank_mpi_equals_serial(tmp_path):
         results[kind] = json.loads((out / "measurement.json").read_text())
     for key in ("clkk", "clkk_err", "rdn0", "mcn0", "transfer"):
         np.testing.assert_allclose(results["mpi"][key], results["serial"][key], rtol=1e-9, err_msg=key)
+
+
+def test_sampler_mpi_pool_gives_the_serial_chain(tmp_path):
+    """`sampler.pool: mpi` (an mpi4py.futures pool of 2 workers) gives the serial chain."""
+    cmd, why = _mpiexec()
+    if cmd is None:
+        pytest.skip(why)
+    from pathlib import Path
+
+    from ksztri_infer.likelihoods import __file__ as lik_init
+
+    src = Path(lik_init).parent
+    for f in ("example_power_law.yaml", "bandpowers.json", "ksz_template.txt", "fg_template.txt"):
+        shutil.copy(src / f, tmp_path / f)
+    base = yaml.safe_load((tmp_path / "example_power_law.yaml").read_text())
+    summaries = {}
+    for pool, prefix in (("none", []), ("mpi", [*cmd, "-n", "3", sys.executable, "-m", "mpi4py.futures"])):
+        d = dict(
+            base, sampler=dict(base["sampler"], max_steps=200, **({"pool": "mpi"} if pool == "mpi" else {}))
+        )
+        path = tmp_path / f"{pool}.yaml"
+        path.write_text(yaml.safe_dump(d))
+        run = (
+            prefix
+            + ([] if prefix else [sys.executable])
+            + [
+                "-m",
+                "ksztri_infer.cli",
+                "sample",
+                "--likelihood",
+                str(path),
+                "--out",
+                str(tmp_path / pool),
+                "--quiet",
+            ]
+        )
+        proc = subprocess.run(
+            run, capture_output=True, text=True, timeout=300, env=dict(os.environ, KSZTRI_FFT_THREADS="1")
+        )
+        assert proc.returncode == 0, proc.stderr[-2000:]
+        summaries[pool] = json.loads((tmp_path / pool / "summary.json").read_text())
+    for p in ("A_fg", "z_mid", "dz"):
+        assert summaries["mpi"]["params"][p]["mean"] == pytest.approx(
+            summaries["none"]["params"][p]["mean"], rel=1e-10
+        )

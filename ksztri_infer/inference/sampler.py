@@ -181,6 +181,12 @@ def _check_mpi(analysis):
         raise ValueError("sampler.pool: mpi needs mpi4py (pip install 'ksztri_infer[mpi]')") from None
     if analysis is None or analysis.path is None:
         raise ValueError("sampler.pool: mpi needs a likelihood file")
+    from mpi4py import MPI  # noqa: PLC0415
+
+    if MPI.COMM_WORLD.Get_size() > 1 and MPI.COMM_WORLD.Get_rank() > 0:
+        # under plain `mpiexec -n N ksztri sample` every rank would run the sampler
+        raise ValueError("sampler.pool: mpi serves the walkers from an mpi4py.futures pool: run "
+                         "`mpiexec -n N python -m mpi4py.futures -m ksztri_infer.cli sample ...`")
 
 
 def _make_pool(pool, lik, analysis):
