@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from ksztri_infer.biases.pipeline import filter_pksz
-from ksztri_infer.demo import TAU_RMS, _injection_files, format_summary
+from ksztri_infer.commands.demo_run import TAU_RMS, _injection_files, format_summary
 from ksztri_infer.sky.schema import read_cl_file
 from ksztri_infer.theory.templates import fiducial_template
 
