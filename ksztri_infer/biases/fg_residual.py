@@ -57,7 +57,9 @@ class Residuals:
     mask: np.ndarray
     maps: dict
     cl_tot: dict
+    weights: dict = field(default_factory=dict)
     info: dict = field(default_factory=dict)
+    catalogs: dict = field(default_factory=dict)
 
 
 class ResidualBuilder:
@@ -107,6 +109,8 @@ class ResidualBuilder:
                 models_cl[c] = res.models[c] - models_pt[c]
             info["n_point_sources"] = dict(res.summary["n_point_sources"])
             info["n_clusters_found"] = int(res.summary["n_clusters"])
+            info["sigma_mjy"] = {c: float(v) for c, v in res.sigma_mjy.items()}
+            info["snr_min"] = float(res.cfg["sources"]["snr_min"])
         else:
             cleaned = {c: [splits.read(c, k) for k in range(splits.n_splits)] for c in names}
         ilc = compute_ilc(ArraySplitMaps(g, cleaned, freqs, fwhm, mask), self.ilc_cfg,
@@ -145,7 +149,9 @@ class ResidualBuilder:
             one = ArraySplitMaps(g, {n: [chmaps[n]] for n in names}, freqs, fwhm, mask)
             maps[c] = ilc.split_maps(one, 0)
         maps["total"] = {v: sum(maps[c][v] for c in per) for v in self.variants}
-        return Residuals(int(seed), g, mask, maps, cl_tot, info)
+        return Residuals(int(seed), g, mask, maps, cl_tot,
+                         {v: np.asarray(ilc.weights[v], float) for v in self.variants}, info,
+                         r.catalog)
 
 
 def _attribution(det, radio_map, dusty_map):

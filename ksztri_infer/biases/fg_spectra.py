@@ -1,0 +1,145 @@
+"""ΔC_L^KK of residual foreground maps: mean field and Gaussian N0 removed.
+
+``docs/foregrounds.md``, "ΔC_L^KK of a residual map". For realisation i of a component's
+residual map r (noise-free and the same in every split, so the coadd estimator is the
+cross-split one: every K(r_i, r_j) is the same K):
+
+    ΔC_i = { C[K^{AB}(r_i) − K̄₁, K^{CD}(r_i) − K̄₂] − w4 N0_i } / w4
+
+* K̄₁, K̄₂: means of K over two halves of the *other* realisations (leave-one-out), so
+  E C[K − K̄₁, K − K̄₂] = C[K, K] − C[⟨K⟩, ⟨K⟩] with no 1/N bias;
+* N0_i: the analytic Gaussian N0 of the estimator pair (``n0_work``) with r's own power,
+  in the realisation-dependent form, linear in the realisation's power P_i,
+
+      N0_i = N0[P_i^{AC}, P̄^{BD}; P_i^{AD}, P̄^{BC}] + N0[P̄^{AC}, P_i^{BD}; P̄^{AD}, P_i^{BC}] − N0[P̄; P̄],
+
+  P_i the w2-corrected, Gaussian-smoothed 2D power of r_i and P̄ its mean over the
+  realisations (so the mean of N0_i is N0[P̄; P̄], and the first-order scatter of the
+  realisation's power is removed). For hardened estimators ``n0_work`` is the hardened
+  one, Σ_ij c_i c_j N0(x̂_i, x̂_j): the footnote formula of the paper's §5 for one
+  contaminant, see :func:`n0_bh_footnote`;
+* w4 of the mask (no transfer function: the residual has no Fourier-mode-mask transfer
+  beyond the filter's, which the estimator already includes; T_L of the measurement is
+  applied when a template is compared with a measured spectrum).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .semianalytic import data_power_2d
+
+__all__ = ["ComponentK", "dclkk_samples", "n0_bh_footnote", "delta_amplitude", "amplitude_weights"]
+
+
+def _key(a, b):
+    return tuple(sorted((a, b)))
+
+
+class ComponentK:
+    """K's and 2D powers of one component's residual over realisations, for one KPair."""
+
+    def __init__(self, pair, w2: float, w4: float, smooth_pix: float = 2.0):
+        self.pair, self.w2, self.w4, self.smooth = pair, float(w2), float(w4), float(smooth_pix)
+        A, B, C, D = pair.legs
+        self.pkeys = sorted({_key(A, C), _key(B, D), _key(A, D), _key(B, C)})
+        self.k_ab, self.k_cd, self.power = [], [], []
+
+    def add(self, harms: dict) -> None:
+        """Add one realisation: ``harms[variant]`` harmonic residual on the analysis grid."""
+        p = self.pair
+        f = p.filter({v: [harms[v]] for v in p.variants}, "fg")
+        self.k_ab.append(p.kcoadd("ab", f, f))
+        self.k_cd.append(self.k_ab[-1] if p.same_cd else p.kcoadd("cd", f, f))
+        one = {v: [harms[v]] for v in p.variants}
+        self.power.append({k: data_power_2d(p.work, one, k[0], k[1], self.w2, False, self.smooth)
+                           for k in self.pkeys})
+
+    @property
+    def n(self) -> int:
+        return len(self.k_ab)
+
+
+def _n0(pair, d, s):
+    A, B, C, D = pair.legs
+    ab, cd = pair.est["ab"], pair.est["cd"]
+    return ab.n0_work(cd, cl_ac=d[_key(A, C)], cl_bd=s[_key(B, D)], cl_ad=d[_key(A, D)],
+                      cl_bc=s[_key(B, C)])
+
+
+def dclkk_samples(ck: ComponentK) -> dict:
+    """Per-realisation ΔC_i (module doc) and their parts, binned: ``samples`` (n, nbins),
+    ``raw`` (mean-field-subtracted spectra), ``n0`` (w4 N0_i), ``n0_mean`` (w4 N0[P̄; P̄])."""
+    p, n = ck.pair, ck.n
+    if n < 3:
+        raise ValueError(f"the leave-one-out mean field needs ≥ 3 realisations, got {n}")
+    kab, kcd = np.array(ck.k_ab), np.array(ck.k_cd)
+    pbar = {k: np.mean([pw[k] for pw in ck.power], axis=0) for k in ck.pkeys}
+    n_ss = _n0(p, pbar, pbar)
+    raw, n0 = [], []
+    for i in range(n):
+        others = [j for j in range(n) if j != i]
+        h1, h2 = others[0::2], others[1::2]
+        mf1, mf2 = kab[h1].mean(axis=0), kcd[h2].mean(axis=0)
+        raw.append(p.auto(kab[i] - mf1, kcd[i] - mf2))
+        pi = ck.power[i]
+        A, B, C, D = p.legs
+        swap = {_key(A, C): pbar[_key(A, C)], _key(B, D): pi[_key(B, D)],
+                _key(A, D): pbar[_key(A, D)], _key(B, C): pi[_key(B, C)]}
+        n_ds = _n0(p, pi, pbar)
+        n_sd = p.est["ab"].n0_work(p.est["cd"], cl_ac=swap[_key(A, C)], cl_bd=swap[_key(B, D)],
+                                   cl_ad=swap[_key(A, D)], cl_bc=swap[_key(B, C)])
+        n0.append(ck.w4 * p.binner.bin((n_ds + n_sd - n_ss).real))
+    raw, n0 = np.array(raw), np.array(n0)
+    return {"samples": (raw - n0) / ck.w4, "raw": raw, "n0": n0,
+            "n0_mean": ck.w4 * p.binner.bin(n_ss.real)}
+
+
+def n0_bh_footnote(hardened, cl_ac, cl_bd=None, cl_ad=None, cl_bc=None, literal: bool = False):
+    """N0 of a singly hardened estimator x^BH = (x̂ − N^x R^{xy} ŷ)/(1 − N^x N^y (R^{xy})²)
+    on a foreground map (the paper's §5 footnote), on the working grid:
+
+        N0_fg,BH = [N0^{xx}_fg + (N^x R^{xy})² N0^{yy}_fg − 2 N^x R^{xy} N0^{xy}_fg] / [1 − N^x N^y (R^{xy})²]²
+
+    with N^x R^{xy} and N^y R^{yx} the off-diagonal entries of the response matrix and
+    N0^{..}_fg the plain estimators' Gaussian N0 with the foreground power. With
+    ``literal`` the footnote as printed: N^y (the contaminant's noise with the filter
+    power) in place of N0^{yy}_fg (equal only when the foreground power is the filter's).
+    """
+    if len(hardened.contaminants) != 1:
+        raise ValueError("the footnote formula is for one contaminant; use n0_work")
+    x, y = hardened.primary, hardened.contaminants[0]
+    m = hardened.response_matrix
+    m01, m10 = m[0, 1], m[1, 0]
+    den = 1.0 - m01 * m10
+    sp = dict(cl_ac=cl_ac, cl_bd=cl_ac if cl_bd is None else cl_bd,
+              cl_ad=cl_ac if cl_ad is None else cl_ad, cl_bc=cl_ac if cl_bc is None else cl_bc)
+    nxx = x.n0_work(x, **sp)
+    nxy = x.n0_work(y, **sp)
+    nyy = y.n0_work(y) if literal else y.n0_work(y, **sp)
+    out = np.zeros_like(nxx)
+    ok = hardened._all_defined
+    out[ok] = (nxx + m01**2 * nyy - 2 * m01 * nxy)[ok] / den[ok] ** 2
+    return out
+
+
+def amplitude_weights(pair) -> np.ndarray:
+    """Diagonal GLS weights n_L / (N^{AB}_L N^{CD}_L) (mode count over the K noise of the
+    primary normalisations): the Gaussian C^KK variance ∝ (N0)²/n_L up to a constant."""
+    def prim(e):
+        return getattr(e, "primary", e)
+
+    nab = pair.binner.bin(prim(pair.est["ab"]).norm_work)
+    ncd = pair.binner.bin(prim(pair.est["cd"]).norm_work)
+    return pair.binner.counts / (nab * ncd)
+
+
+def delta_amplitude(dclkk, template, weights=None, cov=None) -> float:
+    """GLS amplitude of ``dclkk`` against ``template`` (binned C^KK shape):
+    (tᵀ C⁻¹ Δ)/(tᵀ C⁻¹ t) with ``cov``, or diagonal ``weights`` (default uniform)."""
+    d, t = np.asarray(dclkk, float), np.asarray(template, float)
+    if cov is not None:
+        ci = np.linalg.inv(np.asarray(cov, float))
+        return float(t @ ci @ d / (t @ ci @ t))
+    w = np.ones_like(t) if weights is None else np.asarray(weights, float)
+    return float(np.sum(w * t * d) / np.sum(w * t * t))

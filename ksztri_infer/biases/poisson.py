@@ -1,0 +1,127 @@
+"""Analytic shot-noise (Poisson) trispectrum of point sources through the K estimator.
+
+``docs/foregrounds.md``, "The Poisson trispectrum through the K filter". A source of flux
+S_ν (Jy) at x adds Σ_ν w^X_ν(ℓ) u_ν S_ν e^{−il·x} to the beam-deconvolved ILC map of leg X
+(weights w^X, u_ν the μK_CMB per Jy/sr of channel ν). For Poisson sources the connected
+four-point function is flat,
+
+    ⟨T^A_{l1} T^B_{l2} T^{C*}_{l3} T^{D*}_{l4}⟩_c = A δ_{l1+l2, l3+l4} ∫ dS dN/dS s^A(l1) s^B(l2) s^C(l3) s^D(l4),
+
+so ⟨K^{AB}_L K^{CD*}_L⟩_c / A = ∫ dS dN/dS R^{AB}[s](L) R^{CD}[s](L), with R^{AB}[s] the
+response of the (unit-normalised, possibly hardened) estimator to the mode coupling
+f = s^A(l) s^B(L − l): for ℓ-independent s this is s^A s^B N^{AB}_L ∫ W^A_l W^B_{L−l}, the
+``T × [N_L ∫ W_l W_{L−l}]²`` of a flat trispectrum T. The per-source SED scatter (radio
+spectral index; dusty β and T_d) enters through the fourth moments E[r_ν1 r_ν2 r_ν3 r_ν4]
+of the flux ratios r_ν = S_ν/S_ref, by Gauss–Hermite quadrature; the counts through
+∫_{S < S_cut} S⁴ dN/dS. The response is bilinear, so the channel pairs (ν, ν') are
+computed once (n_channels² responses per estimator) and contracted with the moments.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..estimator import kernels as kn
+from ..estimator.base import _token
+from ..flatsky import spectrum_to_grid
+from ..seds import mbb_flux_ratio, uk_per_jy_sr
+
+__all__ = ["PoissonPopulation", "leg_responses", "poisson_dclkk"]
+
+
+class PoissonPopulation:
+    """Counts (:class:`~ksztri_infer.sky.sources.PowerLawCounts`) at ``nu_ref`` and SED
+    quadrature nodes: ``ratios(freqs)`` → (weights (q,), r (q, n_channels))."""
+
+    def __init__(self, name, counts, nu_ref, ratio_fn, nodes_w):
+        self.name, self.counts, self.nu_ref = name, counts, float(nu_ref)
+        self._ratio_fn, self._w = ratio_fn, np.asarray(nodes_w, float)
+
+    def ratios(self, freqs):
+        return self._w, np.stack([self._ratio_fn(float(f)) for f in freqs], axis=1)
+
+    def moment4(self, s_cut_jy=None) -> float:
+        """∫_{S_ref < S_cut} S_ref⁴ dN/dS dS (Jy⁴/sr); 1 for a catalogue (weights hold it)."""
+        if self.counts is None:
+            return 1.0
+        return self.counts.moment(4, hi=s_cut_jy)
+
+    @classmethod
+    def from_catalog(cls, sim, name: str, catalog, mask, area_sr: float) -> PoissonPopulation:
+        """One drawn catalogue as a "population": nodes are its sources, with weights
+        m(x_k)⁴ S_k⁴ / (A w4), so that the prediction is the realised trispectrum of that
+        masked sky (divided by w4, as the simulated ΔC is)."""
+        from ..flatsky.masks import wn  # noqa: PLC0415
+
+        pop = getattr(sim, name)
+        m = np.asarray(mask, float).ravel()[catalog.pix]
+        w = (m**4) * catalog.s_ref**4 / (area_sr * wn(mask, 4))
+
+        def fn(nu, p=pop, c=catalog):
+            return p.flux(c, nu) / c.s_ref
+
+        return cls(name, None, pop.nu_ref, fn, w)
+
+    @classmethod
+    def from_simulator(cls, sim, name: str, nodes: int = 12) -> PoissonPopulation:
+        """The simulator's radio or dusty population (its counts and SED scatter)."""
+        pop = getattr(sim, name)
+        z, w = np.polynomial.hermite_e.hermegauss(nodes)
+        w = w / w.sum()
+        if name == "radio":
+            alpha = pop.alpha_mean + pop.alpha_std * z
+
+            def fn(nu, a=alpha, ref=pop.nu_ref):
+                return (nu / ref) ** a
+
+            return cls(name, pop.counts, pop.nu_ref, fn, w)
+        if name == "dusty":
+            beta = (pop.beta_mean + pop.beta_std * z[:, None]) * np.ones((1, nodes))
+            td = pop.td_mean * np.exp(pop.td_lnstd * z[None, :]) * np.ones((nodes, 1))
+            ww = (w[:, None] * w[None, :]).ravel()
+
+            def fn(nu, b=beta.ravel(), t=td.ravel(), ref=pop.nu_ref):
+                return mbb_flux_ratio(nu, ref, b, t)
+
+            return cls(name, pop.counts, pop.nu_ref, fn, ww)
+        raise ValueError(f"unknown population {name!r}; use 'radio' or 'dusty'")
+
+
+def leg_responses(ilc_weights: dict, freqs) -> dict:
+    """a^X_ν(ℓ) = w^X_ν(ℓ) u_ν (μK_CMB per Jy/sr) per variant: shape (n_channels, n_ell)."""
+    u = np.array([float(uk_per_jy_sr(f)) for f in freqs])
+    return {v: np.asarray(w, float) * u[:, None] for v, w in ilc_weights.items()}
+
+
+def _terms(est):
+    return est._terms() if hasattr(est, "_terms") else [(1.0, est)]
+
+
+def _pair_responses(pair, e: str, a_legs: dict) -> np.ndarray:
+    """R^e_{νν'}(L) = response of estimator e to f = a^A_ν(l) a^B_ν'(L−l): (n, n, *work)."""
+    est = pair.est[e]
+    va, vb = pair.variant[(e, "a")], pair.variant[(e, "b")]
+    lw = pair.work.lmap
+    fa = [kn.Factor(f"s[{_token(x)}]", spectrum_to_grid(x, lw)) for x in a_legs[va]]
+    fb = fa if vb == va else [kn.Factor(f"s[{_token(x)}]", spectrum_to_grid(x, lw)) for x in a_legs[vb]]
+    n = len(fa)
+    out = np.zeros((n, n) + pair.work.hshape)
+    for i in range(n):
+        for j in range(n):
+            coupling = (kn.Term(fa[i], fb[j]),)
+            out[i, j] = sum(c * sub.response_work(coupling) for c, sub in _terms(est)).real
+    return out
+
+
+def poisson_dclkk(pair, a_legs: dict, freqs, populations, s_cut_jy=None) -> dict:
+    """Binned analytic ΔC_L^KK per population (module doc) for a KPair; ``a_legs`` from
+    :func:`leg_responses`; ``s_cut_jy`` the flux cut at each population's ν_ref."""
+    r_ab = _pair_responses(pair, "ab", a_legs)
+    r_cd = r_ab if pair.same_cd else _pair_responses(pair, "cd", a_legs)
+    out = {}
+    for pop in populations:
+        w, r = pop.ratios(freqs)
+        mom = pop.moment4(s_cut_jy) * np.einsum("q,qi,qj,qk,ql->ijkl", w, r, r, r, r)
+        dc = np.einsum("ijkl,ij...,kl...->...", mom, r_ab, r_cd)
+        out[pop.name] = pair.binner.bin(dc)
+    return out
