@@ -5,7 +5,9 @@ over the config's (z_mid, Δz[, A_z]) grid, plus the late-time kSZ C_L^KK, for t
 config's filter and L bins (schema: ``ksztri_infer.theory.templates.TEMPLATE_SCHEMA``;
 every key has a default, so an empty config gives the shipped default grid).
 ``ksztri templates fiducial --config FILE --out FILE.csv`` writes the fiducial template
-(finely sampled in L) as CSV. Both files carry a provenance header: the command as it
+(finely sampled in L) as CSV. ``ksztri templates foreground --config FILE --out FILE.npz``
+builds the foreground-bias templates ΔC_L^KK per component from simulated skies
+(``docs/foregrounds.md``). The files carry a provenance header: the command as it
 was given (its own arguments), the full config, the model description. Bad config
 values, unreadable files and unwritable outputs end with one line and exit code 2.
 """
@@ -21,6 +23,7 @@ def add_arguments(parser) -> None:
     for name, helptext in (
         ("ksz", "grid of reionization C^KK over (z_mid, dz[, a_z]) + late-time C^KK (npz)"),
         ("fiducial", "the fiducial (A16-like) C^KK, finely sampled in L (csv)"),
+        ("foreground", "foreground-bias ΔC^KK per component from simulated skies (npz)"),
     ):
         p = sub.add_parser(name, help=helptext)
         p.add_argument("--config", default=None, help="YAML config (default: all defaults)")
@@ -48,7 +51,7 @@ def command_line(args) -> str:
 def run(args) -> int:
     kind = getattr(args, "templates_command", None)
     if kind is None:
-        raise ValueError("choose a template kind: ksz or fiducial (see --help)")
+        raise ValueError("choose a template kind: ksz, fiducial or foreground (see --help)")
     try:
         return _run(args, kind)
     except OSError as exc:  # missing config, unwritable --out: one line, exit 2
@@ -62,6 +65,8 @@ def _run(args, kind) -> int:
 
     cfg = _load(args.config)
     command = command_line(args)
+    if kind == "foreground":
+        return _run_foreground(args, cfg, command)
     model = KSZTemplateModel(cfg)
     if not np.isfinite(model.filter.n0_inv):
         raise ValueError("the filter normalisation N_0^{-1} is not finite; check filter.cltot")
@@ -82,4 +87,25 @@ def _run(args, kind) -> int:
     path = write_fiducial(args.out, model, command=command)
     if not args.quiet:
         print(f"wrote {path}")
+    return 0
+
+
+def _run_foreground(args, cfg, command) -> int:
+    """``ksztri templates foreground``: docs/foregrounds.md."""
+    from ..biases.fg_io import save_foreground_templates
+    from ..biases.foreground import build_foreground_templates
+
+    if not str(args.out).endswith(".npz"):
+        raise ValueError(f"--out must end in .npz, got {args.out}")
+
+    def progress(i, n):
+        if not args.quiet and sys.stderr.isatty():
+            print(f"\rsky {i}/{n}", end="" if i < n else "\n", file=sys.stderr)
+
+    tpl = build_foreground_templates(cfg, progress=progress)
+    path = save_foreground_templates(args.out, tpl, command=command)
+    if not args.quiet:
+        for e, rec in tpl["estimators"].items():
+            print(f"{e}: ΔA_kSZ total {rec['components']['total']['delta_A']:.3g}")
+        print(f"wrote {path} ({tpl['n_sims']} skies, {tpl['elapsed_s']} s)")
     return 0
