@@ -99,7 +99,7 @@ def n0_bh_footnote(hardened, cl_ac, cl_bd=None, cl_ad=None, cl_bc=None, literal:
     """N0 of a singly hardened estimator x^BH = (x̂ − N^x R^{xy} ŷ)/(1 − N^x N^y (R^{xy})²)
     on a foreground map (the paper's §5 footnote), on the working grid:
 
-        N0_fg,BH = [N0^{xx}_fg + (N^x R^{xy})² N0^{yy}_fg − 2 N^x R^{xy} N0^{xy}_fg] / [1 − N^x N^y (R^{xy})²]²
+        N0_fg,BH = [N0^xx_fg + (N^x R^xy)² N0^yy_fg − 2 N^x R^xy N0^xy_fg] / [1 − N^x N^y (R^xy)²]²
 
     with N^x R^{xy} and N^y R^{yx} the off-diagonal entries of the response matrix and
     N0^{..}_fg the plain estimators' Gaussian N0 with the foreground power. With

@@ -5,7 +5,7 @@ S_ν (Jy) at x adds Σ_ν w^X_ν(ℓ) u_ν S_ν e^{−il·x} to the beam-deconvo
 (weights w^X, u_ν the μK_CMB per Jy/sr of channel ν). For Poisson sources the connected
 four-point function is flat,
 
-    ⟨T^A_{l1} T^B_{l2} T^{C*}_{l3} T^{D*}_{l4}⟩_c = A δ_{l1+l2, l3+l4} ∫ dS dN/dS s^A(l1) s^B(l2) s^C(l3) s^D(l4),
+    ⟨T^A_l1 T^B_l2 T^C*_l3 T^D*_l4⟩_c = A δ_{l1+l2, l3+l4} ∫ dS dN/dS s^A(l1) s^B(l2) s^C(l3) s^D(l4),
 
 so ⟨K^{AB}_L K^{CD*}_L⟩_c / A = ∫ dS dN/dS R^{AB}[s](L) R^{CD}[s](L), with R^{AB}[s] the
 response of the (unit-normalised, possibly hardened) estimator to the mode coupling
@@ -76,11 +76,11 @@ class PoissonPopulation:
 
             return cls(name, pop.counts, pop.nu_ref, fn, w)
         if name == "dusty":
-            beta = (pop.beta_mean + pop.beta_std * z[:, None]) * np.ones((1, nodes))
-            td = pop.td_mean * np.exp(pop.td_lnstd * z[None, :]) * np.ones((nodes, 1))
+            beta = ((pop.beta_mean + pop.beta_std * z[:, None]) * np.ones((1, nodes))).ravel()
+            td = (pop.td_mean * np.exp(pop.td_lnstd * z[None, :]) * np.ones((nodes, 1))).ravel()
             ww = (w[:, None] * w[None, :]).ravel()
 
-            def fn(nu, b=beta.ravel(), t=td.ravel(), ref=pop.nu_ref):
+            def fn(nu, b=beta, t=td, ref=pop.nu_ref):
                 return mbb_flux_ratio(nu, ref, b, t)
 
             return cls(name, pop.counts, pop.nu_ref, fn, ww)
