@@ -29,7 +29,7 @@ def test_total_is_cleaned_full_sky_minus_sky_without_foregrounds(sim, residuals)
     mask = sim.mask()
     r = sim.draw(5)
     splits = ArraySplitMaps.from_realization(r, mask)
-    res, cleaned = subtract_sources(splits, SRC, window=mask)
+    res, cleaned = subtract_sources(splits, SRC)  # detections anywhere (the default)
     assert sum(res.summary["n_point_sources"].values()) > 0  # the subtraction is exercised
     freqs = {c.name: c.freq_ghz for c in r.channels}
     fwhm = {c.name: c.fwhm_arcmin for c in r.channels}

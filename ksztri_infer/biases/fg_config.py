@@ -52,6 +52,8 @@ FOREGROUND_SCHEMA = {
     "n_sims": Field(int, default=8, check=lambda v: v >= 3, why="must be ≥ 3 (leave-one-out mean field)"),
     "subtract": Field(bool, default=True, doc="source and cluster finding on the full sky"),
     "sources": Field(dict, default={}, doc="ksztri sources config (holes must stay off)"),
+    "detect_in_mask": Field(bool, default=False,
+                            doc="detections only where the mask ≥ sources.filter.mask_min"),
     "ilc": Field(dict, default={}, doc="ksztri ilc config (variants are set by the legs)"),
     "lmin": Field(int, default=3000, check=lambda v: v >= 2, why="must be ≥ 2"),
     "lmax": Field(int, default=4000, check=lambda v: v >= 3, why="must be ≥ 3"),

@@ -69,7 +69,7 @@ class ResidualBuilder:
     """
 
     def __init__(self, simulator, sources_cfg: dict | None, ilc_cfg: dict | None, variants,
-                 subtract: bool = True):
+                 subtract: bool = True, detect_in_mask: bool = False):
         self.sim = simulator
         self.sources_cfg = dict(sources_cfg or {})
         if self.sources_cfg.get("holes", {}).get("enabled", False):
@@ -79,6 +79,9 @@ class ResidualBuilder:
         self.ilc_cfg = {**dict(ilc_cfg or {}), "variants": self.variants}
         self.subtract = bool(subtract)
         self.mask = simulator.mask()
+        #: where detections are allowed (pixels with window ≥ ``filter.mask_min``): the
+        #: mask when ``detect_in_mask``, else everywhere on the periodic patch
+        self.mask_detect = self.mask if detect_in_mask else None
 
     def foregrounds_on(self) -> list:
         return [c for c in FOREGROUNDS if self.sim.enabled(c)]
@@ -98,7 +101,7 @@ class ResidualBuilder:
         models_cl = {c: np.zeros(g.hshape, complex) for c in names}
         dets = {}
         if self.subtract:
-            res = find_sources(splits, self.sources_cfg, window=mask)
+            res = find_sources(splits, self.sources_cfg, window=self.mask_detect)
             cleaned = {c: res.cleaned(splits, c) for c in res.channels}
             for c in names:
                 if c in res.point_sources:

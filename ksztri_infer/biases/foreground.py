@@ -84,7 +84,8 @@ def build_foreground_templates(config: dict | None = None, progress=None) -> dic
     cfg = validate_foreground_config(config)
     sim = SkySimulator(cfg["sky"])
     variants = list(dict.fromkeys(v for e in cfg["estimators"] for v in e["legs"]))
-    builder = ResidualBuilder(sim, cfg["sources"], cfg["ilc"], variants, subtract=cfg["subtract"])
+    builder = ResidualBuilder(sim, cfg["sources"], cfg["ilc"], variants, subtract=cfg["subtract"],
+                              detect_in_mask=cfg["detect_in_mask"])
     Lmax = float(cfg["L_edges"][-1])
     native = sim.written_geometry()
     geom = analysis_grid(native, cfg["lmax"], Lmax, cfg["band"])
@@ -130,8 +131,8 @@ def build_foreground_templates(config: dict | None = None, progress=None) -> dic
         pops = [PoissonPopulation.from_simulator(sim, p) for p in ("radio", "dusty") if sim.enabled(p)]
     freqs = [c.freq_ghz for c in sim.instrument.channels]
     wmean = {v: np.mean([w[v] for w in weights], axis=0) for v in variants}
-    s_cut_mjy = poisson_cut_mjy(cfg, infos, sim)
-    s_cut = None if s_cut_mjy is None else s_cut_mjy * 1e-3
+    s_cut_mjy = poisson_cut_mjy(cfg, infos, sim, pops)
+    s_cut = {k: None if v is None else v * 1e-3 for k, v in s_cut_mjy.items()}
 
     out_est = {}
     for e in cfg["estimators"]:
@@ -184,20 +185,26 @@ def build_foreground_templates(config: dict | None = None, progress=None) -> dic
     }
 
 
-def poisson_cut_mjy(cfg: dict, infos: list, sim) -> float | None:
-    """The Poisson template's flux cut (mJy at ν_ref): ``poisson.s_cut_mjy``, else (with
-    subtraction) S/N_min × the mean point-source flux noise of the channel nearest 150 GHz
-    over the realisations, else none."""
+def poisson_cut_mjy(cfg: dict, infos: list, sim, pops) -> dict:
+    """Flux cut of each population's Poisson template (mJy at its ν_ref): ``poisson.s_cut_mjy``
+    for all; else (with subtraction) the lowest over the channels of S/N_min × the mean
+    matched-filter flux noise σ_ν divided by the population's mean flux ratio S_ν/S_ref
+    (a source is subtracted in a channel where it is detected, so the channel where it is
+    easiest to detect sets the cut); else none."""
     if cfg["poisson"]["s_cut_mjy"] is not None:
-        return float(cfg["poisson"]["s_cut_mjy"])
+        return {p.name: float(cfg["poisson"]["s_cut_mjy"]) for p in pops}
     if not cfg["subtract"] or not infos or "sigma_mjy" not in infos[0]:
-        return None
+        return {p.name: None for p in pops}
     chans = {c.name: c.freq_ghz for c in sim.instrument.channels}
     have = [c for c in infos[0]["sigma_mjy"] if c in chans]
-    if not have:
-        return None
-    ref = min(have, key=lambda c: abs(chans[c] - 150.0))
-    return float(infos[0]["snr_min"] * np.mean([i["sigma_mjy"][ref] for i in infos]))
+    out = {}
+    for p in pops:
+        w, r = p.ratios([chans[c] for c in have])
+        mean_ratio = w @ r
+        cuts = [infos[0]["snr_min"] * np.mean([i["sigma_mjy"][c] for i in infos]) / mean_ratio[k]
+                for k, c in enumerate(have)]
+        out[p.name] = float(min(cuts)) if cuts else None
+    return out
 
 
 def _crop(native, m, geom):

@@ -115,13 +115,15 @@ def _pair_responses(pair, e: str, a_legs: dict) -> np.ndarray:
 
 def poisson_dclkk(pair, a_legs: dict, freqs, populations, s_cut_jy=None) -> dict:
     """Binned analytic ΔC_L^KK per population (module doc) for a KPair; ``a_legs`` from
-    :func:`leg_responses`; ``s_cut_jy`` the flux cut at each population's ν_ref."""
+    :func:`leg_responses`; ``s_cut_jy`` the flux cut at each population's ν_ref (one
+    number, or a dict by population name; None: no cut)."""
     r_ab = _pair_responses(pair, "ab", a_legs)
     r_cd = r_ab if pair.same_cd else _pair_responses(pair, "cd", a_legs)
     out = {}
     for pop in populations:
         w, r = pop.ratios(freqs)
-        mom = pop.moment4(s_cut_jy) * np.einsum("q,qi,qj,qk,ql->ijkl", w, r, r, r, r)
+        cut = s_cut_jy.get(pop.name) if isinstance(s_cut_jy, dict) else s_cut_jy
+        mom = pop.moment4(cut) * np.einsum("q,qi,qj,qk,ql->ijkl", w, r, r, r, r)
         dc = np.einsum("ijkl,ij...,kl...->...", mom, r_ab, r_cd)
         out[pop.name] = pair.binner.bin(dc)
     return out
