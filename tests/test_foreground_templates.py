@@ -1,7 +1,6 @@
 """ksztri templates foreground on a small default-like sky: file, provenance, filter check,
 positivity of the MV bias, component sum, hardened N0 (docs/foregrounds.md)."""
 
-import json
 import subprocess
 import sys
 
@@ -101,4 +100,12 @@ def test_hardened_n0_footnote_equals_generic_route():
     # with the filter's own power both are N^BH = N^x / (1 − N^x N^y R²) of the estimator
     np.testing.assert_allclose(n0_bh_footnote(h, cl_tot, literal=True)[sel], h.n0_work()[sel],
                                rtol=1e-8)
-    json.dumps({"ok": True})
+
+
+def test_plot_writes_png(tfile, tmp_path):
+    from ksztri_infer.biases.fg_plot import plot_foreground_templates
+
+    ests = {e: load_foreground_template(tfile, e) for e in ("mv", "one_leg_nulled")}
+    t = ests["mv"]
+    out = plot_foreground_templates(tmp_path / "fg.png", ests, t.L_centers, t.clkk_fiducial)
+    assert out.read_bytes()[:4] == b"\x89PNG"
