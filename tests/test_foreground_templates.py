@@ -109,3 +109,17 @@ def test_plot_writes_png(tfile, tmp_path):
     t = ests["mv"]
     out = plot_foreground_templates(tmp_path / "fg.png", ests, t.L_centers, t.clkk_fiducial)
     assert out.read_bytes()[:4] == b"\x89PNG"
+
+
+def test_same_seed_same_template():
+    from ksztri_infer.biases.foreground import build_foreground_templates
+
+    cfg = {"sky": {"geometry": {"shape": [128, 128], "res_arcmin": 1.5}, "lmax": 7000,
+                   "mask": {"apod_arcmin": 20.0}},
+           "sources": {"filter": {"lmax": 7000}}, "n_sims": 3, "seed": 7,
+           "L_edges": [200.0, 400.0], "estimators": [{"name": "mv", "legs": ["mv"] * 4}]}
+    a, b = build_foreground_templates(cfg), build_foreground_templates(cfg)
+    for c in a["components"]:
+        np.testing.assert_array_equal(a["estimators"]["mv"]["components"][c]["samples"],
+                                      b["estimators"]["mv"]["components"][c]["samples"])
+    assert a["estimators"]["mv"]["filter"] == b["estimators"]["mv"]["filter"]
