@@ -73,6 +73,8 @@ FOREGROUND_SCHEMA = {
     },
     "estimators": Field(list, default=DEFAULT_ESTIMATORS, check=_estimators_ok,
                         why="must be a list of {name, legs: [A, B, C, D], hardening} with unique names"),
+    "n0_form": Field(str, default="own", choices=("own", "rd_linear"),
+                     doc="N0 of each sky from its own power, or the RDN0-like linear form"),
     "smooth_2d_pixels": Field(float, default=2.0, check=lambda v: v >= 0, why="must be ≥ 0"),
     "poisson": {
         "enabled": Field(bool, default=True),

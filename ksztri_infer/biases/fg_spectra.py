@@ -8,14 +8,17 @@ cross-split one: every K(r_i, r_j) is the same K):
 
 * K̄₁, K̄₂: means of K over two halves of the *other* realisations (leave-one-out), so
   E C[K − K̄₁, K − K̄₂] = C[K, K] − C[⟨K⟩, ⟨K⟩] with no 1/N bias;
-* N0_i: the analytic Gaussian N0 of the estimator pair (``n0_work``) with r's own power,
-  in the realisation-dependent form, linear in the realisation's power P_i,
+* N0_i: the analytic Gaussian N0 of the estimator pair (``n0_work``) with r_i's own
+  power P_i (w2-corrected, Gaussian-smoothed 2D power), N0_i = N0[P_i; P_i] (``n0_form:
+  own``, the default): the disconnected part of that sky's four-point function. The
+  alternative ``rd_linear``,
 
       N0_i = N0[P_i^{AC}, P̄^{BD}; P_i^{AD}, P̄^{BC}] + N0[P̄^{AC}, P_i^{BD}; P̄^{AD}, P_i^{BC}] − N0[P̄; P̄],
 
-  P_i the w2-corrected, Gaussian-smoothed 2D power of r_i and P̄ its mean over the
-  realisations (so the mean of N0_i is N0[P̄; P̄], and the first-order scatter of the
-  realisation's power is removed). For hardened estimators ``n0_work`` is the hardened
+  with P̄ the mean over the realisations, is the RDN0 form: unbiased to first order in
+  P_i − P̄ but biased by −N0[P_i − P̄; P_i − P̄] when one sky's residual power is far from
+  the mean (a bright residual source changes the power of every component through the
+  ILC weights), which residual foreground skies do. For hardened estimators ``n0_work`` is the hardened
   one, Σ_ij c_i c_j N0(x̂_i, x̂_j): the footnote formula of the paper's §5 for one
   contaminant, see :func:`n0_bh_footnote`;
 * w4 of the mask (no transfer function: the residual has no Fourier-mode-mask transfer
@@ -67,15 +70,17 @@ def _n0(pair, d, s):
                       cl_bc=s[_key(B, C)])
 
 
-def dclkk_samples(ck: ComponentK) -> dict:
+def dclkk_samples(ck: ComponentK, n0_form: str = "own") -> dict:
     """Per-realisation ΔC_i (module doc) and their parts, binned: ``samples`` (n, nbins),
-    ``raw`` (mean-field-subtracted spectra), ``n0`` (w4 N0_i), ``n0_mean`` (w4 N0[P̄; P̄])."""
+    ``raw`` (mean-field-subtracted spectra), ``n0`` (w4 N0_i), ``n0_mean`` (their mean)."""
+    if n0_form not in ("own", "rd_linear"):
+        raise ValueError(f"n0_form must be 'own' or 'rd_linear', got {n0_form!r}")
     p, n = ck.pair, ck.n
     if n < 3:
         raise ValueError(f"the leave-one-out mean field needs ≥ 3 realisations, got {n}")
     kab, kcd = np.array(ck.k_ab), np.array(ck.k_cd)
     pbar = {k: np.mean([pw[k] for pw in ck.power], axis=0) for k in ck.pkeys}
-    n_ss = _n0(p, pbar, pbar)
+    n_ss = _n0(p, pbar, pbar) if n0_form == "rd_linear" else None
     raw, n0 = [], []
     for i in range(n):
         others = [j for j in range(n) if j != i]
@@ -83,6 +88,9 @@ def dclkk_samples(ck: ComponentK) -> dict:
         mf1, mf2 = kab[h1].mean(axis=0), kcd[h2].mean(axis=0)
         raw.append(p.auto(kab[i] - mf1, kcd[i] - mf2))
         pi = ck.power[i]
+        if n0_form == "own":
+            n0.append(ck.w4 * p.binner.bin(_n0(p, pi, pi).real))
+            continue
         A, B, C, D = p.legs
         swap = {_key(A, C): pbar[_key(A, C)], _key(B, D): pi[_key(B, D)],
                 _key(A, D): pbar[_key(A, D)], _key(B, C): pi[_key(B, C)]}
@@ -92,7 +100,7 @@ def dclkk_samples(ck: ComponentK) -> dict:
         n0.append(ck.w4 * p.binner.bin((n_ds + n_sd - n_ss).real))
     raw, n0 = np.array(raw), np.array(n0)
     return {"samples": (raw - n0) / ck.w4, "raw": raw, "n0": n0,
-            "n0_mean": ck.w4 * p.binner.bin(n_ss.real)}
+            "n0_mean": n0.mean(axis=0)}
 
 
 def n0_bh_footnote(hardened, cl_ac, cl_bd=None, cl_ad=None, cl_bc=None, literal: bool = False):

@@ -149,7 +149,7 @@ def build_foreground_templates(config: dict | None = None, progress=None) -> dic
             ck = ComponentK(pair, w2, w4, cfg["smooth_2d_pixels"])
             for h in harms:
                 ck.add(h[c])
-            d = dclkk_samples(ck)
+            d = dclkk_samples(ck, cfg["n0_form"])
             s = d["samples"]
             mean = s.mean(axis=0)
             rec["components"][c] = {
