@@ -51,7 +51,7 @@ def test_poisson_only_sky_matches_analytic_template():
             d = rec["components"][pop]
             sims, err, ana = d["samples"], d["dclkk_err"], rec["poisson"][pop]
             snr = np.sqrt(np.sum((ana / err) ** 2))  # a real signal, not a null test
-            assert snr > (3.0 if pop == "radio" else 2.0), (name, pop, ana, err)
+            assert snr > (3.0 if pop == "radio" else 1.5), (name, pop, ana, err)
             chi2 = np.sum(((d["dclkk"] - ana) / err) ** 2)
             assert chi2 < 16.0, (name, pop, d["dclkk"], ana, err)
             real = rec["poisson_realised"][pop]

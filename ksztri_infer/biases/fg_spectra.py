@@ -6,8 +6,12 @@ cross-split one: every K(r_i, r_j) is the same K):
 
     ΔC_i = { C[K^{AB}(r_i) − K̄₁, K^{CD}(r_i) − K̄₂] − w4 N0_i } / w4
 
-* K̄₁, K̄₂: means of K over two halves of the *other* realisations (leave-one-out), so
-  E C[K − K̄₁, K − K̄₂] = C[K, K] − C[⟨K⟩, ⟨K⟩] with no 1/N bias;
+* K̄₁, K̄₂: the mean field, from two independent halves so that
+  E C[K − K̄₁, K − K̄₂] = C[K, K] − C[⟨K⟩, ⟨K⟩] with no 1/N bias. ``mean_field: gaussian``
+  (default): per sky, K of ``n_mf`` masked Gaussian fields with that sky's own smoothed
+  2D power (joint over the leg variants) — the measurement's data-tuned mean field, which
+  follows a sky whose residual power is far from the others'; ``mean_field: sims``: the
+  means over two halves of the *other* realisations (leave-one-out);
 * N0_i: the analytic Gaussian N0 of the estimator pair (``n0_work``) with r_i's own
   power P_i (w2-corrected, Gaussian-smoothed 2D power), N0_i = N0[P_i; P_i] (``n0_form:
   own``, the default): the disconnected part of that sky's four-point function. The
@@ -30,6 +34,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..seeding import stream
 from .semianalytic import data_power_2d
 
 __all__ = ["ComponentK", "dclkk_samples", "n0_bh_footnote", "delta_amplitude", "amplitude_weights"]
@@ -42,21 +47,65 @@ def _key(a, b):
 class ComponentK:
     """K's and 2D powers of one component's residual over realisations, for one KPair."""
 
-    def __init__(self, pair, w2: float, w4: float, smooth_pix: float = 2.0):
+    #: the Gaussian mean-field draws keep the power within this many multipoles of the
+    #: filter's ℓ range (the mask couples modes over ~ 2π / apodisation ≪ 1000)
+    MF_BAND = 1000.0
+
+    def __init__(self, pair, w2: float, w4: float, smooth_pix: float = 2.0, mask=None,
+                 n_mf: int = 0, seed: int = 0, name: str = "fg"):
         self.pair, self.w2, self.w4, self.smooth = pair, float(w2), float(w4), float(smooth_pix)
         A, B, C, D = pair.legs
-        self.pkeys = sorted({_key(A, C), _key(B, D), _key(A, D), _key(B, C)})
-        self.k_ab, self.k_cd, self.power = [], [], []
+        vs = pair.variants
+        self.pkeys = sorted({_key(A, C), _key(B, D), _key(A, D), _key(B, C)}
+                            | {_key(a, b) for a in vs for b in vs})
+        self.mask, self.n_mf, self.seed, self.name = mask, int(n_mf), int(seed), name
+        if self.n_mf and (self.n_mf < 2 or mask is None):
+            raise ValueError("a Gaussian mean field needs n_mf ≥ 2 and the mask")
+        self.k_ab, self.k_cd, self.power, self.mf = [], [], [], []
 
-    def add(self, harms: dict) -> None:
-        """Add one realisation: ``harms[variant]`` harmonic residual on the analysis grid."""
+    def add(self, harms: dict, index: int = 0) -> None:
+        """Add one realisation: ``harms[variant]`` harmonic residual on the analysis grid
+        (``index`` names its Gaussian mean-field draws)."""
         p = self.pair
         f = p.filter({v: [harms[v]] for v in p.variants}, "fg")
         self.k_ab.append(p.kcoadd("ab", f, f))
         self.k_cd.append(self.k_ab[-1] if p.same_cd else p.kcoadd("cd", f, f))
         one = {v: [harms[v]] for v in p.variants}
-        self.power.append({k: data_power_2d(p.work, one, k[0], k[1], self.w2, False, self.smooth)
-                           for k in self.pkeys})
+        pw = {k: data_power_2d(p.work, one, k[0], k[1], self.w2, False, self.smooth)
+              for k in self.pkeys}
+        self.power.append(pw)
+        if self.n_mf:
+            ks = [self._gaussian_k(pw, index, j) for j in range(self.n_mf)]
+            h1, h2 = ks[0::2], ks[1::2]
+            self.mf.append((np.mean([k[0] for k in h1], axis=0), np.mean([k[1] for k in h2], axis=0)))
+
+    def _gaussian_k(self, pw, index, j):
+        """(K^AB, K^CD) of a masked Gaussian field with the 2D (cross-)powers ``pw``."""
+        p, g = self.pair, self.pair.work
+        vs = p.variants
+        rng = stream(self.seed, "fg_meanfield", self.name, int(index), int(j))
+        white = [g.map2harm(rng.standard_normal(g.shape)) / np.sqrt(g.pixel_area) for _ in vs]
+        # Cholesky per mode of the variant covariance (clipped at zero)
+        n = len(vs)
+        cov = np.empty((n, n) + g.hshape)
+        for a in range(n):
+            for b in range(n):
+                cov[a, b] = pw[_key(vs[a], vs[b])]
+        # only the filter's ℓ range and its neighbours: the residual's power at low ℓ is
+        # the masked map's mean (the mask's own transform), which a second masking of the
+        # draw would leak into the filter's range
+        k = getattr(p.est["ab"], "primary", p.est["ab"])
+        keep = (g.lmap >= k.lmin - self.MF_BAND) & (g.lmap <= k.lmax + self.MF_BAND)
+        cov = np.moveaxis(cov * keep, (0, 1), (-2, -1))
+        w, v = np.linalg.eigh(cov)
+        root = v * np.sqrt(np.clip(w, 0.0, None))[..., None, :]
+        maps = {}
+        for a, va in enumerate(vs):
+            h = sum(root[..., a, b] * white[b] for b in range(n))
+            maps[va] = [g.map2harm(g.harm2map(h) * self.mask)]
+        f = p.filter(maps, "mf")
+        kab = p.kcoadd("ab", f, f)
+        return kab, (kab if p.same_cd else p.kcoadd("cd", f, f))
 
     @property
     def n(self) -> int:
@@ -83,9 +132,12 @@ def dclkk_samples(ck: ComponentK, n0_form: str = "own") -> dict:
     n_ss = _n0(p, pbar, pbar) if n0_form == "rd_linear" else None
     raw, n0 = [], []
     for i in range(n):
-        others = [j for j in range(n) if j != i]
-        h1, h2 = others[0::2], others[1::2]
-        mf1, mf2 = kab[h1].mean(axis=0), kcd[h2].mean(axis=0)
+        if ck.mf:
+            mf1, mf2 = ck.mf[i]
+        else:
+            others = [j for j in range(n) if j != i]
+            h1, h2 = others[0::2], others[1::2]
+            mf1, mf2 = kab[h1].mean(axis=0), kcd[h2].mean(axis=0)
         raw.append(p.auto(kab[i] - mf1, kcd[i] - mf2))
         pi = ck.power[i]
         if n0_form == "own":

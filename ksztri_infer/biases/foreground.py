@@ -146,9 +146,11 @@ def build_foreground_templates(config: dict | None = None, progress=None) -> dic
         rec = {"filter": filter_record(pair, cfg, cl_tot), "hardening": e["hardening"],
                "legs": list(e["legs"]), "components": {}}
         for c in comps:
-            ck = ComponentK(pair, w2, w4, cfg["smooth_2d_pixels"])
-            for h in harms:
-                ck.add(h[c])
+            gauss = cfg["mean_field"] == "gaussian"
+            ck = ComponentK(pair, w2, w4, cfg["smooth_2d_pixels"], mask=mask_an,
+                            n_mf=cfg["n_mf"] if gauss else 0, seed=cfg["seed"], name=c)
+            for i, h in enumerate(harms):
+                ck.add(h[c], index=cfg["seed"] + i)
             d = dclkk_samples(ck, cfg["n0_form"])
             s = d["samples"]
             mean = s.mean(axis=0)
