@@ -2,7 +2,8 @@
 
 ``docs/foregrounds.md``, "Template files". An NPZ (no object arrays) holding, for each
 estimator ``e`` and component ``c``: ``dclkk__e__c``, ``dclkk_err__e__c``,
-``samples__e__c`` (per realisation), ``delta_A__e__c``; ``cross__e`` and
+``samples__e__c`` (per realisation), ``delta_A__e__c`` and ``delta_A_samples__e__c``
+(per realisation); ``amplitude_weights__e``; ``cross__e`` and
 ``cross_err__e`` (total − Σ components); ``poisson__e__p`` (analytic, populations p);
 ``filter__e`` (JSON: fingerprint, legs, lmin, lmax, L_edges, Fourier mask, C^tot hash,
 convention); ``cl_tot__v`` (the filter power, ℓ-indexed); ``L_edges``, ``L_centers``,
@@ -43,8 +44,9 @@ def save_foreground_templates(path, tpl: dict, command: str | None = None) -> Pa
     for e, rec in tpl["estimators"].items():
         arr[f"filter__{e}"] = np.array(json.dumps({**rec["filter"], "hardening": rec["hardening"]}))
         for c, d in rec["components"].items():
-            for k in ("dclkk", "dclkk_err", "samples", "delta_A", "n0"):
+            for k in ("dclkk", "dclkk_err", "samples", "delta_A", "delta_A_samples", "n0"):
                 arr[f"{k}__{e}__{c}"] = np.asarray(d[k], float)
+        arr[f"amplitude_weights__{e}"] = np.asarray(rec["amplitude_weights"], float)
         arr[f"cross__{e}"] = rec["cross_terms"]["dclkk"]
         arr[f"cross_err__{e}"] = rec["cross_terms"]["dclkk_err"]
         for p, v in rec.get("poisson", {}).items():
