@@ -14,7 +14,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from ksztri_infer.cli import main
+from ksztri_infer.cli import main  # noqa: E402
 
 if __name__ == "__main__":
     sys.exit(main(["sample", *sys.argv[1:]]))

@@ -136,7 +136,7 @@ def test_lensing_source_responses_equal_brute_force(legs_differ):
     for ky, kx in Ls[1:]:
         L = np.array([ky * dly, kx * dlx])
         fp = fphi(L)
-        gphi = lambda a, b, fp=fp: fp(a, b) * inv_a(a) * inv_b(b) / 2
+        gphi = lambda a, b, fp=fp: fp(a, b) * inv_a(a) * inv_b(b) / 2  # noqa: E731
         # normalisations
         n_phi = 1 / bf.integral(L, lambda a, b, gp=gphi, fp=fp: gp(a, b) * fp(a, b))
         n_src = 1 / bf.integral(L, lambda a, b: gsrc(a, b))

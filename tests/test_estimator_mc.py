@@ -103,8 +103,8 @@ def test_unit_response_to_injected_modulation(big, legs_differ):
 
 def _first_order_lensing(geom, t_h, phi_h):
     """δT = ∇φ·∇T̃ (harmonic), from FFT derivatives."""
-    gx = lambda h: geom.harm2map(1j * geom.lxmap * h)
-    gy = lambda h: geom.harm2map(1j * geom.lymap * h)
+    gx = lambda h: geom.harm2map(1j * geom.lxmap * h)  # noqa: E731
+    gy = lambda h: geom.harm2map(1j * geom.lymap * h)  # noqa: E731
     return geom.map2harm(gx(phi_h) * gx(t_h) + gy(phi_h) * gy(t_h))
 
 

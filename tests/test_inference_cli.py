@@ -270,7 +270,7 @@ def test_report_without_chains_is_one_line(tmp_path, capsys):
 
 def test_mpi_pool_without_mpi4py_is_one_line(tmp_path, capsys):
     try:
-        import mpi4py
+        import mpi4py  # noqa: F401
         pytest.skip("mpi4py is installed: this checks the message without it")
     except ImportError:
         pass

@@ -17,7 +17,7 @@ def _mpiexec():
     if exe is None:
         return None, "no mpiexec on PATH (Debian: apt-get install openmpi-bin)"
     try:
-        import mpi4py
+        import mpi4py  # noqa: F401
     except ImportError:
         return None, "mpi4py is not installed (pip install 'ksztri_infer[mpi]')"
     out = subprocess.run([exe, "--version"], capture_output=True, text=True).stdout

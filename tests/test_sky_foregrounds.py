@@ -233,7 +233,7 @@ def test_patchy_ksz_is_modulated():
     t = g.harm2map(t_h)
     tau = g.harm2map(tau_h)
     # smooth T² and τ on 32×32 pixel blocks
-    blk = lambda m: m.reshape(16, 32, 16, 32).mean(axis=(1, 3))
+    blk = lambda m: m.reshape(16, 32, 16, 32).mean(axis=(1, 3))  # noqa: E731
     p = blk(t**2)
     tb = blk(tau)
     slope = np.polyfit(tb.ravel(), p.ravel() / p.mean(), 1)[0]

@@ -51,7 +51,7 @@ def test_inhomogeneous_noise_follows_hits():
     nl = noise_spectrum(20000, 20.0)
     m = noise_map(g, nl, stream(1, "n"), hits=hits)
     # local variance ∝ 1/h: compare 16×16-pixel block variances with block mean of 1/h
-    blk = lambda a: a.reshape(32, 16, 32, 16).mean(axis=(1, 3))
+    blk = lambda a: a.reshape(32, 16, 32, 16).mean(axis=(1, 3))  # noqa: E731
     var = blk(m**2)
     pred = blk(1 / hits) * (20.0 * ARCMIN) ** 2 / g.pixel_area
     slope = np.polyfit(pred.ravel(), var.ravel(), 1)[0]
