@@ -109,7 +109,7 @@ def run_core_bench(grid: int = 2048, splits: int = 4, res_arcmin: float = 0.5, l
 
     out["template_interpolator_seconds"] = min(time_template_interpolator(n_calls=20000, seed=s)
                                                for s in range(repeats))
-    from .measurement import time_rdn0_simulation  # noqa: PLC0415
+    from .measurement import time_rdn0_simulation
 
     rd = time_rdn0_simulation(grid, res_arcmin, splits, lmin, lmax, (cmb, pksz, ctot),
                               repeats=max(repeats, 2))

@@ -17,11 +17,11 @@ __all__ = ["time_likelihood_call", "bench_likelihood"]
 
 def bench_likelihood(n_bins: int = 8):
     """The benchmark's :class:`~ksztri_infer.inference.likelihood.Likelihood`."""
-    from ksztri_infer.inference.likelihood import Likelihood  # noqa: PLC0415
-    from ksztri_infer.inference.measurement import Measurement  # noqa: PLC0415
-    from ksztri_infer.inference.params import ParamSpace  # noqa: PLC0415
-    from ksztri_infer.inference.templates import Component, load_grid  # noqa: PLC0415
-    from ksztri_infer.theory.templates import GRID_FILE, default_template_path  # noqa: PLC0415
+    from ksztri_infer.inference.likelihood import Likelihood
+    from ksztri_infer.inference.measurement import Measurement
+    from ksztri_infer.inference.params import ParamSpace
+    from ksztri_infer.inference.templates import Component, load_grid
+    from ksztri_infer.theory.templates import GRID_FILE, default_template_path
 
     path = default_template_path(GRID_FILE)
     grid, dzc, extra = load_grid(path)

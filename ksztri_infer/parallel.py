@@ -41,7 +41,7 @@ def _call(idx):
 def mpi_world():
     """(comm, rank, size) of MPI.COMM_WORLD; ValueError if mpi4py is missing."""
     try:
-        from mpi4py import MPI  # noqa: PLC0415
+        from mpi4py import MPI
     except ImportError as exc:  # pragma: no cover - depends on the environment
         raise ValueError("executor 'mpi' needs mpi4py (pip install 'ksztri_infer[mpi]')") from exc
     comm = MPI.COMM_WORLD
@@ -84,6 +84,6 @@ def run_indices(
 def _progress(it, enabled: bool, desc: str, total: int | None = None):
     if not enabled:
         return it
-    from tqdm import tqdm  # noqa: PLC0415
+    from tqdm import tqdm
 
     return tqdm(it, desc=desc, total=total, leave=False)

@@ -28,12 +28,12 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
-from measure_helpers import make_ilc_dir, noise_cl, signal_cl  # noqa: E402
+from measure_helpers import make_ilc_dir, noise_cl, signal_cl
 
-from ksztri_infer.biases.pipeline import filter_pksz, run_measurement  # noqa: E402
-from ksztri_infer.estimator import KEstimator  # noqa: E402
-from ksztri_infer.flatsky import Binner, FlatSkyGeometry, fourier_mask, patch_mask, wn  # noqa: E402
-from ksztri_infer.inference.fisher import gaussian_covariance, kk_noise  # noqa: E402
+from ksztri_infer.biases.pipeline import filter_pksz, run_measurement
+from ksztri_infer.estimator import KEstimator
+from ksztri_infer.flatsky import Binner, FlatSkyGeometry, fourier_mask, patch_mask, wn
+from ksztri_infer.inference.fisher import gaussian_covariance, kk_noise
 
 SHAPE, RES, M, NOISE = (200, 200), 2.0, 4, 5.0
 BOOST, AMP = 30.0, 1.0e-6

@@ -2,7 +2,7 @@
 configs) validate and run on a measurement in ksztri measure's default bins."""
 
 import json
-from pathlib import Path  # noqa: I001
+from pathlib import Path
 
 import numpy as np
 import pytest

@@ -151,7 +151,7 @@ def external_template(path, L_edges) -> dict:
     header lines, or NPZ with arrays ``L``, ``dclkk``[, ``dclkk_err``]), rebinned to
     ``L_edges`` with mode weights (∫ L dL); returns ``dclkk``, ``dclkk_err`` (or None),
     ``provenance`` (the CSV's ``#`` lines or the NPZ's ``provenance``)."""
-    from ..theory import Template1D  # noqa: PLC0415
+    from ..theory import Template1D
 
     path = Path(path)
     prov = ""

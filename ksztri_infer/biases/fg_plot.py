@@ -18,10 +18,10 @@ STYLE = {"total": ("k", 2.0), "tsz": ("C0", 1.2), "radio": ("C1", 1.2), "dusty":
 
 def plot_foreground_templates(path, estimators: dict, L_centers, clkk_fiducial, title: str = "") -> Path:
     """One panel per estimator of ``estimators`` ({name: ForegroundTemplate}); writes a PNG."""
-    import matplotlib  # noqa: PLC0415
+    import matplotlib
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt  # noqa: PLC0415
+    import matplotlib.pyplot as plt
 
     n = len(estimators)
     fig, axes = plt.subplots(1, n, figsize=(4.6 * n, 4.0), squeeze=False, sharey=True)

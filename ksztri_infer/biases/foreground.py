@@ -62,7 +62,7 @@ def filter_record(pair, cfg: dict, cl_tot: dict) -> dict:
 
 
 def _fiducial_binned(L_edges) -> np.ndarray:
-    from ..theory import fiducial_template  # noqa: PLC0415
+    from ..theory import fiducial_template
 
     return fiducial_template().rebin(L_edges).values
 
@@ -78,7 +78,7 @@ def _read_cl_tot(path, variants) -> dict:
 def build_foreground_templates(config: dict | None = None, progress=None) -> dict:
     """Run the whole template construction (module doc); returns the template dict that
     :func:`~.fg_io.save_foreground_templates` writes."""
-    from ..sky import SkySimulator  # noqa: PLC0415
+    from ..sky import SkySimulator
 
     t0 = time.time()
     cfg = validate_foreground_config(config)
@@ -120,7 +120,7 @@ def build_foreground_templates(config: dict | None = None, progress=None) -> dic
     cl_pksz = filter_pksz(cfg["filter"]["pksz"], lmax_grid)
     cl_grad = None
     if any("lensing" in HARDENING[e["hardening"]] for e in cfg["estimators"]):
-        from ..sky.cmb import cmb_spectra  # noqa: PLC0415
+        from ..sky.cmb import cmb_spectra
 
         cl_grad = np.array(cmb_spectra().tt_grad)
     fid = _fiducial_binned(cfg["L_edges"])

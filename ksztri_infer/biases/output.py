@@ -40,10 +40,10 @@ def _arr(x):
 
 
 def plot_measurement(out_dir, m: dict) -> list:
-    import matplotlib  # noqa: PLC0415
+    import matplotlib
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt  # noqa: PLC0415
+    import matplotlib.pyplot as plt
 
     L = _arr(m["L_centers"])
     c, e = _arr(m["clkk"]), _arr(m["clkk_err"])
@@ -94,7 +94,7 @@ def plot_measurement(out_dir, m: dict) -> list:
 
 
 def _save(fig, out_dir, name) -> str:
-    import matplotlib.pyplot as plt  # noqa: PLC0415
+    import matplotlib.pyplot as plt
 
     with atomic_path(Path(out_dir) / name) as tmp:
         fig.savefig(tmp, format="png", dpi=110, bbox_inches="tight")

@@ -46,7 +46,7 @@ def filter_pksz(kind: str, lmax: int) -> np.ndarray:
     if kind == "flat":
         out = 1.0 / dfac
     else:
-        from ..theory.templates import KSZTemplateModel  # noqa: PLC0415
+        from ..theory.templates import KSZTemplateModel
 
         fid = KSZTemplateModel().cl_pksz_fiducial
         n = min(fid.size, lmax + 1)
@@ -111,7 +111,7 @@ def prepare(maps_dir, mask_path, config: dict | None = None) -> Setup:
     cl_pksz = filter_pksz(cfg["filter"]["pksz"], lmax_grid)
     cl_grad = None
     if "lensing" in HARDENING[cfg["hardening"]]:
-        from ..sky.cmb import cmb_spectra  # noqa: PLC0415
+        from ..sky.cmb import cmb_spectra
 
         cl_grad = np.array(cmb_spectra().tt_grad)
     cl_tot = {}
@@ -187,7 +187,7 @@ def _flat_tautau(setup: Setup) -> tuple[np.ndarray, float]:
 
 
 def _fiducial_tautau(setup: Setup) -> np.ndarray:
-    from ..theory.templates import fiducial_template  # noqa: PLC0415
+    from ..theory.templates import fiducial_template
 
     geom = setup.data.geometry
     n = int(np.ceil(geom.lmap.max())) + 2
@@ -280,7 +280,7 @@ def run_measurement(
     # ---- MC-N1 (hardened estimators)
     n1 = None
     if cfg["hardening"] != "none" and cfg["sims"]["n_n1"] > 0:
-        from ..sky.cmb import cmb_spectra  # noqa: PLC0415
+        from ..sky.cmb import cmb_spectra
 
         cs = cmb_spectra()
         lens = LensingPairSet(

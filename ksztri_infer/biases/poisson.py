@@ -51,7 +51,7 @@ class PoissonPopulation:
         """One drawn catalogue as a "population": nodes are its sources, with weights
         m(x_k)⁴ S_k⁴ / (A w4), so that the prediction is the realised trispectrum of that
         masked sky (divided by w4, as the simulated ΔC is)."""
-        from ..flatsky.masks import wn  # noqa: PLC0415
+        from ..flatsky.masks import wn
 
         pop = getattr(sim, name)
         m = np.asarray(mask, float).ravel()[catalog.pix]

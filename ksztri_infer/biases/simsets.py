@@ -398,7 +398,7 @@ class LensingPairSet:
         )
 
     def _lensed(self, t_harm, phi_harm) -> np.ndarray:
-        from ..sky.cmb import lens_map  # noqa: PLC0415
+        from ..sky.cmb import lens_map
 
         mp = lens_map(self.geometry, t_harm, phi_harm, upsample=self.upsample)
         return self.geometry.map2harm(mp * self.mask)

@@ -186,7 +186,7 @@ class TransferInjection:
     cache: ResultCache
 
     def fingerprint(self) -> str:
-        from .simsets import _digest  # noqa: PLC0415
+        from .simsets import _digest
 
         return _digest(
             "transfer",
@@ -201,8 +201,8 @@ class TransferInjection:
     def maps(self, idx: int, g_part: str = "g"):
         """Harmonic maps {variant: [x]} and {variant: [x₀]} of injection ``idx``: the τ of
         the index, the Gaussian g of stream ``g_part``."""
-        from ..flatsky.random import gaussian_harm  # noqa: PLC0415
-        from ..seeding import stream  # noqa: PLC0415
+        from ..flatsky.random import gaussian_harm
+        from ..seeding import stream
 
         g = self.geometry
         gk = g.harm2map(gaussian_harm(g, self.cl_pksz, stream(self.seed, "transfer", int(idx), g_part),

@@ -29,7 +29,7 @@ def run(args) -> int:
 
     res = run_core_bench(args.grid, args.splits, args.res, args.lmin, args.lmax, args.Lmax,
                          args.repeats)
-    from ksztri_infer.benchmarks.likelihood import time_likelihood_call  # noqa: PLC0415
+    from ksztri_infer.benchmarks.likelihood import time_likelihood_call
 
     res["likelihood_call_seconds"] = time_likelihood_call()
     text = json.dumps(res, indent=2)

@@ -20,7 +20,7 @@ def add_arguments(p):
 
 
 def run(args) -> int:
-    from ksztri_infer.commands.demo_run import format_summary, run_demo  # noqa: PLC0415
+    from ksztri_infer.commands.demo_run import format_summary, run_demo
 
     if args.injection < 0:
         raise ValueError(f"--injection must be ≥ 0, got {args.injection}")

@@ -43,7 +43,7 @@ FAST = {
 
 
 def _cli(argv: list) -> None:
-    from ..cli import main  # noqa: PLC0415
+    from ..cli import main
 
     rc = main([str(a) for a in argv])
     if rc != 0:
@@ -61,8 +61,8 @@ def _step(name: str, path: Path, fn, log: list) -> None:
 
 def _injection_files(out: Path, amplitude: float, lmax: int) -> tuple[dict, float]:
     """Sky config overrides for an injected C^KK = amplitude × fiducial (module doc)."""
-    from ..biases.pipeline import filter_pksz  # noqa: PLC0415
-    from ..theory.templates import fiducial_template  # noqa: PLC0415
+    from ..biases.pipeline import filter_pksz
+    from ..theory.templates import fiducial_template
 
     out.mkdir(parents=True, exist_ok=True)
     ell = np.arange(lmax + 1, dtype=float)
@@ -92,7 +92,7 @@ def _injection_files(out: Path, amplitude: float, lmax: int) -> tuple[dict, floa
 
 def run_demo(out_dir, fast: bool = False, injection: float = 0.0, seed: int = 0, quiet: bool = False) -> dict:
     """Run the demo (module doc); returns the summary it prints."""
-    from ..config import merge  # noqa: PLC0415
+    from ..config import merge
 
     preset = FAST if fast else DEFAULT
     out = Path(out_dir).resolve()
@@ -235,7 +235,7 @@ def run_demo(out_dir, fast: bool = False, injection: float = 0.0, seed: int = 0,
 
 def _amplitude_fit(m: dict, grid_path: Path) -> dict:
     """GLS amplitude of the measurement against the grid's fiducial-like node (Hartlap)."""
-    from ..theory.templates import TemplateGrid  # noqa: PLC0415
+    from ..theory.templates import TemplateGrid
 
     g = TemplateGrid.from_npz(grid_path)
     t = np.asarray(g.eval(10.0, 2.8), float)  # ≈ the fiducial history (Δz_90 = 1.34 × 2.1)

@@ -24,18 +24,18 @@ def add_arguments(p):
 
 
 def run(args) -> int:
-    from pathlib import Path  # noqa: PLC0415
+    from pathlib import Path
 
-    from ksztri_infer.biases.output import write_measurement  # noqa: PLC0415
-    from ksztri_infer.biases.pipeline import run_measurement  # noqa: PLC0415
-    from ksztri_infer.config import load_yaml  # noqa: PLC0415
+    from ksztri_infer.biases.output import write_measurement
+    from ksztri_infer.biases.pipeline import run_measurement
+    from ksztri_infer.config import load_yaml
 
     cfg = load_yaml(args.config) if args.config else None
     mask = args.mask if args.mask else str(Path(args.maps) / "mask.fits")
     res = run_measurement(args.maps, mask, args.out, cfg, progress=not args.quiet and sys.stderr.isatty())
     rank = 0
     if res["measurement"]["config"]["executor"]["kind"] == "mpi":
-        from ksztri_infer.parallel import mpi_world  # noqa: PLC0415
+        from ksztri_infer.parallel import mpi_world
 
         rank = mpi_world()[1]
     if rank == 0:

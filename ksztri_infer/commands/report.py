@@ -16,7 +16,7 @@ def add_arguments(p):
 
 
 def run(args) -> int:
-    from ..inference.report import rebuild_report  # noqa: PLC0415
+    from ..inference.report import rebuild_report
 
     rebuild_report(args.chains, args.out)
     if not args.quiet:

@@ -25,9 +25,9 @@ def add_arguments(p):
 
 
 def run(args) -> int:
-    from ..inference.analysis import load_analysis  # noqa: PLC0415
-    from ..inference.report import write_outputs  # noqa: PLC0415
-    from ..inference.sampler import run_emcee  # noqa: PLC0415
+    from ..inference.analysis import load_analysis
+    from ..inference.report import write_outputs
+    from ..inference.sampler import run_emcee
 
     t0 = time.perf_counter()
     overrides = {}

@@ -139,7 +139,7 @@ def shipped_likelihood(name) -> Path:
     here = Path(__file__).resolve().parents[2] / "likelihoods"
     cands = [here / p.name, here / f"{p.name}.yaml"]
     try:
-        from importlib.resources import files  # noqa: PLC0415
+        from importlib.resources import files
 
         root = Path(str(files("ksztri_infer.likelihoods")))
         cands += [root / p.name, root / f"{p.name}.yaml"]
@@ -156,7 +156,7 @@ def load_analysis(path, measurement=None, overrides: dict | None = None) -> Anal
     path = shipped_likelihood(path)
     raw = load_yaml(path)
     if overrides:
-        from ..config import merge  # noqa: PLC0415
+        from ..config import merge
 
         raw = merge(raw, overrides)
     return build_analysis(raw, base=path.resolve().parent, measurement=measurement, path=path)
@@ -239,7 +239,7 @@ def build_analysis(raw: dict, base: Path | None = None, measurement=None,
     history = None
     if hcfg["z_mid"] in vnames and hcfg["dz"] in vnames:
         try:
-            from ..theory.reionization import TanhHistory  # noqa: PLC0415
+            from ..theory.reionization import TanhHistory
 
             TanhHistory(z_mid=10.0, dz=1.0).duration(dz_conv or DEFAULT_DZ_CONVENTION)
         except ValueError as exc:
@@ -261,7 +261,7 @@ def build_analysis(raw: dict, base: Path | None = None, measurement=None,
             raise ConfigError("external.d3000 needs a theory grid with a d3000_pksz table "
                               "(a grid component, or external.d3000.grid)")
         g, extra = grid_extra
-        from ..theory.templates import TemplateGrid  # noqa: PLC0415
+        from ..theory.templates import TemplateGrid
 
         tab = extra["d3000_pksz"]
         if tab.ndim != 2:

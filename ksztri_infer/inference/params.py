@@ -283,7 +283,7 @@ class ParamSpace:
                                      "(it involves only fixed parameters)")
         if not self.constraints or not np.any(G):
             return 0.5 * (blo + bhi)
-        from scipy.optimize import linprog  # noqa: PLC0415
+        from scipy.optimize import linprog
 
         # maximise the margin t: lo + t·|g| ≤ G x ≤ hi − t·|g|, box shrunk by t·width
         rows, rhs = [], []

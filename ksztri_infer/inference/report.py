@@ -57,7 +57,7 @@ def write_getdist(out_dir, names, labels, ranges, samples, minus_logpost, derive
 
 def load_getdist(chains_dir):
     """getdist MCSamples from the chain files of a run folder (ranges applied)."""
-    from getdist import loadMCSamples  # noqa: PLC0415
+    from getdist import loadMCSamples
 
     root = Path(chains_dir) / ROOT
     for ext in (".txt", ".paramnames"):
@@ -69,14 +69,14 @@ def load_getdist(chains_dir):
 
 def _quiet():
     """getdist prints chatter ('Removed no burn in') on stdout: silence it."""
-    import contextlib  # noqa: PLC0415
-    import io  # noqa: PLC0415
+    import contextlib
+    import io
 
     return contextlib.redirect_stdout(io.StringIO())
 
 
 def _mcsamples(names, labels, ranges, samples):
-    from getdist import MCSamples  # noqa: PLC0415
+    from getdist import MCSamples
 
     rng = {n: [None if not math.isfinite(a) else a, None if not math.isfinite(b) else b]
            for n, (a, b) in ranges.items() if n in names}
@@ -293,12 +293,12 @@ def render_report(summary: dict) -> str:
 
 
 def plot_triangle(mc, names, path):
-    import matplotlib  # noqa: PLC0415
+    import matplotlib
 
     matplotlib.use("Agg")
-    import warnings  # noqa: PLC0415
+    import warnings
 
-    from getdist import plots  # noqa: PLC0415
+    from getdist import plots
 
     with warnings.catch_warnings():
         # getdist's tick formatter uses a matplotlib attribute deprecated in 3.11
@@ -309,18 +309,18 @@ def plot_triangle(mc, names, path):
     with atomic_path(path) as tmp, warnings.catch_warnings():
         warnings.simplefilter("ignore", DeprecationWarning)
         g.fig.savefig(tmp, format="png", dpi=110)
-    import matplotlib.pyplot as plt  # noqa: PLC0415
+    import matplotlib.pyplot as plt
 
     plt.close(g.fig)
 
 
 def plot_clkk_fit(lik, samples, x_map, path, rng, n_band: int = 400):
     """Data (open symbols for negative points), each component at the MAP, posterior band."""
-    import matplotlib  # noqa: PLC0415
+    import matplotlib
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt  # noqa: PLC0415
-    import matplotlib.ticker  # noqa: PLC0415, F401
+    import matplotlib.pyplot as plt
+    import matplotlib.ticker
 
     L, d, err = lik.meas.L_centers, lik.data, lik.meas.err
     take = samples[rng.choice(samples.shape[0], size=min(n_band, samples.shape[0]), replace=False)]
@@ -356,7 +356,7 @@ def plot_clkk_fit(lik, samples, x_map, path, rng, n_band: int = 400):
 
 def write_outputs(analysis, result, out_dir, seed: int = 0) -> dict:
     """Everything after sampling: getdist files, summary.json, triangle.png, clkk_fit.png, report.md."""
-    from .sampler import chain_samples  # noqa: PLC0415
+    from .sampler import chain_samples
 
     out_dir = Path(out_dir)
     lik = analysis.likelihood

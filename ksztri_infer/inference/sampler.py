@@ -53,7 +53,7 @@ def _neg(lik):
 
 def find_map(lik, starts=None) -> tuple[np.ndarray, float]:
     """Maximum of the posterior (``x``, ln posterior) by Nelder–Mead then Powell."""
-    from scipy.optimize import minimize  # noqa: PLC0415
+    from scipy.optimize import minimize
 
     space = lik.space
     cands = [np.array([space.priors[n].centre() for n in space.free], dtype=float)]
@@ -107,7 +107,7 @@ def initial_ball(lik, x_map, n_walkers: int, rng: np.random.Generator, ball: flo
 
 
 def _buffered_backend_class():
-    import emcee  # noqa: PLC0415
+    import emcee
 
     class BufferedHDFBackend(emcee.backends.HDFBackend):
         """emcee's HDF5 backend writing ``flush_every`` steps per file opening (the stock one
@@ -167,7 +167,7 @@ class _MPILogPost:
     def __call__(self, x):
         key = (self.likelihood_file, self.measurement)
         if _GLOBAL.get("mpi_key") != key:
-            from .analysis import load_analysis  # noqa: PLC0415
+            from .analysis import load_analysis
 
             _GLOBAL["mpi_lik"] = load_analysis(self.likelihood_file, measurement=self.measurement).likelihood
             _GLOBAL["mpi_key"] = key
@@ -176,12 +176,12 @@ class _MPILogPost:
 
 def _check_mpi(analysis):
     try:
-        import mpi4py.futures  # noqa: F401, PLC0415
+        import mpi4py.futures  # noqa: F401
     except ImportError:
         raise ValueError("sampler.pool: mpi needs mpi4py (pip install 'ksztri_infer[mpi]')") from None
     if analysis is None or analysis.path is None:
         raise ValueError("sampler.pool: mpi needs a likelihood file")
-    from mpi4py import MPI  # noqa: PLC0415
+    from mpi4py import MPI
 
     if MPI.COMM_WORLD.Get_size() > 1 and MPI.COMM_WORLD.Get_rank() > 0:
         # under plain `mpiexec -n N ksztri sample` every rank would run the sampler
@@ -195,12 +195,12 @@ def _make_pool(pool, lik, analysis):
         return None, lik.logpost, lambda: None
     if pool == "mpi":
         _check_mpi(analysis)
-        from mpi4py.futures import MPIPoolExecutor  # noqa: PLC0415
+        from mpi4py.futures import MPIPoolExecutor
 
         ex = MPIPoolExecutor()
         meas = None if analysis.measurement.source is None else analysis.measurement.source
         return ex, _MPILogPost(analysis.path.resolve(), meas), ex.shutdown
-    import multiprocessing as mp  # noqa: PLC0415
+    import multiprocessing as mp
 
     _GLOBAL["lik"] = lik
     ctx = mp.get_context("fork")
@@ -216,8 +216,8 @@ def run_emcee(lik, out_dir, walkers: int = 32, max_steps: int = 20000, seed: int
               check_every: int = 200, tau_factor: float = 50.0, pool=1, ball: float = 1e-3,
               progress: bool = False, fingerprint: str = "", analysis=None) -> ChainResult:
     """Run (or continue) the chain in ``out_dir/chain.h5`` (module doc)."""
-    import emcee  # noqa: PLC0415
-    import h5py  # noqa: PLC0415
+    import emcee
+    import h5py
 
     out_dir = Path(out_dir)
     path = out_dir / "chain.h5"
@@ -294,7 +294,7 @@ def run_emcee(lik, out_dir, walkers: int = 32, max_steps: int = 20000, seed: int
 def chain_samples(path, autocorr_time=None):
     """(flat samples, ln posterior, discard, thin) after burn-in: discard 2 max τ (at most half
     the chain), thin by ½ min τ."""
-    import emcee  # noqa: PLC0415
+    import emcee
 
     backend = emcee.backends.HDFBackend(str(path), read_only=True)
     n = backend.iteration
