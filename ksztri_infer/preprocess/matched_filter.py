@@ -31,7 +31,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import ndimage, sparse
+from scipy import sparse
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
@@ -321,15 +321,33 @@ def find_peaks(snr: np.ndarray, threshold: float, footprint: np.ndarray,
                valid: np.ndarray | None = None, periodic: bool = True):
     """Local maxima of ``snr`` above ``threshold`` (one per ``footprint``): (iy, ix) arrays.
 
-    A pixel is a peak when it equals the maximum over the footprint around it (deblending
-    radius); plateaus keep their first pixel. Sorted by decreasing S/N.
+    A pixel is a peak when it equals the maximum over the (centred, odd-sized) footprint
+    around it (deblending radius; neighbours beyond the border wrap, or with
+    ``periodic=False`` repeat the edge pixel); plateaus keep all their pixels. Only the
+    pixels above the threshold are tested against their footprint neighbours — the same
+    peaks as a full maximum filter (``docs/preprocess.md`` "Point-source finding").
+    Sorted by decreasing S/N.
     """
-    mode = "wrap" if periodic else "nearest"
-    mx = ndimage.maximum_filter(snr, footprint=footprint, mode=mode)
-    cand = (snr >= mx) & (snr > threshold)
+    snr = np.asarray(snr)
+    cand = snr > threshold
     if valid is not None:
         cand &= valid
     iy, ix = np.nonzero(cand)
+    ny, nx = snr.shape
+    fp = np.asarray(footprint, bool)
+    oy, ox = np.nonzero(fp)
+    oy, ox = oy - fp.shape[0] // 2, ox - fp.shape[1] // 2
+    near = np.argsort(oy.astype(float) ** 2 + ox.astype(float) ** 2, kind="stable")
+    v = snr[iy, ix]
+    for dy, dx in zip(oy[near], ox[near]):  # nearest neighbours first: most candidates fail early
+        if dy == 0 and dx == 0:
+            continue
+        if periodic:
+            yy, xx = np.mod(iy + dy, ny), np.mod(ix + dx, nx)
+        else:
+            yy, xx = np.clip(iy + dy, 0, ny - 1), np.clip(ix + dx, 0, nx - 1)
+        keep = v >= snr[yy, xx]
+        iy, ix, v = iy[keep], ix[keep], v[keep]
     order = np.argsort(-snr[iy, ix], kind="stable")
     return iy[order], ix[order]
 

@@ -19,7 +19,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import ndimage
 
 from ..flatsky import ARCMIN, FlatSkyGeometry, fourier_mask, gaussian_beam, spectrum_to_grid
 from .matched_filter import (
@@ -116,11 +115,43 @@ def _valid_region(geometry: FlatSkyGeometry, s: FilterSettings, valid):
 
 
 def dilate(geometry: FlatSkyGeometry, mask: np.ndarray, radius_arcmin: float) -> np.ndarray:
-    """Pixels within ``radius_arcmin`` of a True pixel of ``mask`` (Euclidean distance)."""
+    """Pixels within ``radius_arcmin`` of a True pixel of ``mask`` (Euclidean distance).
+
+    No wrap at the border. Painted directly: the mask's horizontal runs are widened, row
+    offset by row offset, by the half-width of the disc at that offset (a difference array
+    summed along x) — the same set as thresholding the exact Euclidean distance transform
+    (``docs/preprocess.md`` "Matched filter"), at a cost ∝ runs × disc rows.
+    """
+    mask = np.asarray(mask, bool)
     if not mask.any():
         return mask.copy()
     ry, rx = (r / ARCMIN for r in geometry.res_yx)
-    return ndimage.distance_transform_edt(~mask, sampling=(ry, rx)) <= radius_arcmin
+    ny, nx = mask.shape
+    r = float(radius_arcmin)
+    my = int(np.floor(r / ry)) + 1
+    mx = int(np.floor(r / rx)) + 1
+    dys = np.arange(-my, my + 1)
+    dxs = np.arange(0, mx + 1)
+    # the distance as the Euclidean distance transform computes it (sampled offsets squared)
+    ty, tx = dys[:, None] * ry, dxs[None, :] * rx
+    inside = np.sqrt(ty * ty + tx * tx) <= r
+    half = inside.sum(axis=1) - 1  # largest |dx| inside at each dy (−1: none)
+    edges = np.diff(mask.astype(np.int8), axis=1, prepend=np.int8(0), append=np.int8(0))
+    ys, starts = np.nonzero(edges == 1)
+    _, ends = np.nonzero(edges == -1)  # exclusive; row-major order pairs them with the starts
+    width = nx + 1
+    up, down = [], []
+    for dy, w in zip(dys, half):
+        if w < 0:
+            continue
+        yy = ys + dy
+        ok = (yy >= 0) & (yy < ny)
+        base = yy[ok] * width
+        up.append(base + np.maximum(starts[ok] - w, 0))
+        down.append(base + np.minimum(ends[ok] + w, nx))
+    n = ny * width
+    acc = np.bincount(np.concatenate(up), minlength=n) - np.bincount(np.concatenate(down), minlength=n)
+    return np.cumsum(acc.reshape(ny, width), axis=1)[:, :nx] > 0
 
 
 def snr_map(geometry: FlatSkyGeometry, mf: MatchedFilter, fmap: np.ndarray, threshold: float,
