@@ -32,10 +32,11 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy import sparse
+from scipy.fft import next_fast_len
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
-from ..flatsky import ARCMIN, Binner, FlatSkyGeometry
+from ..flatsky import ARCMIN, Binner, FlatSkyGeometry, fft
 from ..flatsky.spectra import smooth_binned
 
 __all__ = [
@@ -168,6 +169,23 @@ class MatchedFilter:
         self.templates = f
         self.noise = nn
 
+    @property
+    def kernel_map(self) -> np.ndarray:
+        """The filtered unit response on the grid (cached; one inverse FFT)."""
+        k = self.__dict__.get("_kernel_map")
+        if k is None:
+            k = self.geometry.harm2map(self.kernel_harm.astype(complex))
+            self._kernel_map = k
+        return k
+
+    @property
+    def kernel_evaluator(self) -> FieldEvaluator:
+        """:class:`FieldEvaluator` of the unit response (cached with its fine grid)."""
+        ev = self.__dict__.get("_kernel_ev")
+        if ev is None:
+            ev = self._kernel_ev = FieldEvaluator(self.geometry, self.kernel_harm.astype(complex))
+        return ev
+
     def filter_harm(self, harms) -> np.ndarray:
         """Σ_ν Ψ_ν m_ν (half plane): the harmonic filtered field (amplitude · sr)."""
         out = np.zeros(self.geometry.hshape, complex)
@@ -217,29 +235,76 @@ def delta_harm(geometry: FlatSkyGeometry, iy, ix, amplitude) -> np.ndarray:
     return ey @ ex
 
 
+def _windowed_sinc(t, width: float):
+    """Gaussian-windowed sinc ``K(t)`` and its first two derivatives (t in pixels)."""
+    pt = np.pi * t
+    small = np.abs(t) < 1e-4
+    ts = np.where(small, 1.0, t)
+    sn, cs = np.sin(pt), np.cos(pt)
+    # sinc and derivatives; series near 0 (|t| < 1e-4: truncation error < 1e-15)
+    s0 = np.where(small, 1.0 - pt**2 / 6.0, sn / (np.pi * ts))
+    s1 = np.where(small, -np.pi**2 * t / 3.0, (pt * cs - sn) / (np.pi * ts**2))
+    s2 = np.where(small, -np.pi**2 / 3.0 + np.pi**4 * t**2 / 10.0,
+                  (-(pt**2) * sn - 2.0 * pt * cs + 2.0 * sn) / (np.pi * ts**3))
+    a2 = width * width
+    g0 = np.exp(-0.5 * t * t / a2)
+    g1 = -t / a2 * g0
+    g2 = (t * t / a2 - 1.0) / a2 * g0
+    return s0 * g0, s1 * g0 + s0 * g1, s2 * g0 + 2.0 * s1 * g1 + s0 * g2
+
+
 class FieldEvaluator:
-    """Exact values, gradients and Hessians of a band-limited field at sub-pixel points.
+    """Values, gradients and Hessians of a band-limited field at sub-pixel points.
 
     ``f(x) = (1/A) Σ_half mult · Re[h(l) e^{i l·x}]`` with x in pixel units (times res).
+
+    Default route (``docs/preprocess.md`` "Point-source finding"): the field is
+    synthesised exactly on a grid ``upsample`` times finer (zero-padded inverse FFT), so
+    that its band occupies at most 1/``upsample`` of the fine grid's Nyquist range, and
+    interpolated there with a separable Gaussian-windowed sinc of ``2·radius`` taps per
+    axis (Gaussian width ``radius / 6.5`` fine pixels) and its analytic derivatives.
+    Against the exact route values, gradients and Hessians agree to ≲10⁻⁶ of their largest
+    values (≲10⁻⁵ for beams of ~2 pixels; tested), positions to ≲10⁻⁶ px at 0.5′ pixels.
+    ``exact=True``: the exact separable Fourier sums over every half-plane mode (cost
+    ∝ n_y · n_x/2 per point).
     """
 
-    def __init__(self, geometry: FlatSkyGeometry, harm: np.ndarray):
+    def __init__(self, geometry: FlatSkyGeometry, harm: np.ndarray, exact: bool = False,
+                 upsample: float = 1.5, radius: int = 24):
         self.g = geometry
-        dy, dx = geometry.res_yx
-        self.ly = geometry.lymap[:, 0] * dy  # radians per pixel → phase per pixel
-        self.lx = geometry.lxmap[0] * dx
-        self.G = harm * geometry.multiplicity / geometry.area
+        self.harm = harm
+        self.exact = bool(exact)
+        if not upsample >= 1.25:
+            raise ValueError(f"upsample must be ≥ 1.25, got {upsample!r}")
+        self.upsample = float(upsample)
+        self.radius = int(radius)
+        self._G = None
+        self._fine = None
 
-    def _parts(self, iy, ix, chunk=256):
+    # ------------------------------------------------------------- exact route
+    @property
+    def G(self):
+        if self._G is None:
+            self._G = self.harm * self.g.multiplicity / self.g.area
+        return self._G
+
+    def _parts_exact(self, iy, ix, chunk=256, derivs=True):
+        """Exact (6 | 1, ns) values [f, fy, fx, fyy, fxy, fxx] by dense Fourier sums."""
+        dy, dx = self.g.res_yx
+        lyv, lxv = self.g.lymap[:, 0] * dy, self.g.lxmap[0] * dx  # phase per pixel
+        G = self.G
         out = []
         for s in range(0, iy.size, chunk):
             y, x = iy[s:s + chunk], ix[s:s + chunk]
-            ey = np.exp(1j * np.outer(self.ly, y))  # (ny, ns)
-            ex = np.exp(1j * np.outer(self.lx, x))  # (nkx, ns)
-            v0 = self.G @ ex
-            v1 = self.G @ (1j * self.lx[:, None] * ex)
-            v2 = self.G @ (-(self.lx[:, None] ** 2) * ex)
-            ly = self.ly[:, None]
+            ey = np.exp(1j * np.outer(lyv, y))  # (ny, ns)
+            ex = np.exp(1j * np.outer(lxv, x))  # (nkx, ns)
+            if not derivs:
+                out.append(np.sum(ey * (G @ ex), 0).real[None])
+                continue
+            ns = y.size
+            v = G @ np.concatenate([ex, 1j * lxv[:, None] * ex, -(lxv[:, None] ** 2) * ex], axis=1)
+            v0, v1, v2 = v[:, :ns], v[:, ns:2 * ns], v[:, 2 * ns:]
+            ly = lyv[:, None]
             f = np.sum(ey * v0, 0).real
             fy = np.sum(1j * ly * ey * v0, 0).real
             fyy = np.sum(-(ly**2) * ey * v0, 0).real
@@ -247,11 +312,66 @@ class FieldEvaluator:
             fxy = np.sum(1j * ly * ey * v1, 0).real
             fxx = np.sum(ey * v2, 0).real
             out.append(np.stack([f, fy, fx, fyy, fxy, fxx]))
-        return np.concatenate(out, axis=1) if out else np.zeros((6, 0))
+        return np.concatenate(out, axis=1) if out else np.zeros((6 if derivs else 1, 0))
+
+    # ------------------------------------------------------------- local route
+    @property
+    def fine_field(self) -> np.ndarray:
+        """The field on the ``upsample``-times finer grid (one zero-padded inverse FFT)."""
+        if self._fine is None:
+            g = self.g
+            ny, nx = g.shape
+            fy = int(next_fast_len(int(np.ceil(self.upsample * ny)), real=True))
+            fx = int(next_fast_len(int(np.ceil(self.upsample * nx)), real=True))
+            fx += fx % 2
+            kx = nx // 2 + 1
+            h = np.zeros((fy, fx // 2 + 1), complex)
+            rows = np.mod(np.round(np.fft.fftfreq(ny) * ny).astype(np.int64), fy)
+            h[rows, :kx] = self.harm
+            if nx % 2 == 0:
+                h[:, kx - 1] *= 0.5  # the coarse Nyquist column (counted once) is interior here
+            self._fine = fft.irfft2(h, (fy, fx), scale=(fy * fx) / (ny * nx) / g.pixel_area)
+        return self._fine
+
+    def _parts_local(self, iy, ix, chunk=512, derivs=True):
+        """(6 | 1, ns) values by windowed-sinc interpolation of the fine-grid field."""
+        fm = self.fine_field
+        fny, fnx = fm.shape
+        sy, sx = fny / self.g.shape[0], fnx / self.g.shape[1]
+        r = self.radius
+        width = r / 6.5
+        taps = np.arange(-r + 1, r + 1)
+        out = []
+        for s in range(0, iy.size, chunk):
+            y, x = iy[s:s + chunk] * sy, ix[s:s + chunk] * sx
+            j0, i0 = np.floor(y), np.floor(x)
+            ky = _windowed_sinc((y - j0)[:, None] - taps, width)
+            kx = _windowed_sinc((x - i0)[:, None] - taps, width)
+            rows = np.mod(j0.astype(np.int64)[:, None] + taps, fny)
+            cols = np.mod(i0.astype(np.int64)[:, None] + taps, fnx)
+            patch = fm[rows[:, :, None], cols[:, None, :]]  # (ns, 2r, 2r)
+            a0 = np.einsum("sji,si->sj", patch, kx[0])
+            f = np.einsum("sj,sj->s", ky[0], a0)
+            if not derivs:
+                out.append(f[None])
+                continue
+            a1 = np.einsum("sji,si->sj", patch, kx[1]) * sx
+            a2 = np.einsum("sji,si->sj", patch, kx[2]) * sx**2
+            ky1, ky2 = ky[1] * sy, ky[2] * sy**2
+            out.append(np.stack([f, np.einsum("sj,sj->s", ky1, a0), np.einsum("sj,sj->s", ky[0], a1),
+                                 np.einsum("sj,sj->s", ky2, a0), np.einsum("sj,sj->s", ky1, a1),
+                                 np.einsum("sj,sj->s", ky[0], a2)]))
+        return np.concatenate(out, axis=1) if out else np.zeros((6 if derivs else 1, 0))
+
+    def _parts(self, iy, ix, derivs=True):
+        iy = np.atleast_1d(np.asarray(iy, float))
+        ix = np.atleast_1d(np.asarray(ix, float))
+        if self.exact:
+            return self._parts_exact(iy, ix, derivs=derivs)
+        return self._parts_local(iy, ix, derivs=derivs)
 
     def value(self, iy, ix) -> np.ndarray:
-        iy, ix = np.atleast_1d(np.asarray(iy, float)), np.atleast_1d(np.asarray(ix, float))
-        return self._parts(iy, ix)[0]
+        return self._parts(iy, ix, derivs=False)[0]
 
     def refine(self, iy, ix, n_iter: int = 4, max_step: float = 1.0):
         """Newton steps to the local maximum near each (iy, ix); returns (iy, ix, value).
@@ -354,26 +474,27 @@ def find_peaks(snr: np.ndarray, threshold: float, footprint: np.ndarray,
 
 # ------------------------------------------------------------- amplitude fits
 def fit_amplitudes(geometry: FlatSkyGeometry, mf: MatchedFilter, fharm: np.ndarray, iy, ix,
-                   radius_px: float):
+                   radius_px: float, evaluator: FieldEvaluator | None = None):
     """Joint least-squares amplitudes of objects at (iy, ix) from the filtered field.
 
     For the matched filter the filtered values obey ``f_i = Σ_j K(x_i − x_j) A_j + n_i``
     with K the filtered unit response (K(0) = 1) and Cov(n) = σ² K, so the generalised
     least-squares amplitudes are ``A = K⁻¹ f`` with Cov(A) = σ² K⁻¹. K is built for pairs
     closer than ``radius_px`` (beyond it the response is negligible) and solved per
-    connected group. Returns ``(A, err_factor)`` with err = σ · err_factor.
+    connected group. Returns ``(A, err_factor)`` with err = σ · err_factor. ``evaluator``: a
+    :class:`FieldEvaluator` of ``fharm`` the caller already has (saves its set-up).
     """
     iy, ix = np.asarray(iy, float), np.asarray(ix, float)
     n = iy.size
     if n == 0:
         return np.zeros(0), np.zeros(0)
-    f = FieldEvaluator(geometry, fharm).value(iy, ix)
+    f = (FieldEvaluator(geometry, fharm) if evaluator is None else evaluator).value(iy, ix)
     ny, nx = geometry.shape
     tree = cKDTree(np.column_stack([np.mod(iy, ny), np.mod(ix, nx)]), boxsize=[ny, nx])
     pairs = tree.query_pairs(radius_px, output_type="ndarray")
     if pairs.size == 0:
         return f, np.ones(n)
-    ev = FieldEvaluator(geometry, mf.kernel_harm)
+    ev = mf.kernel_evaluator
     k0 = ev.value(0.0, 0.0)[0]
     kij = ev.value(iy[pairs[:, 0]] - iy[pairs[:, 1]], ix[pairs[:, 0]] - ix[pairs[:, 1]]) / k0
     rows = np.concatenate([pairs[:, 0], pairs[:, 1], np.arange(n)])

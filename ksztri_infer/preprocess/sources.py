@@ -181,11 +181,12 @@ def detect(geometry: FlatSkyGeometry, mf: MatchedFilter, harms, threshold: float
     iy, ix = find_peaks(snr, threshold, disc_footprint(geometry, deblend_arcmin), valid,
                         periodic=s.periodic)
     noise = rms[iy, ix]
-    y, x, val = FieldEvaluator(geometry, fharm).refine(iy, ix)
+    ev = FieldEvaluator(geometry, fharm)
+    y, x, val = ev.refine(iy, ix)
     err = noise.copy()
     if joint_radius_arcmin and iy.size > 1:
         rpx = joint_radius_arcmin * ARCMIN / min(geometry.res_yx)
-        val, fac = fit_amplitudes(geometry, mf, fharm, y, x, rpx)
+        val, fac = fit_amplitudes(geometry, mf, fharm, y, x, rpx, ev)
         err = noise * fac
     det = Detections(y, x, val, err, val / noise,
                      {"peak_snr": snr[iy, ix], "err_factor": err / np.maximum(noise, 1e-300)})
@@ -232,7 +233,7 @@ def find_point_sources(geometry: FlatSkyGeometry, harm: np.ndarray, fwhm_arcmin:
 
 def sidelobe_level(geometry: FlatSkyGeometry, mf: MatchedFilter, radius_arcmin: float) -> float:
     """Largest |filtered unit response| beyond ``radius_arcmin`` (fraction of the peak)."""
-    k = geometry.harm2map(mf.kernel_harm.astype(complex))
+    k = mf.kernel_map
     ny, nx = geometry.shape
     ry, rx = (r / ARCMIN for r in geometry.res_yx)
     yy = np.minimum(np.arange(ny), ny - np.arange(ny))[:, None] * ry
