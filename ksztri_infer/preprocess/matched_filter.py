@@ -266,16 +266,20 @@ class FieldEvaluator:
     Against the exact route values, gradients and Hessians agree to ≲10⁻⁶ of their largest
     values (≲10⁻⁵ for beams of ~2 pixels; tested), positions to ≲10⁻⁶ px at 0.5′ pixels.
     ``exact=True``: the exact separable Fourier sums over every half-plane mode (cost
-    ∝ n_y · n_x/2 per point).
+    ∝ n_y · n_x/2 per point); they are also used for calls of at most ``exact_below``
+    points while the fine grid has not been built (cheaper than its FFT).
+    ``upsample=1`` interpolates the field on its own grid (only for fields with negligible
+    power near the Nyquist frequency).
     """
 
     def __init__(self, geometry: FlatSkyGeometry, harm: np.ndarray, exact: bool = False,
-                 upsample: float = 1.5, radius: int = 24):
+                 upsample: float = 1.5, radius: int = 24, exact_below: int = 32):
         self.g = geometry
         self.harm = harm
         self.exact = bool(exact)
-        if not upsample >= 1.25:
-            raise ValueError(f"upsample must be ≥ 1.25, got {upsample!r}")
+        self.exact_below = int(exact_below)
+        if not upsample >= 1.0:
+            raise ValueError(f"upsample must be ≥ 1, got {upsample!r}")
         self.upsample = float(upsample)
         self.radius = int(radius)
         self._G = None
@@ -318,6 +322,8 @@ class FieldEvaluator:
     @property
     def fine_field(self) -> np.ndarray:
         """The field on the ``upsample``-times finer grid (one zero-padded inverse FFT)."""
+        if self._fine is None and self.upsample == 1.0:
+            self._fine = self.g.harm2map(self.harm)
         if self._fine is None:
             g = self.g
             ny, nx = g.shape
@@ -366,7 +372,7 @@ class FieldEvaluator:
     def _parts(self, iy, ix, derivs=True):
         iy = np.atleast_1d(np.asarray(iy, float))
         ix = np.atleast_1d(np.asarray(ix, float))
-        if self.exact:
+        if self.exact or (self._fine is None and iy.size <= self.exact_below):
             return self._parts_exact(iy, ix, derivs=derivs)
         return self._parts_local(iy, ix, derivs=derivs)
 

@@ -174,6 +174,13 @@ def detect(geometry: FlatSkyGeometry, mf: MatchedFilter, harms, threshold: float
 
     Returns ``(Detections, snr_map)``; amplitudes in the filter's units.
     """
+    det, snr, _ = _detect(geometry, mf, harms, threshold, deblend_arcmin, s, valid,
+                          joint_radius_arcmin)
+    return det, snr
+
+
+def _detect(geometry, mf, harms, threshold, deblend_arcmin, s, valid=None, joint_radius_arcmin=None):
+    """:func:`detect`, also returning the filtered field's :class:`FieldEvaluator`."""
     fharm = mf.filter_harm(harms)
     fmap = geometry.harm2map(fharm)
     valid = _valid_region(geometry, s, valid)
@@ -190,7 +197,7 @@ def detect(geometry: FlatSkyGeometry, mf: MatchedFilter, harms, threshold: float
         err = noise * fac
     det = Detections(y, x, val, err, val / noise,
                      {"peak_snr": snr[iy, ix], "err_factor": err / np.maximum(noise, 1e-300)})
-    return det, snr
+    return det, snr, ev
 
 
 def point_source_model_harm(geometry: FlatSkyGeometry, det: Detections, beam2d: np.ndarray,
@@ -223,10 +230,10 @@ def find_point_sources(geometry: FlatSkyGeometry, harm: np.ndarray, fwhm_arcmin:
     for _ in range(max(1, s.passes)):
         noise = measure_noise_power(geometry, [current], s.smooth_window, s.bin_width, w2)
         mf = MatchedFilter(geometry, template, noise, kept)
-        det, snr = detect(geometry, mf, [harm], threshold, deblend, s, valid,
-                          joint_radius_arcmin=3 * fwhm_arcmin)
+        det, snr, ev = _detect(geometry, mf, [harm], threshold, deblend, s, valid,
+                               joint_radius_arcmin=3 * fwhm_arcmin)
         det, snr = _clean_sidelobes(geometry, mf, harm, det, snr, beam, uk_per_jy_sr, threshold,
-                                    deblend, s, valid, 3 * fwhm_arcmin)
+                                    deblend, s, valid, 3 * fwhm_arcmin, ev)
         current = harm - point_source_model_harm(geometry, det, beam, uk_per_jy_sr)
     return det, snr, mf
 
@@ -242,13 +249,15 @@ def sidelobe_level(geometry: FlatSkyGeometry, mf: MatchedFilter, radius_arcmin: 
     return float(np.max(np.abs(k[far])) / k[0, 0])
 
 
-def _clean_sidelobes(geometry, mf, harm, det, snr, beam, u, threshold, deblend, s, valid, joint):
+def _clean_sidelobes(geometry, mf, harm, det, snr, beam, u, threshold, deblend, s, valid, joint,
+                     evaluator=None):
     """Remove peaks that are filter sidelobes of bright sources (a one-step CLEAN).
 
     Sources bright enough for their filtered sidelobes (level ``ε``) to pass half the
     threshold (S/N > threshold / 2ε) are subtracted; peaks are searched again in the
     residual, and the union (bright + residual peaks farther than ``deblend`` from a bright
-    one) gets joint amplitudes from the original map.
+    one) gets joint amplitudes from the original map (``evaluator``: the
+    :class:`FieldEvaluator` of its filtered field, when the caller has it).
     """
     eps = sidelobe_level(geometry, mf, deblend)
     bright = det.snr > threshold / max(2 * eps, 1e-12)
@@ -267,9 +276,9 @@ def _clean_sidelobes(geometry, mf, harm, det, snr, beam, u, threshold, deblend, 
         faint = faint.select(~near)
     iy = np.concatenate([b.iy, faint.iy])
     ix = np.concatenate([b.ix, faint.ix])
-    fharm = mf.filter_harm([harm])
+    fharm = mf.filter_harm([harm]) if evaluator is None else evaluator.harm
     rpx = joint * ARCMIN / min(geometry.res_yx)
-    amp, fac = fit_amplitudes(geometry, mf, fharm, iy, ix, rpx)
+    amp, fac = fit_amplitudes(geometry, mf, fharm, iy, ix, rpx, evaluator)
     # b.err already carries its joint-fit factor; use the raw local noise for both
     raw = np.concatenate([b.err / np.maximum(_err_factor(b), 1.0), faint.err])
     err = raw * fac
