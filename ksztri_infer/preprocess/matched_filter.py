@@ -332,8 +332,9 @@ class FieldEvaluator:
             fx += fx % 2
             kx = nx // 2 + 1
             h = np.zeros((fy, fx // 2 + 1), complex)
-            rows = np.mod(np.round(np.fft.fftfreq(ny) * ny).astype(np.int64), fy)
-            h[rows, :kx] = self.harm
+            npos = (ny + 1) // 2  # rows of frequency 0 … ⌈ny/2⌉−1; the rest are negative
+            h[:npos, :kx] = self.harm[:npos]
+            h[fy - (ny - npos):, :kx] = self.harm[npos:]
             if nx % 2 == 0:
                 h[:, kx - 1] *= 0.5  # the coarse Nyquist column (counted once) is interior here
             self._fine = fft.irfft2(h, (fy, fx), scale=(fy * fx) / (ny * nx) / g.pixel_area)
@@ -418,9 +419,27 @@ def disc_footprint(geometry: FlatSkyGeometry, radius_arcmin: float) -> np.ndarra
     return fp
 
 
+_GAUSS_CACHE: dict = {}
+
+
+def _gauss_window(geometry: FlatSkyGeometry, fwhm_arcmin: float) -> np.ndarray:
+    """exp(−ℓ²σ²/2) on the half plane (a few recent ones cached: local_rms reuses them)."""
+    key = (geometry.shape, tuple(geometry.res_yx), float(fwhm_arcmin))
+    win = _GAUSS_CACHE.get(key)
+    if win is None:
+        sig = fwhm_arcmin * ARCMIN / np.sqrt(8 * np.log(2))
+        win = np.exp(-0.5 * geometry.lmap**2 * sig**2)
+        win.setflags(write=False)
+        if len(_GAUSS_CACHE) >= 4:
+            _GAUSS_CACHE.pop(next(iter(_GAUSS_CACHE)))
+        _GAUSS_CACHE[key] = win
+    return win
+
+
 def _gauss_smooth(geometry: FlatSkyGeometry, m: np.ndarray, fwhm_arcmin: float) -> np.ndarray:
-    sig = fwhm_arcmin * ARCMIN / np.sqrt(8 * np.log(2))
-    return geometry.harm2map(geometry.map2harm(m) * np.exp(-0.5 * geometry.lmap**2 * sig**2))
+    h = geometry.map2harm(m)
+    h *= _gauss_window(geometry, fwhm_arcmin)
+    return geometry.harm2map(h)
 
 
 def local_rms(geometry: FlatSkyGeometry, fmap: np.ndarray, exclude: np.ndarray,
@@ -433,14 +452,20 @@ def local_rms(geometry: FlatSkyGeometry, fmap: np.ndarray, exclude: np.ndarray,
     w = (~exclude).astype(float)
     if valid is not None:
         w *= valid
-    if w.sum() < 16:
+    wsum = w.sum()
+    if wsum < 16:
         raise ValueError("too few pixels to estimate the filtered-map noise")
-    glob = np.sqrt(np.sum(fmap**2 * w) / w.sum())
-    num = _gauss_smooth(geometry, fmap**2 * w, scale_arcmin)
+    f2w = fmap * fmap
+    f2w *= w
+    glob = np.sqrt(np.sum(f2w) / wsum)
+    var = _gauss_smooth(geometry, f2w, scale_arcmin)
+    del f2w
     den = _gauss_smooth(geometry, w, scale_arcmin)
     good = den > 0.05
-    var = np.where(good, num / np.where(good, den, 1.0), glob**2)
-    return np.sqrt(np.maximum(var, 1e-6 * glob**2))
+    np.divide(var, den, out=var, where=good)
+    var[~good] = glob**2
+    np.maximum(var, 1e-6 * glob**2, out=var)
+    return np.sqrt(var, out=var)
 
 
 def find_peaks(snr: np.ndarray, threshold: float, footprint: np.ndarray,

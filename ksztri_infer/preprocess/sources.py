@@ -159,12 +159,16 @@ def snr_map(geometry: FlatSkyGeometry, mf: MatchedFilter, fmap: np.ndarray, thre
     """(S/N map, noise map) of a filtered map: global σ or the local rms of non-detections."""
     if s.local_noise_arcmin is None:
         return fmap / mf.sigma, np.full(geometry.shape, mf.sigma)
-    rms = np.full(geometry.shape, mf.sigma)
+    absf = np.abs(fmap)
+    rms = previous = None
     for _ in range(2):
-        exclude = dilate(geometry, np.abs(fmap) > threshold * rms, exclude_arcmin)
+        exclude = dilate(geometry, absf > threshold * (mf.sigma if rms is None else rms), exclude_arcmin)
         if np.mean(exclude | ~valid) > 0.5:  # too crowded for a local estimate: global σ
             return fmap / mf.sigma, np.full(geometry.shape, mf.sigma)
+        if previous is not None and np.array_equal(exclude, previous):
+            break  # the same weights give the same local rms
         rms = local_rms(geometry, fmap, exclude, s.local_noise_arcmin, valid)
+        previous = exclude
     return fmap / rms, rms
 
 
