@@ -78,7 +78,8 @@ def find_clusters(geometry: FlatSkyGeometry, harms, freqs_ghz, fwhms_arcmin, the
     temps = [cluster_templates(geometry, freqs_ghz, beams, t) for t in thetas]
     current = harms
     det = best = filters = None
-    for _ in range(max(1, s.passes)):
+    n_pass = max(1, s.passes)
+    for p in range(n_pass):
         noise = _noise(geometry, current, s.smooth_window, s.bin_width, w2)
         ninv = inverse_noise(noise, kept) if len(harms) > 1 else None
         filters = [MatchedFilter(geometry, f, noise, kept, noise_inv=ninv) for f in temps]
@@ -110,8 +111,9 @@ def find_clusters(geometry: FlatSkyGeometry, harms, freqs_ghz, fwhms_arcmin, the
             err[sel] = best_rms[iy[sel], ix[sel]]
         det = Detections(y, x, amp, err, amp / err,
                          {"theta500": thetas[k], "size_index": k, "peak_snr": best[iy, ix]})
-        models = cluster_model_harm(geometry, det, freqs_ghz, fwhms_arcmin)
-        current = [h - m for h, m in zip(harms, models)]
+        if p + 1 < n_pass:  # the maps minus this pass's models feed the next noise estimate
+            models = cluster_model_harm(geometry, det, freqs_ghz, fwhms_arcmin)
+            current = [h - m for h, m in zip(harms, models)]
     return det, best, filters
 
 

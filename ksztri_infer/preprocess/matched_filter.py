@@ -22,8 +22,9 @@ Conventions (``docs/conventions.md``, ``docs/preprocess.md`` "Matched filter")
   and of the simulator).
 
 Everything is FFT based; peak refinement and amplitude fits evaluate the band-limited
-filtered field exactly at sub-pixel positions with separable Fourier sums (one small
-matrix product per few hundred detections).
+filtered field at sub-pixel positions from its exact synthesis on a 1.5× finer grid with
+a windowed-sinc interpolation (:class:`FieldEvaluator`; the exact separable Fourier sums
+remain available and are used for a few points).
 """
 
 from __future__ import annotations
@@ -476,7 +477,7 @@ def find_peaks(snr: np.ndarray, threshold: float, footprint: np.ndarray,
     around it (deblending radius; neighbours beyond the border wrap, or with
     ``periodic=False`` repeat the edge pixel); plateaus keep all their pixels. Only the
     pixels above the threshold are tested against their footprint neighbours — the same
-    peaks as a full maximum filter (``docs/preprocess.md`` "Point-source finding").
+    peaks as a full maximum filter (``docs/preprocess.md`` "Matched filter").
     Sorted by decreasing S/N.
     """
     snr = np.asarray(snr)

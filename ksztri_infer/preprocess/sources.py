@@ -149,9 +149,10 @@ def dilate(geometry: FlatSkyGeometry, mask: np.ndarray, radius_arcmin: float) ->
         base = yy[ok] * width
         up.append(base + np.maximum(starts[ok] - w, 0))
         down.append(base + np.minimum(ends[ok] + w, nx))
-    n = ny * width
-    acc = np.bincount(np.concatenate(up), minlength=n) - np.bincount(np.concatenate(down), minlength=n)
-    return np.cumsum(acc.reshape(ny, width), axis=1)[:, :nx] > 0
+    acc = np.zeros(ny * width, np.int32)
+    np.add.at(acc, np.concatenate(up), 1)
+    np.add.at(acc, np.concatenate(down), -1)
+    return np.cumsum(acc.reshape(ny, width), axis=1, dtype=np.int32)[:, :nx] > 0
 
 
 def snr_map(geometry: FlatSkyGeometry, mf: MatchedFilter, fmap: np.ndarray, threshold: float,
@@ -231,14 +232,16 @@ def find_point_sources(geometry: FlatSkyGeometry, harm: np.ndarray, fwhm_arcmin:
     template = (beam * uk_per_jy_sr)[None]
     current = harm
     det = snr = mf = None
-    for _ in range(max(1, s.passes)):
+    n_pass = max(1, s.passes)
+    for k in range(n_pass):
         noise = measure_noise_power(geometry, [current], s.smooth_window, s.bin_width, w2)
         mf = MatchedFilter(geometry, template, noise, kept)
         det, snr, ev = _detect(geometry, mf, [harm], threshold, deblend, s, valid,
                                joint_radius_arcmin=3 * fwhm_arcmin)
         det, snr = _clean_sidelobes(geometry, mf, harm, det, snr, beam, uk_per_jy_sr, threshold,
                                     deblend, s, valid, 3 * fwhm_arcmin, ev)
-        current = harm - point_source_model_harm(geometry, det, beam, uk_per_jy_sr)
+        if k + 1 < n_pass:  # the map minus this pass's models feeds the next noise estimate
+            current = harm - point_source_model_harm(geometry, det, beam, uk_per_jy_sr)
     return det, snr, mf
 
 
