@@ -22,8 +22,28 @@ def add_arguments(parser) -> None:
     parser.add_argument("--plots", action="store_true", help="also write a PNG of the S/N maps")
 
 
+def _reuse_freed_memory() -> None:
+    """Ask glibc to serve large arrays from its heap and keep freed memory for reuse.
+
+    The pipeline allocates thousands of short-lived 2400² arrays; by default each is a
+    fresh mmap whose pages fault in on first touch (a third of the run's time was system
+    time). Process-wide, results unchanged; silently skipped where glibc is not present.
+    """
+    try:
+        import ctypes  # noqa: PLC0415
+
+        libc = ctypes.CDLL("libc.so.6")
+        m_trim_threshold, m_top_pad, m_mmap_threshold = -1, -2, -3
+        libc.mallopt(m_mmap_threshold, ctypes.c_int(1 << 30))
+        libc.mallopt(m_trim_threshold, ctypes.c_int((1 << 31) - 1))
+        libc.mallopt(m_top_pad, ctypes.c_int(1 << 28))
+    except (OSError, AttributeError):
+        pass
+
+
 def run(args) -> int:
     os.environ.setdefault("KSZTRI_FFTW_EFFORT", "FFTW_ESTIMATE")
+    _reuse_freed_memory()
     from ..preprocess.source_pipeline import run_sources
 
     summary = run_sources(args.config, args.maps, args.out, plots=args.plots)
