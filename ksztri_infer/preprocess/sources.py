@@ -19,7 +19,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import ndimage
 
 from ..flatsky import ARCMIN, FlatSkyGeometry, fourier_mask, gaussian_beam, spectrum_to_grid
 from .matched_filter import (
@@ -116,11 +115,44 @@ def _valid_region(geometry: FlatSkyGeometry, s: FilterSettings, valid):
 
 
 def dilate(geometry: FlatSkyGeometry, mask: np.ndarray, radius_arcmin: float) -> np.ndarray:
-    """Pixels within ``radius_arcmin`` of a True pixel of ``mask`` (Euclidean distance)."""
+    """Pixels within ``radius_arcmin`` of a True pixel of ``mask`` (Euclidean distance).
+
+    No wrap at the border. Painted directly: the mask's horizontal runs are widened, row
+    offset by row offset, by the half-width of the disc at that offset (a difference array
+    summed along x) — the same set as thresholding the exact Euclidean distance transform
+    (``docs/preprocess.md`` "Matched filter"), at a cost ∝ runs × disc rows.
+    """
+    mask = np.asarray(mask, bool)
     if not mask.any():
         return mask.copy()
     ry, rx = (r / ARCMIN for r in geometry.res_yx)
-    return ndimage.distance_transform_edt(~mask, sampling=(ry, rx)) <= radius_arcmin
+    ny, nx = mask.shape
+    r = float(radius_arcmin)
+    my = int(np.floor(r / ry)) + 1
+    mx = int(np.floor(r / rx)) + 1
+    dys = np.arange(-my, my + 1)
+    dxs = np.arange(0, mx + 1)
+    # the distance as the Euclidean distance transform computes it (sampled offsets squared)
+    ty, tx = dys[:, None] * ry, dxs[None, :] * rx
+    inside = np.sqrt(ty * ty + tx * tx) <= r
+    half = inside.sum(axis=1) - 1  # largest |dx| inside at each dy (−1: none)
+    edges = np.diff(mask.astype(np.int8), axis=1, prepend=np.int8(0), append=np.int8(0))
+    ys, starts = np.nonzero(edges == 1)
+    _, ends = np.nonzero(edges == -1)  # exclusive; row-major order pairs them with the starts
+    width = nx + 1
+    up, down = [], []
+    for dy, w in zip(dys, half):
+        if w < 0:
+            continue
+        yy = ys + dy
+        ok = (yy >= 0) & (yy < ny)
+        base = yy[ok] * width
+        up.append(base + np.maximum(starts[ok] - w, 0))
+        down.append(base + np.minimum(ends[ok] + w, nx))
+    acc = np.zeros(ny * width, np.int32)
+    np.add.at(acc, np.concatenate(up), 1)
+    np.add.at(acc, np.concatenate(down), -1)
+    return np.cumsum(acc.reshape(ny, width), axis=1, dtype=np.int32)[:, :nx] > 0
 
 
 def snr_map(geometry: FlatSkyGeometry, mf: MatchedFilter, fmap: np.ndarray, threshold: float,
@@ -128,12 +160,16 @@ def snr_map(geometry: FlatSkyGeometry, mf: MatchedFilter, fmap: np.ndarray, thre
     """(S/N map, noise map) of a filtered map: global σ or the local rms of non-detections."""
     if s.local_noise_arcmin is None:
         return fmap / mf.sigma, np.full(geometry.shape, mf.sigma)
-    rms = np.full(geometry.shape, mf.sigma)
+    absf = np.abs(fmap)
+    rms = previous = None
     for _ in range(2):
-        exclude = dilate(geometry, np.abs(fmap) > threshold * rms, exclude_arcmin)
+        exclude = dilate(geometry, absf > threshold * (mf.sigma if rms is None else rms), exclude_arcmin)
         if np.mean(exclude | ~valid) > 0.5:  # too crowded for a local estimate: global σ
             return fmap / mf.sigma, np.full(geometry.shape, mf.sigma)
+        if previous is not None and np.array_equal(exclude, previous):
+            break  # the same weights give the same local rms
         rms = local_rms(geometry, fmap, exclude, s.local_noise_arcmin, valid)
+        previous = exclude
     return fmap / rms, rms
 
 
@@ -143,6 +179,13 @@ def detect(geometry: FlatSkyGeometry, mf: MatchedFilter, harms, threshold: float
 
     Returns ``(Detections, snr_map)``; amplitudes in the filter's units.
     """
+    det, snr, _ = _detect(geometry, mf, harms, threshold, deblend_arcmin, s, valid,
+                          joint_radius_arcmin)
+    return det, snr
+
+
+def _detect(geometry, mf, harms, threshold, deblend_arcmin, s, valid=None, joint_radius_arcmin=None):
+    """:func:`detect`, also returning the filtered field's :class:`FieldEvaluator`."""
     fharm = mf.filter_harm(harms)
     fmap = geometry.harm2map(fharm)
     valid = _valid_region(geometry, s, valid)
@@ -150,15 +193,16 @@ def detect(geometry: FlatSkyGeometry, mf: MatchedFilter, harms, threshold: float
     iy, ix = find_peaks(snr, threshold, disc_footprint(geometry, deblend_arcmin), valid,
                         periodic=s.periodic)
     noise = rms[iy, ix]
-    y, x, val = FieldEvaluator(geometry, fharm).refine(iy, ix)
+    ev = FieldEvaluator(geometry, fharm)
+    y, x, val = ev.refine(iy, ix)
     err = noise.copy()
     if joint_radius_arcmin and iy.size > 1:
         rpx = joint_radius_arcmin * ARCMIN / min(geometry.res_yx)
-        val, fac = fit_amplitudes(geometry, mf, fharm, y, x, rpx)
+        val, fac = fit_amplitudes(geometry, mf, fharm, y, x, rpx, ev)
         err = noise * fac
     det = Detections(y, x, val, err, val / noise,
                      {"peak_snr": snr[iy, ix], "err_factor": err / np.maximum(noise, 1e-300)})
-    return det, snr
+    return det, snr, ev
 
 
 def point_source_model_harm(geometry: FlatSkyGeometry, det: Detections, beam2d: np.ndarray,
@@ -188,20 +232,22 @@ def find_point_sources(geometry: FlatSkyGeometry, harm: np.ndarray, fwhm_arcmin:
     template = (beam * uk_per_jy_sr)[None]
     current = harm
     det = snr = mf = None
-    for _ in range(max(1, s.passes)):
+    n_pass = max(1, s.passes)
+    for k in range(n_pass):
         noise = measure_noise_power(geometry, [current], s.smooth_window, s.bin_width, w2)
         mf = MatchedFilter(geometry, template, noise, kept)
-        det, snr = detect(geometry, mf, [harm], threshold, deblend, s, valid,
-                          joint_radius_arcmin=3 * fwhm_arcmin)
+        det, snr, ev = _detect(geometry, mf, [harm], threshold, deblend, s, valid,
+                               joint_radius_arcmin=3 * fwhm_arcmin)
         det, snr = _clean_sidelobes(geometry, mf, harm, det, snr, beam, uk_per_jy_sr, threshold,
-                                    deblend, s, valid, 3 * fwhm_arcmin)
-        current = harm - point_source_model_harm(geometry, det, beam, uk_per_jy_sr)
+                                    deblend, s, valid, 3 * fwhm_arcmin, ev)
+        if k + 1 < n_pass:  # the map minus this pass's models feeds the next noise estimate
+            current = harm - point_source_model_harm(geometry, det, beam, uk_per_jy_sr)
     return det, snr, mf
 
 
 def sidelobe_level(geometry: FlatSkyGeometry, mf: MatchedFilter, radius_arcmin: float) -> float:
     """Largest |filtered unit response| beyond ``radius_arcmin`` (fraction of the peak)."""
-    k = geometry.harm2map(mf.kernel_harm.astype(complex))
+    k = mf.kernel_map
     ny, nx = geometry.shape
     ry, rx = (r / ARCMIN for r in geometry.res_yx)
     yy = np.minimum(np.arange(ny), ny - np.arange(ny))[:, None] * ry
@@ -210,13 +256,15 @@ def sidelobe_level(geometry: FlatSkyGeometry, mf: MatchedFilter, radius_arcmin: 
     return float(np.max(np.abs(k[far])) / k[0, 0])
 
 
-def _clean_sidelobes(geometry, mf, harm, det, snr, beam, u, threshold, deblend, s, valid, joint):
+def _clean_sidelobes(geometry, mf, harm, det, snr, beam, u, threshold, deblend, s, valid, joint,
+                     evaluator=None):
     """Remove peaks that are filter sidelobes of bright sources (a one-step CLEAN).
 
     Sources bright enough for their filtered sidelobes (level ``ε``) to pass half the
     threshold (S/N > threshold / 2ε) are subtracted; peaks are searched again in the
     residual, and the union (bright + residual peaks farther than ``deblend`` from a bright
-    one) gets joint amplitudes from the original map.
+    one) gets joint amplitudes from the original map (``evaluator``: the
+    :class:`FieldEvaluator` of its filtered field, when the caller has it).
     """
     eps = sidelobe_level(geometry, mf, deblend)
     bright = det.snr > threshold / max(2 * eps, 1e-12)
@@ -235,9 +283,9 @@ def _clean_sidelobes(geometry, mf, harm, det, snr, beam, u, threshold, deblend, 
         faint = faint.select(~near)
     iy = np.concatenate([b.iy, faint.iy])
     ix = np.concatenate([b.ix, faint.ix])
-    fharm = mf.filter_harm([harm])
+    fharm = mf.filter_harm([harm]) if evaluator is None else evaluator.harm
     rpx = joint * ARCMIN / min(geometry.res_yx)
-    amp, fac = fit_amplitudes(geometry, mf, fharm, iy, ix, rpx)
+    amp, fac = fit_amplitudes(geometry, mf, fharm, iy, ix, rpx, evaluator)
     # b.err already carries its joint-fit factor; use the raw local noise for both
     raw = np.concatenate([b.err / np.maximum(_err_factor(b), 1.0), faint.err])
     err = raw * fac
