@@ -30,7 +30,7 @@ def _reuse_freed_memory() -> None:
     time). Process-wide, results unchanged; silently skipped where glibc is not present.
     """
     try:
-        import ctypes  # noqa: PLC0415
+        import ctypes
 
         libc = ctypes.CDLL("libc.so.6")
         m_trim_threshold, m_top_pad, m_mmap_threshold = -1, -2, -3
