@@ -3,10 +3,9 @@
 import re
 from pathlib import Path
 
-import ksztri_infer
-
-PKG = Path(ksztri_infer.__file__).parent
-REPO = PKG.parent
+#: the repository (the docs are not installed with the package, so read the source tree)
+REPO = Path(__file__).resolve().parents[1]
+PKG = REPO / "ksztri_infer"
 #: the layers whose docstrings must cite docs/ rather than the external notes
 OWN = ["flatsky", "sky", "preprocess", "commands", "config.py", "cli.py", "seeding.py",
        "conventions.py", "seds.py", "instruments.py", "profiles.py"]

@@ -2,7 +2,8 @@
 
 The top-level ``templates/`` folder is installed as the sub-package
 ``ksztri_infer.templates`` (``pyproject.toml``, ``package-dir``), so
-:mod:`importlib.resources` finds it in the source tree and in an installed wheel alike.
+:mod:`importlib.resources` finds it in an installed wheel and an editable install; a
+source checkout imported without installing falls back to the top-level folder.
 """
 
 from __future__ import annotations
@@ -13,8 +14,17 @@ from pathlib import Path
 __all__ = ["TEMPLATES_DIR", "FIDUCIAL_FILE", "GRID_FILE", "GRID_FILES", "DEFAULT_CLTOT_FILE",
            "default_template_path"]
 
+def _templates_dir() -> Path:
+    try:
+        return Path(str(files("ksztri_infer.templates")))
+    except ModuleNotFoundError:
+        # the package imported from a source checkout that is not installed (e.g.
+        # ``python -m ksztri_infer.cli`` in the repository root): the top-level folder
+        return Path(__file__).resolve().parents[2] / "templates"
+
+
 #: the shipped tables' folder (the ``ksztri_infer.templates`` package, installed or not)
-TEMPLATES_DIR = Path(str(files("ksztri_infer.templates")))
+TEMPLATES_DIR = _templates_dir()
 FIDUCIAL_FILE = "ksz_a16like_fiducial.csv"
 GRID_FILE = "ksz_grid_actdr6like.npz"
 #: pksz model → shipped grid (the default, then the named alternatives)
