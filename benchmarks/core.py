@@ -4,7 +4,7 @@ The unit is one real-to-complex FFT of the input grid (``fft_seconds``). Each op
 reports wall seconds (median of repeats), ``fft_units = seconds / fft_seconds``, the
 number of transforms it performs (counted by the FFT backend, on whatever grid it runs)
 and ``work_fft_units``: the same time in FFTs of the estimators' working grid (the
-smallest alias-free grid for l ≤ lmax, L ≤ Lmax; DESIGN.md's performance model).
+smallest alias-free grid for l ≤ lmax, L ≤ Lmax; ``docs/estimator.md``, "Performance model").
 """
 
 from __future__ import annotations

@@ -508,8 +508,8 @@ def marginalise(F: np.ndarray, params, keep) -> tuple:
 
 @dataclass
 class Forecast:
-    """A forecast: DESIGN.md keys (``params``, ``fiducial``, ``fisher``, ``cov``, ``sigma``,
-    ``snr``) plus the spectra it came from."""
+    """A forecast: the keys of ``docs/forecast.md``, "Outputs" (``params``, ``fiducial``,
+    ``fisher``, ``cov``, ``sigma``, ``snr``) plus the spectra it came from."""
 
     experiment: Experiment
     params: list
