@@ -186,15 +186,16 @@ def _flat_tautau(setup: Setup) -> tuple[np.ndarray, float]:
     return cl, level
 
 
-def _fiducial_tautau(setup: Setup) -> np.ndarray:
+def fiducial_clkk(n: int, l_top: int | None = None) -> np.ndarray:
+    """The fiducial C_L^KK template (unit convention) on integer L = 0 … n−1, zero below
+    L = 2 and above ``l_top`` (default: the template's last L), clipped at ≥ 0 — the C^ττ
+    of a patchy-kSZ field whose C^KK is the fiducial one."""
     from ..theory.templates import fiducial_template
 
-    geom = setup.data.geometry
-    n = int(np.ceil(geom.lmap.max())) + 2
     t = fiducial_template()
+    top = min(n - 1, int(np.max(t.L)) if l_top is None else int(l_top))
     ell = np.arange(n, dtype=float)
     cl = np.zeros(n)
-    top = min(n - 1, int(np.max(t.L)))
     cl[2 : top + 1] = np.clip(t.at(ell[2 : top + 1]), 0.0, None)
     return cl
 
@@ -299,7 +300,8 @@ def run_measurement(
     n1_used = np.zeros(pair.binner.nbins) if n1 is None else n1
 
     # ---- covariance
-    cl_cov = _fiducial_tautau(setup) if cfg["covariance"]["signal"] == "fiducial" else None
+    n_cl = int(np.ceil(data.geometry.lmap.max())) + 2
+    cl_cov = fiducial_clkk(n_cl) if cfg["covariance"]["signal"] == "fiducial" else None
     s_cov = setup.sims.with_ksz("cov", setup.cl_pksz, cl_cov) if cl_cov is not None else None
     if s_cov is None:
         s_cov = setup.sims.with_ksz("cov", None, None)

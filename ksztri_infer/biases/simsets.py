@@ -19,15 +19,17 @@ component, split), so simulation ``idx`` is the same on any process or MPI rank.
 
 from __future__ import annotations
 
-import hashlib
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 
+from ..config import config_hash
 from ..flatsky.geometry import FlatSkyGeometry
-from ..flatsky.random import gaussian_harm, white_harm
+from ..flatsky.random import CorrelatedFieldFactor, gaussian_harm
 from ..flatsky.spectra import Binner, smooth_binned
 from ..seeding import stream
+from ..sky.ksz import modulate
 
 __all__ = [
     "SplitSpectra",
@@ -40,15 +42,8 @@ __all__ = [
 
 
 def _digest(*items) -> str:
-    h = hashlib.sha256()
-    for it in items:
-        if isinstance(it, np.ndarray):
-            a = np.ascontiguousarray(it)
-            h.update(f"{a.dtype.str}{a.shape}".encode())
-            h.update(a.tobytes())
-        else:
-            h.update(repr(it).encode())
-    return h.hexdigest()[:16]
+    """Fingerprint of a simulation set's defining items (arrays by their bytes)."""
+    return config_hash(list(items))
 
 
 def power_binner(geom: FlatSkyGeometry, mode_mask=None) -> Binner:
@@ -122,33 +117,6 @@ def measure_split_spectra(geom, splits: dict, w2: float, window: int = 101, mode
     return SplitSpectra(variants, sig, noise, lmax)
 
 
-class GridRoot:
-    """C = R Rᵀ per ℓ of an (n, n, nell) spectrum matrix, interpolated onto a grid once.
-
-    :meth:`draw` gives the fields of :func:`ksztri_infer.flatsky.correlated_gaussian_harm`
-    (the same numbers for the same generator) without redoing the per-ℓ factorisation
-    and the interpolation for every simulation.
-    """
-
-    def __init__(self, geometry: FlatSkyGeometry, cls: np.ndarray):
-        cls = np.asarray(cls, dtype=float)
-        mats = np.moveaxis(cls, -1, 0)
-        w, v = np.linalg.eigh(mats)
-        root = v * np.sqrt(np.clip(w, 0, None))[:, None, :]
-        ell = np.arange(cls.shape[2])
-        n = cls.shape[0]
-        self.geometry = geometry
-        scale = 1.0 / np.sqrt(geometry.pixel_area)
-        self.coef = [
-            [np.interp(geometry.lmap, ell, root[:, i, k], right=0.0) * scale for k in range(n)]
-            for i in range(n)
-        ]
-
-    def draw(self, rng: np.random.Generator) -> list:
-        whites = [white_harm(self.geometry, rng) for _ in range(len(self.coef))]
-        return [sum(c * w for c, w in zip(row, whites)) for row in self.coef]
-
-
 def theory_split_spectra(spectra_file, variants, m: int, lmax: int) -> SplitSpectra:
     """ "Theory" simulation spectra from ``ilc_spectra.npz`` instead of the data: per variant
     the per-split total ``cl_tot_split_<v>`` and noise ``noise_split_<v>``, signal = their
@@ -213,7 +181,17 @@ class GaussianSimSet:
             self._gauss_signal = _psd(sig)
         else:
             self._gauss_signal = self._draw_spectra.signal
-        self._roots = None
+
+    @cached_property
+    def _draw_factors(self) -> list:
+        """On-grid factors of the drawing spectra (signal, then each split's noise), built
+        once per set."""
+        return self._factors(self._gauss_signal, self._draw_spectra.noise)
+
+    def _factors(self, signal, noise) -> list:
+        return [CorrelatedFieldFactor(self.geometry, signal)] + [
+            CorrelatedFieldFactor(self.geometry, n) for n in noise
+        ]
 
     @property
     def variants(self) -> list:
@@ -276,26 +254,26 @@ class GaussianSimSet:
         return _digest(*parts)
 
     # ---------------------------------------------------------------- drawing
-    def _maps(self, spectra_signal, noise, rng_key, mask=None) -> dict:
+    def _maps(self, factors, rng_key, mask=None) -> dict:
+        """Masked harmonic split maps drawn with ``factors`` (signal, then each split's noise)."""
         g = self.geometry
         mask = self.mask if mask is None else mask
-        roots = self._grid_roots(spectra_signal, noise)
-        sig = roots[0].draw(stream(self.seed, *rng_key, "signal"))
+        sig = factors[0].draw(stream(self.seed, *rng_key, "signal"))
         extra = None
         if self.cl_pksz is not None:
             gk = g.harm2map(gaussian_harm(g, self.cl_pksz, stream(self.seed, *rng_key, "pksz_g"), "cl_pksz"))
             tau = g.harm2map(
                 gaussian_harm(g, self.cl_tautau, stream(self.seed, *rng_key, "tau"), "cl_tautau")
             )
-            extra = gk * np.sqrt(np.clip(1.0 + tau, 0.0, None))
+            extra = modulate(gk, tau)
         out = {v: [] for v in self.variants}
         lib = self.noise_library if rng_key[0] != "calibration" else None
         if lib is not None:
             _, idx, part = rng_key
             sim = self.noise_offset + self.noise_stride * idx + (1 if part == "b" else 0)
-        for i in range(len(noise)):
+        for i in range(len(factors) - 1):
             if lib is None:
-                nz = roots[1 + i].draw(stream(self.seed, *rng_key, "noise", i))
+                nz = factors[1 + i].draw(stream(self.seed, *rng_key, "noise", i))
             else:
                 nz = [lib.read(sim, i, v) for v in self.variants]
             for a, v in enumerate(self.variants):
@@ -306,18 +284,9 @@ class GaussianSimSet:
                 out[v].append(g.map2harm(mp))
         return out
 
-    def _grid_roots(self, signal, noise) -> list:
-        """On-grid factors of the signal and noise spectra (cached for the drawing ones)."""
-        own = getattr(self, "_roots", False) is not False
-        if own and signal is self._gauss_signal and noise is self._draw_spectra.noise:
-            if self._roots is None:
-                self._roots = [GridRoot(self.geometry, signal)] + [GridRoot(self.geometry, n) for n in noise]
-            return self._roots
-        return [GridRoot(self.geometry, signal)] + [GridRoot(self.geometry, n) for n in noise]
-
     def splits(self, idx: int, part: str = "a") -> dict:
         """Harmonic masked split maps ``{variant: [m maps]}`` of simulation ``idx``."""
-        return self._maps(self._gauss_signal, self._draw_spectra.noise, (self.name, int(idx), part))
+        return self._maps(self._draw_factors, (self.name, int(idx), part))
 
     def _calibrate(self) -> np.ndarray:
         """T_v(ℓ): the masked (w2-corrected) over the unmasked power of the same ``n_cal``
@@ -337,13 +306,14 @@ class GaussianSimSet:
                 [got.signal[a, a] + np.mean([n[a, a] for n in got.noise], axis=0) for a in range(nv)]
             )
 
+        factors = self._factors(self.spectra.signal, self.spectra.noise)
         masked = unmasked = 0.0
         for c in range(self.n_cal):
             key = ("calibration", c)
             masked = masked + total(
                 measure_split_spectra(
                     self.geometry,
-                    self._maps(self.spectra.signal, self.spectra.noise, key),
+                    self._maps(factors, key),
                     w2,
                     self.window,
                     self.mode_mask,
@@ -352,7 +322,7 @@ class GaussianSimSet:
             unmasked = unmasked + total(
                 measure_split_spectra(
                     self.geometry,
-                    self._maps(self.spectra.signal, self.spectra.noise, key, mask=ones),
+                    self._maps(factors, key, mask=ones),
                     1.0,
                     self.window,
                     self.mode_mask,

@@ -189,7 +189,7 @@ class TransferInjection:
         from .simsets import _digest
 
         return _digest(
-            "transfer",
+            "transfer-cross-g",
             self.seed,
             self.geometry.shape,
             self.geometry.res_yx,
@@ -203,6 +203,7 @@ class TransferInjection:
         the index, the Gaussian g of stream ``g_part``."""
         from ..flatsky.random import gaussian_harm
         from ..seeding import stream
+        from ..sky.ksz import modulate
 
         g = self.geometry
         gk = g.harm2map(gaussian_harm(g, self.cl_pksz, stream(self.seed, "transfer", int(idx), g_part),
@@ -210,7 +211,7 @@ class TransferInjection:
         tau = g.harm2map(
             gaussian_harm(g, self.cl_tautau, stream(self.seed, "transfer", int(idx), "tau"), "cl_tautau")
         )
-        x = g.map2harm(gk * np.sqrt(np.clip(1.0 + tau, 0.0, None)) * self.mask)
+        x = g.map2harm(modulate(gk, tau) * self.mask)
         x0 = g.map2harm(gk * self.mask)
         vs = self.pair.variants
         return {v: [x] for v in vs}, {v: [x0] for v in vs}

@@ -61,16 +61,12 @@ def _step(name: str, path: Path, fn, log: list) -> None:
 
 def _injection_files(out: Path, amplitude: float, lmax: int) -> tuple[dict, float]:
     """Sky config overrides for an injected C^KK = amplitude × fiducial (module doc)."""
-    from ..biases.pipeline import filter_pksz
-    from ..theory.templates import fiducial_template
+    from ..biases.pipeline import fiducial_clkk, filter_pksz
 
     out.mkdir(parents=True, exist_ok=True)
     ell = np.arange(lmax + 1, dtype=float)
     u2 = filter_pksz("fiducial", lmax)
-    fid = fiducial_template()
-    shape = np.zeros(lmax + 1)
-    top = int(min(np.max(fid.L), 1500))
-    shape[2 : top + 1] = fid.at(ell[2 : top + 1])
+    shape = fiducial_clkk(lmax + 1, l_top=1500)
     # rms τ for C^ττ = shape on a 1-sr-normalised sky: Σ_L (2L+1)/(4π) C_L
     var = float(np.sum((2 * ell + 1) / (4 * np.pi) * shape))
     kappa = TAU_RMS**2 / var

@@ -4,7 +4,7 @@ from .fft import backend_name, count_transforms
 from .geometry import ARCMIN, FlatSkyGeometry
 from .io import atomic_dir, atomic_path, read_map, write_map
 from .masks import apodize, fourier_mask, patch_mask, wn
-from .random import correlated_gaussian_harm, gaussian_harm
+from .random import CorrelatedFieldFactor, correlated_gaussian_harm, gaussian_harm
 from .spectra import (
     Binner,
     binned_spectrum,
@@ -37,4 +37,5 @@ __all__ = [
     "count_transforms",
     "gaussian_harm",
     "correlated_gaussian_harm",
+    "CorrelatedFieldFactor",
 ]

@@ -7,7 +7,7 @@ import numpy as np
 from .geometry import FlatSkyGeometry
 from .spectra import spectrum_to_grid
 
-__all__ = ["white_harm", "gaussian_harm", "correlated_gaussian_harm"]
+__all__ = ["white_harm", "gaussian_harm", "correlated_gaussian_harm", "CorrelatedFieldFactor"]
 
 
 def white_harm(geometry: FlatSkyGeometry, rng: np.random.Generator) -> np.ndarray:
@@ -42,32 +42,48 @@ def gaussian_harm(geometry: FlatSkyGeometry, cl, rng: np.random.Generator, name:
     return white_harm(geometry, rng) * np.sqrt(c / geometry.pixel_area)
 
 
+class CorrelatedFieldFactor:
+    """The n×n per-mode factor R of a cross-spectrum matrix, C = R Rᵀ, on a grid.
+
+    ``cls[i, j]`` (shape (n, n, nell), ℓ-indexed) is factored per integer ℓ (eigenvalue
+    floor for positive semi-definite matrices) and the factor's entries interpolated onto
+    the grid once; :meth:`draw` then costs n white fields and n² products. Build it once
+    to draw many realisations of the same spectra.
+    """
+
+    def __init__(self, geometry: FlatSkyGeometry, cls: np.ndarray):
+        cls = np.asarray(cls, dtype=float)
+        if cls.ndim != 3 or cls.shape[0] != cls.shape[1]:
+            raise ValueError(f"cls must have shape (n, n, nell), got {cls.shape}")
+        if not np.allclose(cls, np.transpose(cls, (1, 0, 2))):
+            raise ValueError("cls must be symmetric in its first two axes")
+        n = cls.shape[0]
+        ell = np.arange(cls.shape[2])
+        w, v = np.linalg.eigh(np.moveaxis(cls, -1, 0))
+        if np.any(w < -1e-10 * np.abs(w).max(axis=-1, keepdims=True)):
+            raise ValueError("cross-spectrum matrix is not positive semi-definite at some ℓ")
+        root = v * np.sqrt(np.clip(w, 0, None))[:, None, :]  # C = root root^T
+        self.geometry = geometry
+        self.coef = [[np.interp(geometry.lmap, ell, root[:, i, k], right=0.0) for k in range(n)]
+                     for i in range(n)]
+
+    def draw(self, rng: np.random.Generator) -> list:
+        """n harmonic fields with the factor's cross-spectra."""
+        g = self.geometry
+        whites = [white_harm(g, rng) for _ in self.coef]
+        out = []
+        for row in self.coef:
+            acc = np.zeros(g.hshape, dtype=complex)
+            for coef, white in zip(row, whites):
+                acc += coef * white
+            out.append(acc / np.sqrt(g.pixel_area))
+        return out
+
+
 def correlated_gaussian_harm(geometry: FlatSkyGeometry, cls: np.ndarray, rng: np.random.Generator):
     """Fields with cross-spectra ``cls[i, j]`` (shape (n, n, nell), ℓ-indexed).
 
-    Uses the Cholesky factor of the n×n spectrum matrix per mode (eigenvalue floor for
-    positive semi-definite matrices). Returns a list of n harmonic arrays.
+    One draw of :class:`CorrelatedFieldFactor` (Cholesky-like factor per mode, eigenvalue
+    floor for positive semi-definite matrices). Returns a list of n harmonic arrays.
     """
-    cls = np.asarray(cls, dtype=float)
-    if cls.ndim != 3 or cls.shape[0] != cls.shape[1]:
-        raise ValueError(f"cls must have shape (n, n, nell), got {cls.shape}")
-    n = cls.shape[0]
-    if not np.allclose(cls, np.transpose(cls, (1, 0, 2))):
-        raise ValueError("cls must be symmetric in its first two axes")
-    ell = np.arange(cls.shape[2])
-    # factor per integer ell, then interpolate the factor's entries onto the grid
-    mats = np.moveaxis(cls, -1, 0)
-    w, v = np.linalg.eigh(mats)
-    if np.any(w < -1e-10 * np.abs(w).max(axis=-1, keepdims=True)):
-        raise ValueError("cross-spectrum matrix is not positive semi-definite at some ℓ")
-    root = v * np.sqrt(np.clip(w, 0, None))[:, None, :]  # C = root root^T
-    lgrid = geometry.lmap
-    whites = [white_harm(geometry, rng) for _ in range(n)]
-    out = []
-    for i in range(n):
-        acc = np.zeros(geometry.hshape, dtype=complex)
-        for k in range(n):
-            coef = np.interp(lgrid, ell, root[:, i, k], right=0.0)
-            acc += coef * whites[k]
-        out.append(acc / np.sqrt(geometry.pixel_area))
-    return out
+    return CorrelatedFieldFactor(geometry, cls).draw(rng)

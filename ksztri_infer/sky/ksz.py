@@ -32,6 +32,7 @@ __all__ = [
     "late_ksz_spectrum",
     "cltautau_model",
     "patchy_ksz",
+    "modulate",
 ]
 
 
@@ -91,6 +92,13 @@ def cltautau_model(lmax: int, amplitude: float = 1e-7, l_c: float = 300.0,
     return out
 
 
+def modulate(g_map: np.ndarray, tau_map: np.ndarray) -> np.ndarray:
+    """The modulated field g·sqrt(1 + τ) in real space, the root clipped at 0 where 1 + τ < 0
+    (the one definition of the patchy-kSZ modulation, used by the simulator and by the
+    measurement's injections)."""
+    return g_map * np.sqrt(np.maximum(1.0 + tau_map, 0.0))
+
+
 def patchy_ksz(geometry: FlatSkyGeometry, cl_pksz, cl_tautau, rng_g: np.random.Generator,
                rng_tau: np.random.Generator):
     """Modulated kSZ field T = g sqrt(1 + τ).
@@ -101,7 +109,5 @@ def patchy_ksz(geometry: FlatSkyGeometry, cl_pksz, cl_tautau, rng_g: np.random.G
     g = geometry.harm2map(gaussian_harm(geometry, cl_pksz, rng_g, "cl_pksz"))
     tau_harm = gaussian_harm(geometry, cl_tautau, rng_tau, "cl_tautau")
     tau = geometry.harm2map(tau_harm)
-    one_plus = 1.0 + tau
-    clipped = float(np.mean(one_plus < 0))
-    g *= np.sqrt(np.maximum(one_plus, 0.0))
-    return geometry.map2harm(g), tau_harm, clipped
+    clipped = float(np.mean(1.0 + tau < 0))
+    return geometry.map2harm(modulate(g, tau)), tau_harm, clipped
