@@ -30,8 +30,6 @@ def test_no_citation_of_notes_outside_the_repository():
     bad = []
     for path in [*_sources(OWN), *_sources(["biases", "inference", "estimator", "theory", "parallel.py"]),
                  *sorted((REPO / "benchmarks").rglob("*.py"))]:
-        if path.name == "templates.py" and path.parent.name == "commands":
-            continue  # owned by the theory layer
         text = path.read_text()
         if "SCIENCE.md" in text or "DESIGN.md" in text or "reference/0" in text:
             bad.append(str(path.relative_to(REPO)))

@@ -17,6 +17,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.ndimage import gaussian_filter
 
+from .simsets import split_powers
+
 __all__ = ["data_power_2d", "semi_analytic_rdn0"]
 
 
@@ -24,15 +26,8 @@ def data_power_2d(
     geom, splits: dict, a: str, b: str, w2: float, cross_only: bool, sigma_pix: float = 2.0
 ) -> np.ndarray:
     """Smoothed 2D (cross-split or coadd) power of variants a, b on the half plane."""
-    xa, xb = splits[a], splits[b]
-    m = len(xa)
-    ca, cb = sum(xa), sum(xb)
-    if cross_only:
-        tot = (ca * np.conj(cb)).real - sum((xa[i] * np.conj(xb[i])).real for i in range(m))
-        p = tot / (m * (m - 1))
-    else:
-        p = (ca * np.conj(cb)).real / m**2
-    p = p / (geom.area * w2)
+    cross, coadd, _ = split_powers(geom, splits[a], splits[b], w2)
+    p = cross if cross_only else coadd
     # wrap along ly (periodic rows), nearest at the kx = 0 and Nyquist columns
     return gaussian_filter(p, sigma_pix, mode=("wrap", "nearest"))
 

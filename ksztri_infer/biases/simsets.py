@@ -33,6 +33,7 @@ from ..sky.ksz import modulate
 
 __all__ = [
     "SplitSpectra",
+    "split_powers",
     "measure_split_spectra",
     "theory_split_spectra",
     "GaussianSimSet",
@@ -84,6 +85,17 @@ def _psd(c: np.ndarray) -> np.ndarray:
     return np.moveaxis(np.einsum("lij,lj,lkj->lik", v, w, v), 0, -1)
 
 
+def split_powers(geom: FlatSkyGeometry, xa: list, xb: list, w2: float = 1.0):
+    """2D half-plane powers of two variants' split maps, divided by w2: the split-average
+    cross (signal) power (Σ_{i≠j} a_i b_j* = coadd·coadd* − Σ_i a_i b_i*, over m(m−1)), the
+    coadd's power and each split's own power."""
+    m = len(xa)
+    autos = [geom.power(xa[i], xb[i]) / w2 for i in range(m)]
+    coadd = geom.power(sum(xa), sum(xb)) / w2
+    cross = (coadd - sum(autos)) / (m * (m - 1)) if m > 1 else coadd
+    return cross, coadd / m**2, autos
+
+
 def measure_split_spectra(geom, splits: dict, w2: float, window: int = 101, mode_mask=None) -> SplitSpectra:
     """Signal and per-split noise spectra of harmonic split maps ``{variant: [m maps]}``."""
     variants = list(splits)
@@ -99,18 +111,13 @@ def measure_split_spectra(geom, splits: dict, w2: float, window: int = 101, mode
 
     sig = np.zeros((nv, nv, lmax + 1))
     noise = [np.zeros((nv, nv, lmax + 1)) for _ in range(m)]
-    coadd = {v: sum(splits[v]) for v in variants}
     for a in range(nv):
         for b in range(a, nv):
-            va, vb = variants[a], variants[b]
-            autos = [binner.spectrum(splits[va][i], splits[vb][i]) / w2 for i in range(m)]
-            # Σ_{i≠j} T_i T_j* = coadd·coadd* − Σ_i T_i T_i*
-            tot = binner.spectrum(coadd[va], coadd[vb]) / w2
-            cross = (tot - sum(autos)) / (m * (m - 1))
-            s = smooth(cross)
-            sig[a, b] = sig[b, a] = s
+            cross2d, _, autos2d = split_powers(geom, splits[variants[a]], splits[variants[b]], w2)
+            cross = binner.bin(cross2d)
+            sig[a, b] = sig[b, a] = smooth(cross)
             for i in range(m):
-                n = smooth(autos[i] - cross)
+                n = smooth(binner.bin(autos2d[i]) - cross)
                 noise[i][a, b] = noise[i][b, a] = n
     sig = _psd(sig)
     noise = [_psd(n) for n in noise]
