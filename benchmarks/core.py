@@ -118,6 +118,7 @@ def run_core_bench(grid: int = 2048, splits: int = 4, res_arcmin: float = 0.5, l
         "fft_units": rd["seconds"] / fft_seconds,
         "work_fft_units": rd["seconds"] / rd["analysis_fft_seconds"],
         "transforms": rd["transforms"],
+        "pruned_transforms": rd["pruned_transforms"],
         "analysis_grid": rd["analysis_grid"],
     }
     for name, fn in ops.items():

@@ -4,7 +4,9 @@ One simulation index of the mean-field/MCN0/RDN0 loop: drawing the two data-tune
 simulations s, s' of every split (signal + per-split noise, masking), filtering their
 legs, and every K combination the loop needs — K(s,s) for the mean field, K(s,s') and
 K(s',s) for MCN0, K(d,s) and K(s,d) for RDN0, cross-split and coadd spectra — on the
-measurement's analysis grid, with the data's legs filtered once beforehand.
+measurement's analysis grid, with the data's legs filtered once beforehand. The K's are
+needed at L ≤ L_max only: their forward transforms are pruned ones (about half a full
+transform each), reported as ``pruned_transforms`` among ``transforms``.
 """
 
 from __future__ import annotations
@@ -50,7 +52,7 @@ def time_rdn0_simulation(
     k = KEstimator(geom, pksz, ctot, lmin, lmax, Lmax=Lmax, fourier_mask=fm, crop=False)
     pair = KPair(k, k, ("mv",) * 4, np.linspace(5, Lmax, 9))
     data = pair.filter(GaussianSimSet("bench-data", geom, mask, sp, seed=1, n_cal=0).splits(0), "data")
-    times, transforms = [], 0
+    times, transforms, pruned = [], 0, 0
     with tempfile.TemporaryDirectory() as tmp:
         cache = ResultCache(tmp, "bench", {})
         task = SimTerms(pair, sims, cache, data)
@@ -60,7 +62,7 @@ def time_rdn0_simulation(
             if r == 0:
                 with count_transforms() as c:
                     task(idx)
-                transforms = c.total
+                transforms, pruned = c.total, c.pruned
                 continue
             t0 = time.perf_counter()
             task(idx)
@@ -75,6 +77,7 @@ def time_rdn0_simulation(
     return {
         "seconds": float(np.median(times)) if times else float("nan"),
         "transforms": int(transforms),
+        "pruned_transforms": int(pruned),
         "analysis_grid": list(geom.shape),
         "analysis_fft_seconds": float(np.median(t_fft)),
     }

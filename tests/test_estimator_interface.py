@@ -75,3 +75,22 @@ def test_fingerprints_identify_the_estimate(setup):
     prints["both"] = harden_k(k, ["lensing", "sources"], cl_grad=cs).fingerprint()
     prints["base"] = k.fingerprint()
     assert len(set(prints.values())) == len(prints), prints
+
+
+def test_compact_combine_equals_the_full_estimate_at_low_L(setup):
+    """combine(..., modes) (pruned transforms) gives the full estimate's modes |L| ≤ L_cut,
+    for K (one product) and lensing-hardened K (gradient products with L monomials)."""
+    from ksztri_infer.flatsky import gaussian_harm
+    from ksztri_infer.flatsky.compact import CompactModes
+
+    g, cs, ct, k, hk = setup
+    rng = np.random.default_rng(3)
+    ta, tb = gaussian_harm(g, ct, rng), gaussian_harm(g, ct, rng)
+    modes = CompactModes(k.work, 400.0)
+    for est in (k, hk):
+        ma, mb = est.filter_leg(ta, "a"), est.filter_leg(tb, "b")
+        full = est.combine(ma, mb)
+        got = est.combine(ma, mb, modes)
+        np.testing.assert_allclose(got, full[k.work.lmap <= 400.0], rtol=1e-10,
+                                   atol=1e-10 * np.abs(full).max())
+        assert np.abs(got).max() > 0

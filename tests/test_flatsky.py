@@ -61,6 +61,61 @@ def test_white_noise_level(rng):
     np.testing.assert_allclose(cl, expect, rtol=0.03)
 
 
+@pytest.mark.parametrize("shape", [(48, 48), (47, 49), (48, 47)])
+def test_white_harm_matches_a_real_white_map(shape):
+    """Direct half-plane white noise is the transform of a real map (exact round trip) with
+    the statistics of map2harm(real white noise): ⟨|n|²⟩ = A Δ² on every mode, complex
+    modes with equal real and imaginary variance, real self-conjugate modes."""
+    from ksztri_infer.flatsky.random import white_harm
+
+    g = FlatSkyGeometry(shape, 1.0)
+    rng = np.random.default_rng(5)
+    n = 600
+    p2 = np.zeros(g.hshape)
+    re2 = np.zeros(g.hshape)
+    for _ in range(n):
+        h = white_harm(g, rng)
+        np.testing.assert_allclose(g.map2harm(g.harm2map(h)), h, atol=1e-12 * np.abs(h).max())
+        p2 += np.abs(h) ** 2
+        re2 += h.real**2
+    unit = g.area * g.pixel_area
+    p2, re2 = p2 / n / unit, re2 / n / unit
+    # the mean over modes to 1%, every column within its sampling error
+    assert abs(p2.mean() - 1) < 0.01
+    assert np.all(np.abs(p2.mean(axis=0) - 1) < 6 * np.sqrt(1.0 / (n * shape[0])))
+    # self-conjugate modes are real: all their variance in the real part
+    selfc = [(0, 0)] + ([(shape[0] // 2, 0)] if shape[0] % 2 == 0 else [])
+    for iy, ix in selfc:
+        assert re2[iy, ix] == pytest.approx(p2[iy, ix])
+    # elsewhere half the variance is in the real part
+    inner = np.ones(g.hshape, bool)
+    inner[:, 0] = False
+    assert abs((re2[inner] / p2[inner]).mean() - 0.5) < 0.01
+
+
+def test_compact_modes_match_the_full_transform(rng):
+    """The pruned transform's compact modes equal the full map2harm's at |l| ≤ l_cut."""
+    from ksztri_infer.flatsky import count_transforms
+    from ksztri_infer.flatsky.compact import CompactModes
+
+    for shape in [(96, 80), (81, 95)]:
+        g = FlatSkyGeometry(shape, 2.0)
+        m = rng.standard_normal(shape)
+        modes = CompactModes(g, 900.0)
+        full = g.map2harm(m)
+        with count_transforms() as c:
+            got = modes.forward(m)
+        assert c.total == 1 and c.pruned == 1
+        np.testing.assert_allclose(got, full[g.lmap <= 900.0], rtol=1e-12, atol=1e-12 * np.abs(full).max())
+        np.testing.assert_array_equal(modes.take(full), full[g.lmap <= 900.0])
+        back = modes.expand(got)
+        np.testing.assert_array_equal(back[g.lmap <= 900.0], got)
+        assert np.all(back[g.lmap > 900.0] == 0)
+        assert modes.ncols < g.hshape[1] // 2
+    with pytest.raises(ValueError, match="no mode"):
+        CompactModes(FlatSkyGeometry((32, 32), 2.0), -1.0)
+
+
 def test_binner_counts_and_mean(geom256):
     g = geom256
     edges = np.array([100.0, 1000.0, 3000.0, 9000.0])

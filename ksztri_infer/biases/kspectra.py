@@ -8,7 +8,8 @@ estimator); every K(x, y) of the bias terms is then built from filtered maps onl
 
 * cross-split spectra C^×[X, Y] over sets X_ij = K(x_i, y_j), i ≠ j
   (:func:`~ksztri_infer.estimator.cross_split_power` on *compact* K's: only the modes
-  |L| ≤ L_edges[-1] are kept after each product's forward transform);
+  |L| ≤ L_edges[-1], computed by a pruned forward transform of each product,
+  :class:`~ksztri_infer.flatsky.compact.CompactModes`);
 * "auto" spectra of K from split-averaged (coadded) maps, C[K(x̄, ȳ), K(x̄, ȳ)].
 
 Spectra are binned 2D powers Re[K K'*]/A of the working grid (``docs/measurement.md``).
@@ -21,6 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..estimator import SplitKSet, cross_split_power
+from ..flatsky.compact import CompactModes
 from ..flatsky.spectra import Binner
 
 __all__ = ["KPair", "Filtered"]
@@ -29,7 +31,11 @@ __all__ = ["KPair", "Filtered"]
 def _mean_maps(maps: list) -> dict:
     out = {}
     for k in maps[0]:
-        out[k] = sum(mp[k] for mp in maps) / len(maps)
+        acc = maps[0][k].copy()
+        for mp in maps[1:]:
+            acc += mp[k]
+        acc *= 1.0 / len(maps)
+        out[k] = acc
     return out
 
 
@@ -64,7 +70,8 @@ class KPair:
         self.binner = Binner(est_ab.work, np.asarray(L_edges, float), mode_mask)
         self.same_cd = est_cd is est_ab and legs[:2] == legs[2:]
         self.work = est_ab.work
-        self.lsel = self.work.lmap <= float(np.asarray(L_edges)[-1])
+        self.modes = CompactModes(self.work, float(np.asarray(L_edges)[-1]))
+        self.lsel = self.modes.full
         # the binner's modes among the compact ones
         b = self.binner
         in_bins = np.zeros(self.work.hshape, dtype=bool)
@@ -114,7 +121,7 @@ class KPair:
     # K's are kept *compact*: only the modes |L| ≤ L_edges[-1] that the spectra use (a few
     # hundred of the grid's), so the split combinations and bins cost nothing next to FFTs.
     def _k(self, est, maps_a, maps_b) -> np.ndarray:
-        return est.combine(maps_a, maps_b)[self.lsel]
+        return est.combine(maps_a, maps_b, self.modes)
 
     def kset(self, e: str, x: Filtered, y: Filtered) -> SplitKSet:
         """X_ij = K^e(x_i, y_j), i ≠ j, compact (symmetric storage when x is y and K^e is)."""
@@ -141,6 +148,18 @@ class KPair:
         """K^e(x̄, ȳ), compact."""
         return self._k(self.est[e], x.coadd[(e, "a")], y.coadd[(e, "b")])
 
+    def kcoadd_both(self, x: Filtered, y: Filtered):
+        """K^{AB}(x̄, ȳ), K^{AB}(ȳ, x̄), K^{CD}(x̄, ȳ), K^{CD}(ȳ, x̄), compact; a K(ȳ, x̄) is
+        the K(x̄, ȳ) itself when the estimator is symmetric, and CD reuses AB when the two
+        pairs agree."""
+        out = []
+        for e in ("ab", "cd"):
+            if e == "cd" and self.same_cd:
+                return (*out, *out)
+            kxy = self.kcoadd(e, x, y)
+            out += [kxy, kxy if self.symmetric(e) else self.kcoadd(e, y, x)]
+        return tuple(out)
+
     # ------------------------------------------------------------------ spectra
     def _bin(self, compact_power: np.ndarray) -> np.ndarray:
         """Binner.bin of a compact real field (the modes outside are outside every bin)."""
@@ -158,9 +177,7 @@ class KPair:
 
     def expand(self, compact: np.ndarray) -> np.ndarray:
         """A compact K on the full working grid (zero elsewhere)."""
-        full = np.zeros(self.work.hshape, dtype=complex)
-        full[self.lsel] = compact
-        return full
+        return self.modes.expand(compact)
 
     @staticmethod
     def pairs_array(kset: SplitKSet) -> np.ndarray:

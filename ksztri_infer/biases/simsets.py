@@ -284,11 +284,12 @@ class GaussianSimSet:
             else:
                 nz = [lib.read(sim, i, v) for v in self.variants]
             for a, v in enumerate(self.variants):
-                mp = g.harm2map(sig[a] + nz[a])
+                # drawn fields are finite by construction: only user noise files are checked
+                mp = g.harm2map(sig[a] + nz[a], check=lib is not None, overwrite=True)
                 if extra is not None:
                     mp += extra
                 mp *= mask
-                out[v].append(g.map2harm(mp))
+                out[v].append(g.map2harm(mp, check=False))
         return out
 
     def splits(self, idx: int, part: str = "a") -> dict:

@@ -36,8 +36,7 @@ def _mcn0(pair: KPair, x: Filtered, y: Filtered):
     X12, X21 = pair.kset_pair("ab", x, y)
     Y12, Y21 = (X12, X21) if pair.same_cd else pair.kset_pair("cd", x, y)
     cross = pair.cross(X12, Y12) + pair.cross(X12, Y21)
-    k12, k21 = pair.kcoadd("ab", x, y), pair.kcoadd("ab", y, x)
-    l12, l21 = (k12, k21) if pair.same_cd else (pair.kcoadd("cd", x, y), pair.kcoadd("cd", y, x))
+    k12, k21, l12, l21 = pair.kcoadd_both(x, y)
     auto = pair.auto(k12, l12) + pair.auto(k12, l21)
     return cross, auto
 
@@ -47,8 +46,7 @@ def _four_terms(pair: KPair, d: Filtered, s: Filtered):
     Xds, Xsd = pair.kset_pair("ab", d, s)
     Yds, Ysd = (Xds, Xsd) if pair.same_cd else pair.kset_pair("cd", d, s)
     cross = pair.cross(Xds, Yds) + pair.cross(Xsd, Yds) + pair.cross(Xds, Ysd) + pair.cross(Xsd, Ysd)
-    kds, ksd = pair.kcoadd("ab", d, s), pair.kcoadd("ab", s, d)
-    lds, lsd = (kds, ksd) if pair.same_cd else (pair.kcoadd("cd", d, s), pair.kcoadd("cd", s, d))
+    kds, ksd, lds, lsd = pair.kcoadd_both(d, s)
     auto = pair.auto(kds, lds) + pair.auto(ksd, lds) + pair.auto(kds, lsd) + pair.auto(ksd, lsd)
     return cross, auto
 
@@ -165,8 +163,7 @@ class LensingN1:
         f2p = p.filter(self.sims.splits(idx, "2'"), "S2'")
 
         def both(x, y):
-            k12, k21 = p.kcoadd("ab", x, y), p.kcoadd("ab", y, x)
-            l12, l21 = (k12, k21) if p.same_cd else (p.kcoadd("cd", x, y), p.kcoadd("cd", y, x))
+            k12, k21, l12, l21 = p.kcoadd_both(x, y)
             return p.auto(k12, l12) + p.auto(k12, l21)
 
         self.cache.save(idx, n1=both(f1, f2) - both(f1, f2p))

@@ -60,7 +60,7 @@ class Estimator(Protocol):
 
     def filter_leg(self, t_harm, leg: str = "a", name: str = "map", cache=None) -> dict: ...
 
-    def combine(self, maps_a: dict, maps_b: dict) -> np.ndarray: ...
+    def combine(self, maps_a: dict, maps_b: dict, modes=None) -> np.ndarray: ...
 
     def reconstruct_work(self, ta, tb=None) -> np.ndarray: ...
 
@@ -273,11 +273,13 @@ class QuadraticEstimator:
         """
         return _fill_leg_maps(self, self.leg_factors(leg), t_harm, name, cache)
 
-    def combine(self, maps_a: dict, maps_b: dict) -> np.ndarray:
+    def combine(self, maps_a: dict, maps_b: dict, modes=None) -> np.ndarray:
         """Unit-response estimate on the working grid from filtered leg maps (0 beyond Lmax:
-        the normalisation vanishes there)."""
-        out = kn.combine(self.work, self.weight_kernel, maps_a, maps_b)
-        out *= self.norm_work
+        the normalisation vanishes there); with ``modes`` (a
+        :class:`~ksztri_infer.flatsky.compact.CompactModes` of the working grid) only those
+        modes, as a compact vector, by pruned transforms."""
+        out = kn.combine(self.work, self.weight_kernel, maps_a, maps_b, modes)
+        out *= self.norm_work if modes is None else modes.take(self.norm_work)
         return out
 
     def reconstruct_work(self, ta: np.ndarray, tb: np.ndarray | None = None) -> np.ndarray:

@@ -107,10 +107,16 @@ class HardenedEstimator:
         factors = [f for est in self.estimators for f in est.leg_factors(leg)]
         return _fill_leg_maps(self.primary, factors, t_harm, name, cache)
 
-    def combine(self, maps_a, maps_b) -> np.ndarray:
-        out = np.zeros(self.work.hshape, dtype=complex)
+    def combine(self, maps_a, maps_b, modes=None) -> np.ndarray:
+        """Σ_j c_j x̂_j from filtered leg maps (``modes``: compact output, as for the primary)."""
+        if modes is None:
+            out = np.zeros(self.work.hshape, dtype=complex)
+            for c, est in zip(self._coeffs, self.estimators):
+                out += c * est.combine(maps_a, maps_b)
+            return out
+        out = np.zeros(modes.size, dtype=complex)
         for c, est in zip(self._coeffs, self.estimators):
-            out += c * est.combine(maps_a, maps_b)
+            out += modes.take(c) * est.combine(maps_a, maps_b, modes)
         return out
 
     @property

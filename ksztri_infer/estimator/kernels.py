@@ -119,7 +119,10 @@ def leg_maps(geometry: FlatSkyGeometry, factors, field=None, cache=None) -> dict
     cache = {} if cache is None else cache
     for f in factors:
         if f.key not in cache:
-            cache[f.key] = geometry.harm2map(_harm_factor(geometry, f, field))
+            h = _harm_factor(geometry, f, field)
+            # a product made here may be destroyed by the transform; factor values must not
+            fresh = field is not None or any(f.mono)
+            cache[f.key] = geometry.harm2map(h, check=False, overwrite=fresh)
     return cache
 
 
@@ -133,12 +136,31 @@ def _groups(kernel):
     return groups
 
 
-def combine(geometry: FlatSkyGeometry, kernel, maps_a: dict, maps_b: dict) -> np.ndarray:
+def combine(geometry: FlatSkyGeometry, kernel, maps_a: dict, maps_b: dict, modes=None) -> np.ndarray:
     """Σ_t w_t L^{lmono} FT[p_t(x) q_t(x)] from precomputed leg maps (one FFT per group).
 
+    With ``modes`` (a :class:`~ksztri_infer.flatsky.compact.CompactModes` of ``geometry``)
+    only those modes are computed, by pruned transforms, and returned as a compact vector.
     Returns a new array (callers may modify it in place).
     """
+    if modes is not None:
+        return _combine_compact(kernel, maps_a, maps_b, modes)
     out = None
+    for lmono, odd, prod in _group_products(kernel, maps_a, maps_b):
+        h = geometry.map2harm(prod, check=False)
+        if odd:
+            h *= -1j
+        if lmono != (0, 0):
+            h *= geometry.lxmap ** lmono[0] * geometry.lymap ** lmono[1]
+        if out is None:
+            out = h
+        else:
+            out += h
+    return np.zeros(geometry.hshape, dtype=complex) if out is None else out
+
+
+def _group_products(kernel, maps_a: dict, maps_b: dict):
+    """(lmono, odd, Σ_t w_t p_t q_t) per group of terms sharing L^{lmono} and parity."""
     for (lmono, odd), items in _groups(kernel).items():
         prod = None
         for t, sign in items:
@@ -150,16 +172,19 @@ def combine(geometry: FlatSkyGeometry, kernel, maps_a: dict, maps_b: dict) -> np
                     prod *= w
             else:
                 prod += (a * b) * w if w != 1.0 else a * b
-        h = geometry.map2harm(prod)
+        yield lmono, odd, prod
+
+
+def _combine_compact(kernel, maps_a: dict, maps_b: dict, modes) -> np.ndarray:
+    out = np.zeros(modes.size, dtype=complex)
+    for lmono, odd, prod in _group_products(kernel, maps_a, maps_b):
+        h = modes.forward(prod)
         if odd:
             h *= -1j
         if lmono != (0, 0):
-            h *= geometry.lxmap ** lmono[0] * geometry.lymap ** lmono[1]
-        if out is None:
-            out = h
-        else:
-            out += h
-    return np.zeros(geometry.hshape, dtype=complex) if out is None else out
+            h *= modes.lx ** lmono[0] * modes.ly ** lmono[1]
+        out += h
+    return out
 
 
 def apply(geometry: FlatSkyGeometry, kernel, field_a=None, field_b=None) -> np.ndarray:

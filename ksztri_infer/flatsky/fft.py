@@ -27,7 +27,9 @@ Environment variables
                         ``FFTW_MEASURE`` plans for seconds per shape and pays off in long runs).
 
 Every transform increments :data:`COUNTER`, which the benchmarks use to report how
-many transforms an operation costs.
+many transforms an operation costs. :func:`rfft2_columns` (the first few l_x columns of
+an r2c transform, for outputs that only need low multipoles) counts as one transform
+and also under ``COUNTER["r2c_columns"]``.
 """
 
 from __future__ import annotations
@@ -39,8 +41,8 @@ from collections import Counter
 
 import numpy as np
 
-__all__ = ["rfft2", "irfft2", "backend_name", "n_threads", "worker_initializer", "COUNTER",
-           "count_transforms"]
+__all__ = ["rfft2", "rfft2_columns", "irfft2", "backend_name", "n_threads", "worker_initializer",
+           "COUNTER", "count_transforms"]
 
 COUNTER: Counter = Counter()
 _LOCK = threading.Lock()
@@ -123,6 +125,11 @@ def _plan(kind: str, shape: tuple[int, int]):
                     plan = _PYFFTW.builders.rfft2(
                         arr, threads=key[2], planner_effort=effort, avoid_copy=False
                     )
+                elif kind == "r2c_rows":  # 1D r2c of every row (batched)
+                    arr = _PYFFTW.empty_aligned(shape, dtype="float64")
+                    plan = _PYFFTW.builders.rfft(
+                        arr, axis=-1, threads=key[2], planner_effort=effort, avoid_copy=False
+                    )
                 else:
                     hshape = (shape[0], shape[1] // 2 + 1)
                     arr = _PYFFTW.empty_aligned(hshape, dtype="complex128")
@@ -165,8 +172,47 @@ def rfft2(x: np.ndarray, scale: float = 1.0) -> np.ndarray:
     return out
 
 
-def irfft2(h: np.ndarray, shape: tuple[int, int], scale: float = 1.0) -> np.ndarray:
-    """``scale ·`` the inverse of :func:`rfft2` (with the DFT's 1/N), real output of ``shape``."""
+def rfft2_columns(x: np.ndarray, ncols: int, scale: float = 1.0) -> np.ndarray:
+    """``scale ·`` the first ``ncols`` columns (l_x indices 0 … ncols−1, all l_y) of
+    :func:`rfft2` ``(x)``; shape (ny, ncols).
+
+    A pruned transform: the 1D r2c of every row, then the l_y transform of only the kept
+    columns, so it costs about half a full 2D transform when ncols ≪ nx/2 (used for
+    quadratic-estimator outputs that are needed at low L only).
+    """
+    COUNTER["r2c"] += 1
+    COUNTER["r2c_columns"] += 1
+    ny, nx = x.shape
+    if not 1 <= ncols <= nx // 2 + 1:
+        raise ValueError(f"ncols must be in [1, {nx // 2 + 1}], got {ncols}")
+    if _PYFFTW is None:
+        rows = np.fft.rfft(x, axis=-1)[:, :ncols]
+    else:
+        plan, buf = _plan("r2c_rows", tuple(x.shape))
+        x = np.asarray(x, dtype=np.float64)
+        with _LOCK:
+            if x.flags.c_contiguous and _PYFFTW.is_n_byte_aligned(x, plan.input_alignment):
+                inp = x
+            else:
+                buf[...] = x
+                inp = buf
+            full = _fresh_output(plan)
+            plan.update_arrays(inp, full)
+            plan.execute()
+        rows = full[:, :ncols]
+    out = np.fft.fft(rows, axis=0)
+    if scale != 1.0:
+        out *= scale
+    return out
+
+
+def irfft2(h: np.ndarray, shape: tuple[int, int], scale: float = 1.0,
+           overwrite_input: bool = False) -> np.ndarray:
+    """``scale ·`` the inverse of :func:`rfft2` (with the DFT's 1/N), real output of ``shape``.
+
+    c2r transforms destroy their input, so ``h`` is copied first unless
+    ``overwrite_input`` (for temporaries the caller no longer needs).
+    """
     COUNTER["c2r"] += 1
     if _PYFFTW is None:
         out = np.fft.irfft2(h, s=shape)
@@ -175,22 +221,31 @@ def irfft2(h: np.ndarray, shape: tuple[int, int], scale: float = 1.0) -> np.ndar
         return out
     plan, buf = _plan("c2r", tuple(shape))
     with _LOCK:
-        buf[...] = h  # c2r transforms destroy their input: work on the plan's own copy
+        if (overwrite_input and h.dtype == np.complex128 and h.flags.c_contiguous
+                and h.shape == buf.shape and _PYFFTW.is_n_byte_aligned(h, plan.input_alignment)):
+            inp = h
+        else:
+            buf[...] = h
+            inp = buf
         out = _fresh_output(plan)
-        plan.update_arrays(buf, out)
+        plan.update_arrays(inp, out)
         plan.execute()
     out *= scale / (shape[0] * shape[1])
     return out
 
 
 class count_transforms:
-    """Context manager counting the transforms done inside it (``.total``)."""
+    """Context manager counting the transforms done inside it (``.total``; ``.pruned`` of
+    them are :func:`rfft2_columns` transforms)."""
 
     def __enter__(self):
         self._start = COUNTER["r2c"] + COUNTER["c2r"]
+        self._start_pruned = COUNTER["r2c_columns"]
         self.total = 0
+        self.pruned = 0
         return self
 
     def __exit__(self, *exc):
         self.total = COUNTER["r2c"] + COUNTER["c2r"] - self._start
+        self.pruned = COUNTER["r2c_columns"] - self._start_pruned
         return False

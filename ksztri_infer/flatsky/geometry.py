@@ -151,15 +151,22 @@ class FlatSkyGeometry:
         return cache
 
     # -------------------------------------------------------------- transforms
-    def map2harm(self, m: np.ndarray) -> np.ndarray:
-        """T(l) = Δ² FFT[T(x)] on the half plane (units: map units × sr)."""
-        m = self.check_map(m, "map")
+    def map2harm(self, m: np.ndarray, check: bool = True) -> np.ndarray:
+        """T(l) = Δ² FFT[T(x)] on the half plane (units: map units × sr).
+
+        ``check=False`` skips the shape and finiteness check (one pass over the map), for
+        maps the package built itself from checked inputs (simulation loops).
+        """
+        if check:
+            m = self.check_map(m, "map")
         return fft.rfft2(m, scale=self.pixel_area)
 
-    def harm2map(self, h: np.ndarray) -> np.ndarray:
-        """T(x) = IFFT[T(l)] / Δ²; inverse of :meth:`map2harm`."""
-        h = self.check_harm(h, "harmonic field")
-        return fft.irfft2(h, self.shape, scale=1.0 / self.pixel_area)
+    def harm2map(self, h: np.ndarray, check: bool = True, overwrite: bool = False) -> np.ndarray:
+        """T(x) = IFFT[T(l)] / Δ²; inverse of :meth:`map2harm` (``check`` as there;
+        ``overwrite``: ``h`` is a temporary the transform may destroy, saving a copy)."""
+        if check:
+            h = self.check_harm(h, "harmonic field")
+        return fft.irfft2(h, self.shape, scale=1.0 / self.pixel_area, overwrite_input=overwrite)
 
     # --------------------------------------------------------------- checking
     def check_map(self, m, name: str = "map") -> np.ndarray:

@@ -11,8 +11,21 @@ __all__ = ["white_harm", "gaussian_harm", "correlated_gaussian_harm", "Correlate
 
 
 def white_harm(geometry: FlatSkyGeometry, rng: np.random.Generator) -> np.ndarray:
-    """Harmonic transform of unit-variance white noise, ⟨|n(l)|²⟩ = A · Δ² (C = Δ²)."""
-    return geometry.map2harm(rng.standard_normal(geometry.shape))
+    """Harmonic transform of unit-variance white noise, ⟨|n(l)|²⟩ = A · Δ² (C = Δ²).
+
+    Drawn directly on the half plane, with the distribution of ``map2harm`` of a real
+    white map (no transform): independent complex Gaussians, except that the l_x = 0
+    column (and the Nyquist column for even n_x) is Hermitian, n(−l_y) = n(l_y)*, and real
+    at its self-conjugate modes.
+    """
+    ny, nh = geometry.hshape
+    z = rng.standard_normal((ny, 2 * nh)).view(np.complex128)  # ⟨|z|²⟩ = 2
+    cols = [0] + ([nh - 1] if geometry.shape[1] % 2 == 0 else [])
+    mirror = (-np.arange(ny)) % ny
+    for c in cols:  # (z + conj z(−l_y)) / √2 keeps ⟨|z|²⟩ = 2, real where l_y = −l_y
+        z[:, c] = (z[:, c] + np.conj(z[mirror, c])) / np.sqrt(2.0)
+    z *= np.sqrt(0.5 * ny * geometry.shape[1]) * geometry.pixel_area
+    return z
 
 
 def _on_grid(geometry: FlatSkyGeometry, cl, name: str) -> np.ndarray:
@@ -64,19 +77,20 @@ class CorrelatedFieldFactor:
             raise ValueError("cross-spectrum matrix is not positive semi-definite at some ℓ")
         root = v * np.sqrt(np.clip(w, 0, None))[:, None, :]  # C = root root^T
         self.geometry = geometry
-        self.coef = [[np.interp(geometry.lmap, ell, root[:, i, k], right=0.0) for k in range(n)]
+        # white fields have C = Δ²: the 1/Δ of the colouring is folded into the factor
+        scale = 1.0 / np.sqrt(geometry.pixel_area)
+        self.coef = [[scale * np.interp(geometry.lmap, ell, root[:, i, k], right=0.0) for k in range(n)]
                      for i in range(n)]
 
     def draw(self, rng: np.random.Generator) -> list:
         """n harmonic fields with the factor's cross-spectra."""
-        g = self.geometry
-        whites = [white_harm(g, rng) for _ in self.coef]
+        whites = [white_harm(self.geometry, rng) for _ in self.coef]
         out = []
         for row in self.coef:
-            acc = np.zeros(g.hshape, dtype=complex)
-            for coef, white in zip(row, whites):
+            acc = row[0] * whites[0]
+            for coef, white in zip(row[1:], whites[1:]):
                 acc += coef * white
-            out.append(acc / np.sqrt(g.pixel_area))
+            out.append(acc)
         return out
 
 
