@@ -35,13 +35,15 @@ def make_ilc_dir(
     lensing=None,
     noise_scale=None,
     lensing_on=True,
+    hits=None,
 ):
     """Write ROOT/<variant>/ilc_split<k>.fits, ilc_spectra.npz, mask.fits; returns the geometry.
 
     ``tau=(cl_pksz, cl_tautau)`` adds g·sqrt(1+τ) to the signal; ``lensing=(cl_unl, cl_pp)``
     makes the signal a lensed CMB (remapped, :func:`ksztri_infer.sky.cmb.lens_map`);
     ``lensing_on=False`` keeps the same unlensed CMB unlensed (for lensed − unlensed
-    differences); ``noise_scale`` per split.
+    differences); ``noise_scale`` per split; ``hits`` a map (or callable of the geometry)
+    by whose 1/sqrt the noise of every split is modulated (inhomogeneous depth).
     """
     g = FlatSkyGeometry(shape, res)
     cl_sig = signal_cl() if cl_sig is None else cl_sig
@@ -64,6 +66,8 @@ def make_ilc_dir(
         for k in range(m):
             s = 1.0 if noise_scale is None else noise_scale[k]
             n = g.harm2map(gaussian_harm(g, nl * s**2, stream(seed, "noise", v, k)))
+            if hits is not None:
+                n /= np.sqrt(hits(g) if callable(hits) else hits)
             write_map(root / v / f"ilc_split{k}.fits", (sig + n) * mask, g)
     ell_tot = cl_sig + (tau[0] if tau is not None else 0) + nl / m
     np.savez(root / "ilc_spectra.npz", **{f"cl_tot_{v}": ell_tot for v in variants})

@@ -301,6 +301,9 @@ def test_bad_inputs_fail_before_work(tmp_path, gauss_dir):
     fails(d, "zero everywhere")
     fails(gauss_dir, "n_cov", cfg=_cfg(sims={"n_cov": 5}))
     fails(gauss_dir, "unknown", cfg={"nonsense": 1})
+    fails(gauss_dir, "sims.noise_model",
+          cfg=_cfg(sims={"noise_model": "inhomogeneous", "noise_files": "n/{variant}/{sim}_{split}.fits"}))
+    fails(gauss_dir, "sims.noise_model", cfg=_cfg(sims={"noise_model": "patchy"}))
 
 
 class _nullctx:
@@ -470,3 +473,39 @@ def test_transfer_is_one_without_a_mask_and_carries_no_noise_term(gauss_dir, tmp
     err = t_cross.std(axis=0, ddof=1) / np.sqrt(len(t_cross))
     assert np.all(np.abs(t_cross.mean(axis=0) - 1) < 4 * err + 0.02), (t_cross.mean(axis=0), err)
     assert np.mean(t_auto) > np.mean(t_cross) + 0.05  # the noise term the cross removes
+
+
+def _stripes_hits(g):
+    """Depth varying as 1 + 0.8 cos along y, 4 periods across the patch (L ≈ 216 here)."""
+    y = np.arange(g.shape[0])[:, None] * np.ones(g.shape[1])[None, :]
+    return 1 + 0.8 * np.cos(2 * np.pi * 4 * y / g.shape[0])
+
+
+@pytest.mark.slow
+def test_inhomogeneous_noise_simulations(tmp_path):
+    """Noise 1/sqrt(hits)-modulated: the rms map from the split differences recovers the
+    depth pattern; with the coadd ('auto') estimator, isotropic-noise simulations leave
+    the noise mean field in C_L^KK (χ² far off) while inhomogeneous ones remove it; the
+    cross-split estimator has no noise mean field either way."""
+    root = tmp_path / "ilc"
+    make_ilc_dir(root, seed=5, noise_uk=60.0, hits=_stripes_hits)
+    sims = {"n_rdn0": 16, "n_cov": 30, "n_transfer": 0, "n_n1": 0, "noise_fwhm_arcmin": 20.0}
+    cfg = _cfg(sims=sims, transfer={"enabled": False})
+    st = prepare(root, root / "mask.fits", _cfg(**{**cfg, "sims": {**sims, "noise_model": "inhomogeneous"}}))
+    r2 = st.sims.noise_rms["mv"] ** 2
+    g, w = st.data.geometry, st.data.mask
+    true = 1 / _stripes_hits(g)
+    true /= np.sum(w**2 * true) / np.sum(w**2)
+    inside = w > 0.9
+    for i in range(4):
+        assert np.sum(w**2 * r2[i]) / np.sum(w**2) == pytest.approx(1.0, rel=1e-6)
+        assert np.corrcoef(r2[i][inside], true[inside])[0, 1] > 0.8
+    got = {}
+    for model in ("isotropic", "inhomogeneous"):
+        for cross in (False, True):
+            c = _cfg(**{**cfg, "cross_only": cross, "sims": {**sims, "noise_model": model}})
+            m = run_measurement(root, root / "mask.fits", tmp_path / f"{model}{cross}", c)["measurement"]
+            got[(model, cross)] = _chi2_pte(m)[1]
+    assert got[("isotropic", False)] < 1e-6, got
+    assert got[("inhomogeneous", False)] > 0.01, got
+    assert got[("isotropic", True)] > 0.01 and got[("inhomogeneous", True)] > 0.01, got

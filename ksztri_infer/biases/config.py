@@ -80,6 +80,17 @@ MEASURE_SCHEMA = {
             doc="path template with {sim}, {split}, {variant} of noise-only maps",
         ),
         "smooth_window": Field(int, default=101, **_count(5)),
+        "noise_model": Field(
+            str,
+            default="isotropic",
+            choices=("isotropic", "inhomogeneous"),
+            doc="drawn noise stationary in the mask, or modulated by the rms map measured "
+            "from the split differences",
+        ),
+        "noise_fwhm_arcmin": Field(
+            float, default=30.0, check=lambda v: v > 0, why="must be > 0",
+            doc="smoothing of the measured noise-variance map (inhomogeneous noise)",
+        ),
     },
     "rdn0": {
         "use": Field(str, default="mc", choices=("mc", "semi_analytic", "mcn0")),
@@ -120,6 +131,11 @@ def validate_measure_config(cfg: dict | None) -> dict:
         raise ConfigError(
             f"config key sims.n_cov: the covariance of {nb} bins needs more than {nb + 2} "
             f"simulations, got {out['sims']['n_cov']}"
+        )
+    if out["sims"]["noise_model"] == "inhomogeneous" and out["sims"]["noise_files"]:
+        raise ConfigError(
+            "config key sims.noise_model: noise files carry their own inhomogeneity; "
+            "use noise_model: isotropic with sims.noise_files"
         )
     if out["hardening"] != "none" and out["L_edges"][0] <= 0:
         raise ConfigError("config key L_edges must start above 0")

@@ -31,6 +31,7 @@ from .config import HARDENING, validate_measure_config
 from .inputs import LegData, read_leg_data
 from .kspectra import KPair
 from .noise_library import NoiseLibrary
+from .noise_modulation import estimate_noise_modulation
 from .semianalytic import semi_analytic_rdn0
 from .simsets import GaussianSimSet, LensingPairSet, measure_split_spectra, theory_split_spectra
 from .terms import LensingN1, MeanField, MeanFieldSubtractedSpectrum, SimTerms, TransferInjection
@@ -134,6 +135,9 @@ def prepare(maps_dir, mask_path, config: dict | None = None) -> Setup:
         )
     else:
         spectra = measure_split_spectra(geom, data.splits, w2, cfg["sims"]["smooth_window"], mode_mask=fmask)
+    noise_rms = None
+    if cfg["sims"]["noise_model"] == "inhomogeneous":
+        noise_rms = estimate_noise_modulation(geom, data.splits, data.mask, cfg["sims"]["noise_fwhm_arcmin"])
     sims = GaussianSimSet(
         "gauss",
         geom,
@@ -143,6 +147,7 @@ def prepare(maps_dir, mask_path, config: dict | None = None) -> Setup:
         cfg["sims"]["n_calibration"],
         cfg["sims"]["smooth_window"],
         fmask,
+        noise_rms=noise_rms,
     )
     if cfg["sims"]["noise_files"]:
         lib = NoiseLibrary(cfg["sims"]["noise_files"], data.native, geom, data.variants, data.n_splits)

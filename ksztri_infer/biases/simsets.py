@@ -176,6 +176,7 @@ class GaussianSimSet:
     noise_library: object | None = None
     noise_offset: int = 0
     noise_stride: int = 1
+    noise_rms: dict | None = field(default=None, repr=False)
 
     def __post_init__(self):
         if self.transfer_v is None:
@@ -224,6 +225,7 @@ class GaussianSimSet:
             noise_library=self.noise_library,
             noise_offset=self.noise_offset,
             noise_stride=self.noise_stride,
+            noise_rms=self.noise_rms,
         )
         fields.update(changes)
         return GaussianSimSet(**fields)
@@ -258,11 +260,15 @@ class GaussianSimSet:
             parts += [self.cl_pksz, self.cl_tautau]
         if self.noise_library is not None:
             parts += [self.noise_library.template, self.noise_offset, self.noise_stride]
+        if self.noise_rms is not None:
+            parts += ["noise_rms", *[self.noise_rms[v] for v in self.variants]]
         return _digest(*parts)
 
     # ---------------------------------------------------------------- drawing
-    def _maps(self, factors, rng_key, mask=None) -> dict:
-        """Masked harmonic split maps drawn with ``factors`` (signal, then each split's noise)."""
+    def _maps(self, factors, rng_key, mask=None, inhomogeneous=True) -> dict:
+        """Masked harmonic split maps drawn with ``factors`` (signal, then each split's noise);
+        the drawn noise is modulated by ``noise_rms`` when the set has one and
+        ``inhomogeneous``."""
         g = self.geometry
         mask = self.mask if mask is None else mask
         sig = factors[0].draw(stream(self.seed, *rng_key, "signal"))
@@ -278,14 +284,22 @@ class GaussianSimSet:
         if lib is not None:
             _, idx, part = rng_key
             sim = self.noise_offset + self.noise_stride * idx + (1 if part == "b" else 0)
+        rms = self.noise_rms if (inhomogeneous and lib is None) else None
+        if rms is not None:
+            sig_maps = [g.harm2map(h, check=False) for h in sig]
         for i in range(len(factors) - 1):
             if lib is None:
                 nz = factors[1 + i].draw(stream(self.seed, *rng_key, "noise", i))
             else:
                 nz = [lib.read(sim, i, v) for v in self.variants]
             for a, v in enumerate(self.variants):
-                # drawn fields are finite by construction: only user noise files are checked
-                mp = g.harm2map(sig[a] + nz[a], check=lib is not None, overwrite=True)
+                if rms is not None:
+                    mp = g.harm2map(nz[a], check=False, overwrite=True)
+                    mp *= rms[v][i]
+                    mp += sig_maps[a]
+                else:
+                    # drawn fields are finite by construction: only user noise files are checked
+                    mp = g.harm2map(sig[a] + nz[a], check=lib is not None, overwrite=True)
                 if extra is not None:
                     mp += extra
                 mp *= mask
@@ -330,7 +344,7 @@ class GaussianSimSet:
             unmasked = unmasked + total(
                 measure_split_spectra(
                     self.geometry,
-                    self._maps(factors, key, mask=ones),
+                    self._maps(factors, key, mask=ones, inhomogeneous=False),
                     1.0,
                     self.window,
                     self.mode_mask,
