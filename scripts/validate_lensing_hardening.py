@@ -44,8 +44,9 @@ def main(argv=None) -> int:
     ap.add_argument("--shape", type=int, default=400, help="grid side at 2′ pixels")
     ap.add_argument("--noise", type=float, default=5.0, help="per-split white noise, μK-arcmin")
     ap.add_argument("--edges", default="20,90,160,230,300", help="L bin edges")
-    ap.add_argument("--rdn0", default="semi_analytic", choices=("mc", "semi_analytic"))
+    ap.add_argument("--rdn0", default="mc", choices=("mc", "semi_analytic"))
     ap.add_argument("--n-n1", type=int, default=16)
+    ap.add_argument("--n-rdn0", type=int, default=8)
     ap.add_argument("--out", default="/tmp/lensing_hardening")
     ap.add_argument("--json", default=None, help="write the results here")
     a = ap.parse_args(argv)
@@ -61,7 +62,7 @@ def main(argv=None) -> int:
         "L_edges": edges,
         "filter": {"pksz": "flat"},
         "rdn0": {"use": a.rdn0},
-        "sims": {"n_rdn0": 8, "n_cov": 16, "n_transfer": 2, "n_n1": a.n_n1},
+        "sims": {"n_rdn0": a.n_rdn0, "n_cov": 16, "n_transfer": 2, "n_n1": a.n_n1},
         "transfer": {"enabled": False},
     }
     rows = {"plain": [], "hardened": [], "hardened_n1": [], "primary": []}

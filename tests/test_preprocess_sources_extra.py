@@ -75,7 +75,17 @@ def test_cluster_finder_recovers_injected_y(cluster_sky):
     pulls = np.array(pulls)
     print(f"clusters found {found}/{iy.size}, detections {len(det)}, pull mean {pulls.mean():.2f} "
           f"std {pulls.std():.2f}, S/N {np.round(np.sort(det.snr), 1)}")
-    assert found >= 0.9 * iy.size
+    # completeness: the injected Y's span expected S/N ≈ 5–14 (Y over the filter's noise),
+    # so clusters near the threshold are found with probability Φ(S/N − 5); every one
+    # well above it must be, and the count must match the expected completeness
+    from scipy.stats import norm
+
+    expect_snr = y_int / (np.median(det.err) / ARCMIN**2)
+    p = norm.cdf(expect_snr - 5.0)
+    hit = np.array([np.hypot(np.mod(det.iy - y + ny / 2, ny) - ny / 2,
+                             np.mod(det.ix - x + nx / 2, nx) - nx / 2).min() < 3 for y, x in zip(iy, ix)])
+    assert np.all(hit[expect_snr > 7.5]), expect_snr[~hit]
+    assert abs(found - p.sum()) < 3 * np.sqrt(np.sum(p * (1 - p))) + 0.5, (found, p.sum())
     assert len(det) <= found + 1
     assert abs(pulls.mean()) < 3 / np.sqrt(found) + 0.3
     assert np.all(np.abs(pulls) < 4)
