@@ -235,6 +235,13 @@ class GaussianSimSet:
         tt = None if cl_tautau is None else np.asarray(cl_tautau, float)
         return self._copy(name=name, cl_pksz=pk, cl_tautau=tt)
 
+    def with_gaussian_noise(self, name: str) -> GaussianSimSet:
+        """The same set (same calibration, no kSZ field) under another name, drawing its
+        noise from the Gaussian model even where this set reads noise files."""
+        return self._copy(
+            name=name, cl_pksz=None, cl_tautau=None, noise_library=None, noise_offset=0, noise_stride=1
+        )
+
     def with_noise_files(self, name: str, library, offset: int, stride: int = 1) -> GaussianSimSet:
         """The same set taking the noise of simulation idx (part p) from ``library``
         simulation ``offset + stride·idx + p`` (p = 0 for part "a", 1 for "b")."""
@@ -276,6 +283,8 @@ class GaussianSimSet:
         out = {v: [] for v in self.variants}
         lib = self.noise_library if rng_key[0] != "calibration" else None
         if lib is not None:
+            if len(rng_key) != 3:
+                raise ValueError("simulations with noise files have no sub-streams (sub=None only)")
             _, idx, part = rng_key
             sim = self.noise_offset + self.noise_stride * idx + (1 if part == "b" else 0)
         for i in range(len(factors) - 1):
@@ -291,9 +300,15 @@ class GaussianSimSet:
                 out[v].append(g.map2harm(mp))
         return out
 
-    def splits(self, idx: int, part: str = "a") -> dict:
-        """Harmonic masked split maps ``{variant: [m maps]}`` of simulation ``idx``."""
-        return self._maps(self._draw_factors, (self.name, int(idx), part))
+    def splits(self, idx: int, part: str = "a", sub: int | None = None) -> dict:
+        """Harmonic masked split maps ``{variant: [m maps]}`` of simulation ``idx``.
+
+        ``sub`` names one of several independent simulations attached to index ``idx``
+        (streams keyed by (set, idx, sub, part)): the pairs of a per-realisation RDN0 of
+        covariance simulation ``idx``; None (the default) is the index's own simulation.
+        """
+        key = (self.name, int(idx), part) if sub is None else (self.name, int(idx), int(sub), part)
+        return self._maps(self._draw_factors, key)
 
     def _calibrate(self) -> np.ndarray:
         """T_v(ℓ): the masked (w2-corrected) over the unmasked power of the same ``n_cal``
