@@ -9,7 +9,10 @@ from ..config import ConfigError, Field, validate
 from ..conventions import CONVENTIONS
 from ..parallel import EXECUTORS
 
-__all__ = ["MEASURE_SCHEMA", "validate_measure_config", "HARDENING"]
+__all__ = ["MEASURE_SCHEMA", "validate_measure_config", "HARDENING", "COV_N0"]
+
+#: the N0 that debiases each covariance simulation (``covariance.n0``)
+COV_N0 = ("mcn0", "semi_analytic", "monte_carlo")
 
 HARDENING = {"none": (), "lensing": ("lensing",), "sources": ("sources",), "both": ("lensing", "sources")}
 
@@ -64,6 +67,12 @@ MEASURE_SCHEMA = {
         "seed": Field(int, default=0, **_count(0)),
         "n_rdn0": Field(int, default=64, **_count(2), doc="mean field, MCN0 and RDN0 (pairs s, s')"),
         "n_cov": Field(int, default=128, **_count(2)),
+        "n_rdn0_cov": Field(
+            int,
+            default=8,
+            **_count(1),
+            doc="simulation pairs per covariance simulation for covariance.n0: monte_carlo",
+        ),
         "n_transfer": Field(int, default=16, **_count(0)),
         "n_n1": Field(int, default=16, **_count(0)),
         "n_calibration": Field(int, default=2, **_count(0)),
@@ -98,6 +107,13 @@ MEASURE_SCHEMA = {
     },
     "covariance": {
         "signal": Field(str, default="fiducial", choices=("fiducial", "none")),
+        "n0": Field(
+            str,
+            default="mcn0",
+            choices=COV_N0,
+            doc="N0 of each covariance simulation: the common MCN0, or its own RDN0 "
+            "(semi-analytic, or Monte Carlo over sims.n_rdn0_cov pairs)",
+        ),
     },
     "executor": {
         "kind": Field(str, default="serial", choices=EXECUTORS),
@@ -120,6 +136,11 @@ def validate_measure_config(cfg: dict | None) -> dict:
         raise ConfigError(
             f"config key sims.n_cov: the covariance of {nb} bins needs more than {nb + 2} "
             f"simulations, got {out['sims']['n_cov']}"
+        )
+    if out["covariance"]["n0"] == "monte_carlo" and out["sims"]["n_rdn0_cov"] < 2:
+        raise ConfigError(
+            "config key sims.n_rdn0_cov: covariance.n0 monte_carlo needs ≥ 2 simulation pairs "
+            f"per covariance simulation, got {out['sims']['n_rdn0_cov']}"
         )
     if out["hardening"] != "none" and out["L_edges"][0] <= 0:
         raise ConfigError("config key L_edges must start above 0")
