@@ -10,7 +10,10 @@ skipped. With s, s' = parts "a", "b" of index idx and d the data:
   RDN0 = C[K(d,s),K(d,s)] + C[K(s,d),K(d,s)] + C[K(d,s),K(s,d)] + C[K(s,d),K(s,d)] − MCN0,
   each for the cross-split (C^×) and the coadd ("auto") spectra;
 * :class:`MeanFieldSubtractedSpectrum` — C[K(s,s) − K̄₁, K(s,s) − K̄₂] of an injection or
-  covariance simulation (the two mean-field halves of :class:`SimTerms`);
+  covariance simulation (the two mean-field halves of :class:`SimTerms`), optionally with
+  the simulation's own realisation-dependent N0 (``covariance.n0``): :class:`SemiAnalyticN0`
+  (the semi-analytic RDN0 from its split powers) or :class:`MonteCarloN0` (the four-term
+  combination over its own independent simulation pairs, the simulation playing the data);
 * :class:`TransferInjection` — the response to an injected modulation: maps m·g·sqrt(1+τ)
   and m·g (the same g), K difference ΔK = K(x) − K(x₀) (the N0 and mean field of g cancel
   exactly), for two independent g₁, g₂ modulated by the same τ; the cross-spectrum
@@ -28,8 +31,17 @@ import numpy as np
 
 from .cache import ResultCache
 from .kspectra import Filtered, KPair
+from .semianalytic import semi_analytic_rdn0
 
-__all__ = ["SimTerms", "MeanFieldSubtractedSpectrum", "LensingN1", "MeanField", "TransferInjection"]
+__all__ = [
+    "SimTerms",
+    "MeanFieldSubtractedSpectrum",
+    "SemiAnalyticN0",
+    "MonteCarloN0",
+    "LensingN1",
+    "MeanField",
+    "TransferInjection",
+]
 
 
 def _mcn0(pair: KPair, x: Filtered, y: Filtered):
@@ -131,21 +143,91 @@ class MeanField:
 
 
 @dataclass
+class SemiAnalyticN0:
+    """The realisation-dependent N0 of one map set through the semi-analytic route
+    (:func:`~.semianalytic.semi_analytic_rdn0`): the set's own smoothed 2D split powers in
+    place of the data's, ``model`` the simulations' spectra. Three normalisations; saved as
+    ``rdn0_cross`` (``cross_only``) or ``rdn0_auto``."""
+
+    model: dict
+    w2: float
+    w4: float
+    cross_only: bool
+    sigma_pix: float
+
+    def key(self) -> dict:
+        """What the result depends on beyond the simulation set and the estimators."""
+        return {
+            "kind": "semi_analytic",
+            "model": {f"{a}|{b}": v for (a, b), v in sorted(self.model.items())},
+            "w2": float(self.w2),
+            "w4": float(self.w4),
+            "cross_only": bool(self.cross_only),
+            "smooth_2d_pixels": float(self.sigma_pix),
+        }
+
+    def __call__(self, pair: KPair, maps: dict, x: Filtered, idx: int) -> dict:
+        n0 = semi_analytic_rdn0(pair, maps, self.model, self.w2, self.w4, self.cross_only, self.sigma_pix)
+        return {"rdn0_cross" if self.cross_only else "rdn0_auto": n0}
+
+
+@dataclass
+class MonteCarloN0:
+    """The realisation-dependent N0 of one map set x (playing the data) by Monte Carlo:
+    over ``n_pairs`` simulation pairs (s_j, s'_j) of ``sims`` — streams (set, idx, j, part),
+    independent of x and of each other —
+
+        RDN0(x) = (1/n) Σ_j [ four terms(x, s_j) − MCN0(s_j, s'_j) ]
+
+    (the combination :class:`SimTerms` forms for the data). Saves ``rdn0_cross``,
+    ``rdn0_auto`` and the per-pair samples ``rdn0_cross_pairs``, ``rdn0_auto_pairs``."""
+
+    sims: object
+    n_pairs: int
+
+    def key(self) -> dict:
+        return {"kind": "monte_carlo", "sims": self.sims.fingerprint(), "n_pairs": int(self.n_pairs)}
+
+    def __call__(self, pair: KPair, maps: dict, x: Filtered, idx: int) -> dict:
+        xs, au = [], []
+        for j in range(self.n_pairs):
+            s = pair.filter(self.sims.splits(idx, "a", sub=j), "s")
+            s2 = pair.filter(self.sims.splits(idx, "b", sub=j), "s'")
+            f_x, f_a = _four_terms(pair, x, s)
+            m_x, m_a = _mcn0(pair, s, s2)
+            xs.append(f_x - m_x)
+            au.append(f_a - m_a)
+        xs, au = np.array(xs), np.array(au)
+        return {
+            "rdn0_cross": xs.mean(axis=0),
+            "rdn0_auto": au.mean(axis=0),
+            "rdn0_cross_pairs": xs,
+            "rdn0_auto_pairs": au,
+        }
+
+
+@dataclass
 class MeanFieldSubtractedSpectrum:
     """Cross and auto spectra of one (injection or covariance) simulation, mean field
-    removed with the two halves."""
+    removed with the two halves; with ``n0`` (:class:`SemiAnalyticN0`,
+    :class:`MonteCarloN0`) also the simulation's own realisation-dependent N0."""
 
     meanfield: MeanField
     sims: object
     cache: ResultCache
+    n0: SemiAnalyticN0 | MonteCarloN0 | None = None
 
     def __call__(self, idx: int) -> None:
         if self.cache.has(idx):
             return
         p = self.meanfield.pair
-        x = p.filter(self.sims.splits(idx, "a"), "sim")
+        maps = self.sims.splits(idx, "a")
+        x = p.filter(maps, "sim")
         spec = self.meanfield.spectra(x)
-        self.cache.save(idx, cross=spec["cross"], auto=spec["auto"])
+        out = {"cross": spec["cross"], "auto": spec["auto"]}
+        if self.n0 is not None:
+            out.update(self.n0(p, maps, x, idx))
+        self.cache.save(idx, **out)
 
 
 @dataclass
