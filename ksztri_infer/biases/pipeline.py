@@ -7,8 +7,9 @@ result cache (resumable; ``OUT/cache``): read and crop the data (:mod:`.inputs`)
 Gaussian simulations to the data (:mod:`.simsets`); mean field, MCN0 and RDN0 from
 simulation pairs; the transfer T_L from simulations carrying an injected patchy-kSZ
 field of known C^ττ; MC-N1 from lensed pairs (hardened estimators); the covariance from
-simulations carrying the fiducial kSZ, debiased with MCN0. The semi-analytic RDN0 is
-computed alongside for comparison.
+simulations carrying the fiducial kSZ, debiased with MCN0 or (``covariance.n0``) each
+with its own realisation-dependent N0. The semi-analytic RDN0 is computed alongside for
+comparison.
 """
 
 from __future__ import annotations
@@ -33,9 +34,17 @@ from .kspectra import KPair
 from .noise_library import NoiseLibrary
 from .semianalytic import semi_analytic_rdn0
 from .simsets import GaussianSimSet, LensingPairSet, measure_split_spectra, theory_split_spectra
-from .terms import LensingN1, MeanField, MeanFieldSubtractedSpectrum, SimTerms, TransferInjection
+from .terms import (
+    LensingN1,
+    MeanField,
+    MeanFieldSubtractedSpectrum,
+    MonteCarloN0,
+    SemiAnalyticN0,
+    SimTerms,
+    TransferInjection,
+)
 
-__all__ = ["Measurement", "prepare", "run_measurement"]
+__all__ = ["Measurement", "prepare", "run_measurement", "sim_model_spectra", "covariance_n0_task"]
 
 
 def filter_pksz(kind: str, lmax: int) -> np.ndarray:
@@ -204,6 +213,42 @@ def _binned_spectrum(pair: KPair, cl) -> np.ndarray:
     return pair.binner.bin(spectrum_to_grid(cl, pair.work.lmap))
 
 
+def sim_model_spectra(setup: Setup) -> dict:
+    """The simulations' model spectra ``{(a, b): ℓ-indexed}`` of the leg variants that the
+    semi-analytic RDN0 pairs with the measured 2D powers: the signal (cross-split
+    estimator) or the coadd's total power, signal plus the mean noise over m²."""
+    model = {}
+    vs = setup.pair.variants
+    sp = setup.spectra
+    for a, va in enumerate(sp.variants):
+        for b, vb in enumerate(sp.variants):
+            if va in vs and vb in vs:
+                sig = sp.signal[a, b]
+                if setup.cfg["cross_only"]:
+                    model[(va, vb)] = sig
+                else:
+                    m = len(sp.noise)
+                    model[(va, vb)] = sig + sum(n[a, b] for n in sp.noise) / m**2
+    return model
+
+
+def covariance_n0_task(setup: Setup, model: dict | None = None):
+    """The per-realisation N0 of the covariance simulations (``covariance.n0``):
+    :class:`~.terms.SemiAnalyticN0`, :class:`~.terms.MonteCarloN0` (pairs from a set
+    "cov_rdn0" of Gaussian simulations with the data's model, independent of the
+    covariance simulations and of the mean-field/RDN0 ones), or None for the common MCN0."""
+    cfg = setup.cfg
+    kind = cfg["covariance"]["n0"]
+    if kind == "semi_analytic":
+        model = sim_model_spectra(setup) if model is None else model
+        return SemiAnalyticN0(
+            model, setup.w2, setup.w4, cfg["cross_only"], cfg["rdn0"]["smooth_2d_pixels"]
+        )
+    if kind == "monte_carlo":
+        return MonteCarloN0(setup.sims.with_gaussian_noise("cov_rdn0"), cfg["sims"]["n_rdn0_cov"])
+    return None
+
+
 def run_measurement(
     maps_dir,
     mask_path,
@@ -238,17 +283,7 @@ def run_measurement(
     spec = mf.spectra(fdata)
 
     # ---- semi-analytic RDN0 (for comparison, or in use)
-    model = {}
-    vs = pair.variants
-    for a, va in enumerate(setup.spectra.variants):
-        for b, vb in enumerate(setup.spectra.variants):
-            if va in vs and vb in vs:
-                sig = setup.spectra.signal[a, b]
-                if cross_only:
-                    model[(va, vb)] = sig
-                else:
-                    m = len(setup.spectra.noise)
-                    model[(va, vb)] = sig + sum(n[a, b] for n in setup.spectra.noise) / m**2
+    model = sim_model_spectra(setup)
     rdn0_sa = semi_analytic_rdn0(
         pair, data.splits, model, setup.w2, setup.w4, cross_only, cfg["rdn0"]["smooth_2d_pixels"]
     )
@@ -307,14 +342,20 @@ def run_measurement(
         s_cov = setup.sims.with_ksz("cov", None, None)
     if setup.sims.noise_library is not None:
         s_cov = s_cov.with_noise_files("cov", setup.sims.noise_library, 2 * nr, 1)
-    c_cov = ResultCache(
-        cache_root, "covariance", {**base_key, "sims": s_cov.fingerprint(), "mf": c_sims.hash}
-    )
+    cov_n0 = cfg["covariance"]["n0"]
+    n0_task = covariance_n0_task(setup, model)
+    cov_key = {**base_key, "sims": s_cov.fingerprint(), "mf": c_sims.hash}
+    if n0_task is not None:  # the default (MCN0) keeps the key, and so the cache, it always had
+        cov_key["n0"] = n0_task.key()
+    c_cov = ResultCache(cache_root, "covariance", cov_key)
     nc = cfg["sims"]["n_cov"]
-    run_indices(MeanFieldSubtractedSpectrum(mf, s_cov, c_cov), range(nc), desc="covariance", **ex)
-    cov_raw = np.array([r[kind] for r in _records(c_cov, nc)])
+    run_indices(MeanFieldSubtractedSpectrum(mf, s_cov, c_cov, n0_task), range(nc), desc="covariance", **ex)
+    recs_cov = _records(c_cov, nc)
+    cov_raw = np.array([r[kind] for r in recs_cov])
     norm = setup.w4 * transfer
-    cov_debiased = (cov_raw - mcn0[kind] - n1_used) / norm
+    # each covariance simulation debiased with the common MCN0, or with its own RDN0
+    n0_cov = mcn0[kind] if n0_task is None else np.array([r[f"rdn0_{kind}"] for r in recs_cov])
+    cov_debiased = (cov_raw - n0_cov - n1_used) / norm
     cov = np.cov(cov_debiased, rowvar=False)
 
     clkk_raw = spec[kind]
@@ -342,10 +383,12 @@ def run_measurement(
         "legs": list(pair.legs),
         "cross_only": cross_only,
         "rdn0_used": use,
+        "covariance_n0": cov_n0,
         "n_sims": int(nc),
         "n_sims_terms": {
             "rdn0": nr,
             "covariance": nc,
+            "covariance_rdn0": cfg["sims"]["n_rdn0_cov"] if cov_n0 == "monte_carlo" else 0,
             "transfer": cfg["sims"]["n_transfer"] if inj else 0,
             "n1": cfg["sims"]["n_n1"] if n1 is not None else 0,
         },
@@ -367,6 +410,9 @@ def run_measurement(
         "clkk_raw_other": spec["auto" if cross_only else "cross"],
         "rdn0_other": rdn0["auto" if cross_only else "cross"],
     }
+    if n0_task is not None:
+        arrays["cov_sims_raw"] = cov_raw
+        arrays["cov_rdn0_sims"] = n0_cov
     if inj is not None:
         arrays["transfer_sims_raw"] = inj["raw"]
     return {"measurement": result, "arrays": arrays}
