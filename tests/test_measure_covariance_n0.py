@@ -224,3 +224,24 @@ def test_monte_carlo_and_semi_analytic_per_realisation_rdn0_agree(sky):
         d_err = d_pairs.std(axis=0, ddof=1) / np.sqrt(len(d_pairs))
         assert np.all(d_mc > 10 * d_err) and np.all(d_sa > 0.2 * got["normal"][0]), (d_mc, d_err, d_sa)
         assert np.all(np.abs(d_mc - d_sa) < 4 * d_err + 0.12 * d_sa), (c, d_mc, d_sa, d_err)
+
+
+def test_data_power_smoothing_keeps_a_steep_spectrum():
+    """Maps whose 2D power is exactly a steep damping-tail model: smoothing the ratio to
+    the model returns the model itself, smoothing the power raises it (the curvature of
+    the kernel over a steep spectrum) — the bias the semi-analytic RDN0 avoids."""
+    from ksztri_infer.biases.semianalytic import data_power_2d
+    from ksztri_infer.flatsky import FlatSkyGeometry, spectrum_to_grid
+
+    g = FlatSkyGeometry((128, 128), 2.0)
+    ell = np.arange(8000.0)
+    model = 1e-3 * np.exp(-((ell / 1000.0) ** 2))  # steep over ℓ 2000–4000
+    amp = np.sqrt(spectrum_to_grid(model, g.lmap) * g.area)
+    phase = np.exp(2j * np.pi * np.random.default_rng(0).random(g.hshape))
+    splits = {"mv": [amp * phase] * 4}  # identical splits: cross power = the model exactly
+    band = (g.lmap > 2000) & (g.lmap < 4000)
+    ratio = data_power_2d(g, splits, "mv", "mv", 1.0, True, 2.0, model=model)
+    plain = data_power_2d(g, splits, "mv", "mv", 1.0, True, 2.0)
+    grid = spectrum_to_grid(model, g.lmap)
+    np.testing.assert_allclose(ratio[band], grid[band], rtol=1e-10)
+    assert np.median(plain[band] / grid[band]) > 1.05

@@ -6,10 +6,11 @@ product by the data's:
 
     RDN0 = N0[C^d_AC, C^s_BD; C^d_AD, C^s_BC] + N0[C^s_AC, C^d_BD; C^s_AD, C^d_BC] − N0[C^s; C^s]
 
-with C^d the data's measured 2D power (divided by w2, Gaussian-smoothed on the grid) and
-C^s the simulations' model. For the cross-split estimator both are cross-split (signal)
-spectra; for the coadd estimator, the coadd's power. The result is multiplied by w4 to
-compare with spectra of masked maps. Cost: three N0 evaluations, no simulations.
+with C^d the data's measured 2D power (divided by w2; its ratio to the model
+Gaussian-smoothed on the grid) and C^s the simulations' model. For the cross-split
+estimator both are cross-split (signal) spectra; for the coadd estimator, the coadd's
+power. The result is multiplied by w4 to compare with spectra of masked maps. Cost:
+three N0 evaluations, no simulations.
 """
 
 from __future__ import annotations
@@ -17,19 +18,32 @@ from __future__ import annotations
 import numpy as np
 from scipy.ndimage import gaussian_filter
 
+from ..flatsky.spectra import spectrum_to_grid
 from .simsets import split_powers
 
 __all__ = ["data_power_2d", "semi_analytic_rdn0"]
 
 
 def data_power_2d(
-    geom, splits: dict, a: str, b: str, w2: float, cross_only: bool, sigma_pix: float = 2.0
+    geom, splits: dict, a: str, b: str, w2: float, cross_only: bool, sigma_pix: float = 2.0, model=None
 ) -> np.ndarray:
-    """Smoothed 2D (cross-split or coadd) power of variants a, b on the half plane."""
+    """Smoothed 2D (cross-split or coadd) power of variants a, b on the half plane.
+
+    With ``model`` (ℓ-indexed, the simulations' spectrum) the *ratio* of the power to the
+    model is smoothed and multiplied back: smoothing the steep damping-tail power itself
+    raises it by the kernel's curvature (a few per cent of N0), while the ratio is flat.
+    """
     cross, coadd, _ = split_powers(geom, splits[a], splits[b], w2)
     p = cross if cross_only else coadd
     # wrap along ly (periodic rows), nearest at the kx = 0 and Nyquist columns
-    return gaussian_filter(p, sigma_pix, mode=("wrap", "nearest"))
+    mode = ("wrap", "nearest")
+    if model is None:
+        return gaussian_filter(p, sigma_pix, mode=mode)
+    grid = spectrum_to_grid(np.asarray(model, float), geom.lmap)
+    ok = grid > 0
+    ratio = np.ones_like(p)
+    ratio[ok] = p[ok] / grid[ok]
+    return grid * gaussian_filter(ratio, sigma_pix, mode=mode)
 
 
 def semi_analytic_rdn0(
@@ -39,11 +53,11 @@ def semi_analytic_rdn0(
     A, B, C, D = pair.legs
     geom = pair.work
 
-    def d(a, b):
-        return data_power_2d(geom, data_splits, a, b, w2, cross_only, sigma_pix)
-
     def s(a, b):
         return model[(a, b)] if (a, b) in model else model[(b, a)]
+
+    def d(a, b):
+        return data_power_2d(geom, data_splits, a, b, w2, cross_only, sigma_pix, model=s(a, b))
 
     ab, cd = pair.est["ab"], pair.est["cd"]
     n_ds = ab.n0_work(cd, cl_ac=d(A, C), cl_bd=s(B, D), cl_ad=d(A, D), cl_bc=s(B, C))
