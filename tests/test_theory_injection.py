@@ -47,7 +47,16 @@ def test_simulated_template_recovered(tmp_path):
     mean, err = auto.mean(0), auto.std(0, ddof=1) / np.sqrt(len(auto))
     # N0-subtracted C^KK equals the injected template within errors
     assert np.all(np.abs(mean - expect) < 3 * err + 0.03 * expect), (mean / expect, err / expect)
-    assert np.all(err[:2] < 0.25 * expect[:2])  # the test has power where the signal is
+    # the test has power where the signal is: the Gaussian error of the mean of 8 sims,
+    # (C + N0) sqrt(2 / modes) / sqrt(8), is below a quarter of the signal in the first bins
+    # (the sample error of 8 sims scatters by ~25% itself, so it is only checked against it)
+    gauss_err = (expect + n0) * np.sqrt(2.0 / b.counts) / np.sqrt(len(auto))
+    assert np.all(gauss_err[:2] < 0.25 * expect[:2]), gauss_err / expect
+    assert np.all((err > 0.5 * gauss_err) & (err < 2.0 * gauss_err)), err / gauss_err
     # unit response: cross-spectrum with the injected field
+    # (ratio − 1 = Σ n τ* / Σ |τ|²: error sqrt(N0 / (C^ττ n_modes)), n_modes = counts/2 per sim)
     ratio = np.sum(cross, axis=0) / np.sum(tt, axis=0)
-    np.testing.assert_allclose(ratio, 1.0, atol=0.06)
+    sig = np.sqrt(n0 / expect / (0.5 * b.counts * len(auto)))
+    assert np.all(np.abs(ratio - 1.0) < 3 * sig), (ratio, sig)
+    w = 1 / sig**2  # all bins together: the response to ~3%
+    assert abs(np.sum(w * (ratio - 1)) / w.sum()) < 3 / np.sqrt(w.sum()), (ratio, sig)
