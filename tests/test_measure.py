@@ -334,8 +334,12 @@ def test_bad_input_messages(tmp_path, gauss_dir, capsys):
 
 @pytest.mark.slow
 def test_lensing_hardening_and_mc_n1_remove_the_lensing_bias(tmp_path):
-    """Lensed minus unlensed skies (same unlensed CMB and noise): the lensing bias of
-    C_L^KK for plain K, lensing-hardened K, and hardened K with MC-N1 subtracted."""
+    """Lensed minus unlensed skies (same unlensed CMB and noise), the paper's L range
+    (20–300 here) and filter (ℓ 3000–4000): the lensing bias of C_L^KK for plain K,
+    lensing-hardened K, and hardened K with MC-N1 subtracted. The plain bias matches the
+    first-order term M_Kφ² C^φφ (the hardening's response matrix) plus a small N1; the
+    hardened one is several times smaller (scripts/validate_lensing_hardening.py measures
+    the ratio on 32 larger skies, docs/measurement.md)."""
     from ksztri_infer.sky.cmb import cmb_spectra
 
     cs = cmb_spectra()
@@ -344,11 +348,12 @@ def test_lensing_hardening_and_mc_n1_remove_the_lensing_bias(tmp_path):
     cfg = _cfg(
         lmin=3000,
         lmax=4000,
-        L_edges=[150.0, 300.0, 450.0, 600.0],
-        sims={"n_rdn0": 8, "n_cov": 16, "n_transfer": 2, "n_n1": 8},
+        L_edges=[20.0, 90.0, 160.0, 230.0, 300.0],
+        sims={"n_rdn0": 8, "n_cov": 16, "n_transfer": 0, "n_n1": 8},
+        transfer={"enabled": False},
     )
-    bias = {"plain": [], "hardened": [], "hardened_n1": []}
-    for seed in range(4):
+    bias = {"plain": [], "hardened": [], "hardened_n1": [], "primary": []}
+    for seed in range(6):
         got = {}
         for on in (True, False):
             root = tmp_path / f"l{seed}{on}"
@@ -362,21 +367,31 @@ def test_lensing_hardening_and_mc_n1_remove_the_lensing_bias(tmp_path):
                 shape=(300, 300),
             )
             for h in ("none", "lensing"):
-                m = run_measurement(
-                    root, root / "mask.fits", tmp_path / f"o{seed}{on}{h}", _cfg(**{**cfg, "hardening": h})
-                )["measurement"]
-                c = np.array(m["clkk"])
+                c = _cfg(**{**cfg, "hardening": h})
+                m = run_measurement(root, root / "mask.fits", tmp_path / f"o{seed}{on}{h}", c)["measurement"]
+                clkk = np.array(m["clkk"])
                 n1 = 0.0 if m["n1"] is None else np.array(m["n1"]) / m["w4"] / np.array(m["transfer"])
-                got[(on, h)] = (c + n1, c, np.array(m["clkk_err"]))
+                got[(on, h)] = (clkk + n1, clkk, np.array(m["clkk_err"]))
+                if seed == 0 and on and h == "lensing":
+                    st = prepare(root, root / "mask.fits", c)
+                    est = st.pair.est["ab"]
+                    cpp = np.interp(est.work.lmap, np.arange(pp.size), pp)
+                    primary = st.pair.binner.bin(est.response_matrix[0, 1] ** 2 * cpp)
         err = got[(True, "none")][2]
         bias["plain"].append((got[(True, "none")][0] - got[(False, "none")][0]) / err)
         bias["hardened"].append((got[(True, "lensing")][0] - got[(False, "lensing")][0]) / err)
         bias["hardened_n1"].append((got[(True, "lensing")][1] - got[(False, "lensing")][1]) / err)
-    total = {k: float(np.sum(np.mean(v, axis=0))) for k, v in bias.items()}  # Σ_L bias/σ, mean over skies
-    sem = {k: float(np.sqrt(np.sum(np.var(v, axis=0, ddof=1) / len(v)))) for k, v in bias.items()}
-    assert total["plain"] > 4 * sem["plain"], (total, sem)  # a detected lensing bias
-    assert total["hardened"] < 0.6 * total["plain"], (total, sem)
-    assert abs(total["hardened_n1"]) < total["plain"] / 5 + 2.5 * sem["hardened_n1"], (total, sem)
+        bias["primary"].append(primary / err)
+    total = {k: float(np.mean(np.sum(v, axis=1))) for k, v in bias.items()}  # Σ_L bias/σ, mean over skies
+    sem = {k: float(np.std(np.sum(v, axis=1), ddof=1) / np.sqrt(len(v))) for k, v in bias.items()}
+    print("lensing bias Σ_L/σ:", {k: f"{total[k]:.2f}±{sem[k]:.2f}" for k in total})
+    assert total["plain"] > 5 * sem["plain"], (total, sem)  # a detected lensing bias
+    # ... that is the first-order lensing term plus a small positive N1
+    off = abs(total["plain"] - 1.1 * total["primary"])
+    assert off < 0.2 * total["primary"] + 2.5 * sem["plain"], (total, sem)
+    for k in ("hardened", "hardened_n1"):
+        assert total[k] < 0.5 * total["plain"], (k, total, sem)  # at least halved, surely
+        assert total[k] < total["plain"] / 5 + 2.5 * sem[k], (k, total, sem)  # consistent with ≥ 5×
 
 
 def test_noise_files_and_theory_simulations(tmp_path, gauss_dir):
