@@ -5,7 +5,9 @@ For each sky, the same unlensed CMB and noise are written twice, lensed and unle
 (``tests/measure_helpers.make_ilc_dir``), and ``run_measurement`` is run on both with
 plain K and with lensing-hardened K. The lensing bias of C_L^KK is the lensed minus
 unlensed debiased spectrum, in units of the plain measurement's error per bin; it is
-averaged over skies for plain K, hardened K and hardened K with MC-N1 subtracted, and
+averaged over skies for plain K, hardened K and hardened K with MC-N1 subtracted (from
+the lensed sky only: the unlensed sky has no lensing N1, and MC-N1 does not depend on the
+data, so subtracting it from both would cancel it in the difference), and
 compared with the first-order ("primary") term M_Kφ² C^φφ_L of plain K, where M_Kφ is the
 unit-normalised K's response to φ (the hardening's response matrix). Prints a table and
 the ratios of the bin-summed biases; ``--json`` writes them.
@@ -91,7 +93,7 @@ def main(argv=None) -> int:
         err = got[(True, "none")][2]
         rows["plain"].append((got[(True, "none")][0] - got[(False, "none")][0]) / err)
         rows["hardened"].append((got[(True, "lensing")][0] - got[(False, "lensing")][0]) / err)
-        rows["hardened_n1"].append((got[(True, "lensing")][1] - got[(False, "lensing")][1]) / err)
+        rows["hardened_n1"].append((got[(True, "lensing")][1] - got[(False, "lensing")][0]) / err)
         rows["primary"].append(primary / err)
         print(f"sky {seed + 1}/{a.skies} done ({time.time() - t0:.0f} s)", flush=True)
     res = {"config": {**vars(a), "edges": edges}, "bins": {}, "sum": {}}

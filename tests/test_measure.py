@@ -380,7 +380,7 @@ def test_lensing_hardening_and_mc_n1_remove_the_lensing_bias(tmp_path):
         err = got[(True, "none")][2]
         bias["plain"].append((got[(True, "none")][0] - got[(False, "none")][0]) / err)
         bias["hardened"].append((got[(True, "lensing")][0] - got[(False, "lensing")][0]) / err)
-        bias["hardened_n1"].append((got[(True, "lensing")][1] - got[(False, "lensing")][1]) / err)
+        bias["hardened_n1"].append((got[(True, "lensing")][1] - got[(False, "lensing")][0]) / err)
         bias["primary"].append(primary / err)
     total = {k: float(np.mean(np.sum(v, axis=1))) for k, v in bias.items()}  # Σ_L bias/σ, mean over skies
     sem = {k: float(np.std(np.sum(v, axis=1), ddof=1) / np.sqrt(len(v))) for k, v in bias.items()}
@@ -389,9 +389,12 @@ def test_lensing_hardening_and_mc_n1_remove_the_lensing_bias(tmp_path):
     # ... that is the first-order lensing term plus a small positive N1
     off = abs(total["plain"] - 1.1 * total["primary"])
     assert off < 0.2 * total["primary"] + 2.5 * sem["plain"], (total, sem)
-    for k in ("hardened", "hardened_n1"):
-        assert total[k] < 0.5 * total["plain"], (k, total, sem)  # at least halved, surely
-        assert total[k] < total["plain"] / 5 + 2.5 * sem[k], (k, total, sem)  # consistent with ≥ 5×
+    # hardening alone: the bias at least halved (≈ 4× on many skies: the hardened N1 remains)
+    assert total["hardened"] < 0.5 * total["plain"], (total, sem)
+    # MC-N1 (subtracted from the lensed sky only: MC-N1 does not depend on the data, and the
+    # unlensed sky has no lensing N1) takes out what hardening leaves: consistent with ≥ 10×
+    assert abs(total["hardened_n1"]) < total["plain"] / 10 + 2.5 * sem["hardened_n1"], (total, sem)
+    assert total["hardened"] - total["hardened_n1"] > 0  # the subtracted N1 is positive
 
 
 def test_noise_files_and_theory_simulations(tmp_path, gauss_dir):
