@@ -54,4 +54,9 @@ def run(args) -> int:
         if isinstance(v, dict):
             print(f"{name:34s} {v['seconds']:9.4f} {v['fft_units']:10.2f} "
                   f"{v['work_fft_units']:11.2f} {v['transforms']:11d}")
+    for name, v in res.items():
+        if name.startswith("rdn0_simulation") and isinstance(v, dict):
+            g = v["analysis_grid"]
+            print(f"{name}: work units are FFTs of its analysis grid {g[0]}x{g[1]}; "
+                  f"{v.get('pruned_transforms', 0)} of its transforms are pruned (low-L outputs)")
     return 0
