@@ -124,12 +124,16 @@ def cluster_model_harm(geometry: FlatSkyGeometry, det: Detections, freqs_ghz, fw
         return out
     beams = [beam_grid(geometry, f) for f in fwhms_arcmin]
     theta = np.asarray(det.extra["theta500"], float)
+    sed = T_CMB * 1e6 * tsz_sed(np.asarray(freqs_ghz, float))
     for t in np.unique(theta):
+        if not np.isfinite(t) or t <= 0:
+            raise ValueError(f"theta500_arcmin must be > 0, got {t!r}")
         sel = theta == t
         d = delta_harm(geometry, det.iy[sel], det.ix[sel], det.amp[sel])
-        temps = cluster_templates(geometry, freqs_ghz, beams, t)
-        for o, f in zip(out, temps):
-            o += d * f
+        prof = gnfw_fourier_profile(geometry.lmap * t * ARCMIN)
+        # the templates of cluster_templates one channel at a time (no stacked copy)
+        for o, s, b in zip(out, sed, beams):
+            o += d * (s * prof * b)
     return out
 
 

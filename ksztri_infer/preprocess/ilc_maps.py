@@ -31,7 +31,7 @@ from .. import __version__
 from ..config import Field, validate
 from ..flatsky.io import atomic_dir, write_map
 from ..flatsky.masks import fourier_mask, wn
-from ..flatsky.spectra import gaussian_beam
+from ..flatsky.spectra import gaussian_beam, spectrum_to_grid
 from ..instruments import get_instrument
 from .ilc import (
     VARIANTS,
@@ -43,7 +43,7 @@ from .ilc import (
 )
 from .splitmaps import find_split_maps
 
-__all__ = ["ILC_SCHEMA", "ILCResult", "load_ilc_config", "compute_ilc", "run_ilc"]
+__all__ = ["ILC_SCHEMA", "ILCResult", "load_ilc_config", "compute_ilc", "run_ilc", "load_ilc"]
 
 
 def _pos(v):
@@ -145,6 +145,40 @@ class ILCResult:
         return {v: g.harm2map(self.ilc.combine_deconvolved(g, harms, v))
                 for v in cfg["variants"]}
 
+    def channel_filters(self, variant: str) -> list:
+        """Per channel the 2D filter F_i(l) = w_i(ℓ)/B_i(ℓ) (0 where B_i < ``beam_floor`` or
+        |l| > ``lmax``), so that the ILC of masked channel maps T_i is Σ_i F_i FFT(mask·T_i)
+        (what :meth:`split_maps` computes, up to round-off); built once per variant."""
+        cache = self.__dict__.setdefault("_filters", {})
+        if variant not in cache:
+            g, cfg = self.geometry, self.cfg
+            w = self.ilc.weights(variant)
+            out = []
+            for i, c in enumerate(self.channels):
+                b = spectrum_to_grid(c.beam, g.lmap)
+                ok = (b >= cfg["beam_floor"]) & (g.lmap <= cfg["lmax"])
+                f = np.zeros(g.hshape)
+                f[ok] = spectrum_to_grid(w[i], g.lmap)[ok] / b[ok]
+                out.append(f)
+            cache[variant] = out
+        return cache[variant]
+
+    def combine_maps(self, maps: dict, variants=None) -> dict:
+        """``{variant: ILC map}`` of one set of real beam-convolved channel maps
+        (``maps[channel]``, unmasked; every ILC channel): :meth:`split_maps` for arrays, with
+        the per-channel filters of :meth:`channel_filters` (cheaper when applied to many map
+        sets, e.g. the foreground components of one sky)."""
+        g = self.geometry
+        variants = self.cfg["variants"] if variants is None else list(variants)
+        harms = [g.map2harm(maps[c.name] * self.mask) for c in self.channels]
+        out = {}
+        for v in variants:
+            acc = np.zeros(g.hshape, complex)
+            for f, h in zip(self.channel_filters(v), harms):
+                acc += f * h
+            out[v] = g.harm2map(acc)
+        return out
+
 
 def load_ilc_config(config: dict | None = None) -> dict:
     """Validate an ILC config (mapping or ``None`` = defaults) against :data:`ILC_SCHEMA`."""
@@ -230,6 +264,49 @@ def compute_ilc(split_set, config: dict | None = None, keep_maps: bool = True,
     finally:
         bar.close()
     return result
+
+
+def load_ilc(ilc_dir, maps_dir=None, variants=None) -> ILCResult:
+    """The ILC a ``ksztri ilc`` folder describes, without its maps: an :class:`ILCResult`
+    whose :meth:`~ILCResult.split_maps` applies that run's weights to other maps.
+
+    The weights are rebuilt from the stored coadd covariance (``ilc_spectra.npz``), the
+    config (``ilc.json``) and the channels of the maps it combined (``maps_dir``: default
+    the folder ``ilc.json`` names; their FITS cards, as :func:`compute_ilc` read them), and
+    checked against ``ilc_weights.npz``. ``variants``: the variants to keep (default all).
+    """
+    ilc_dir = Path(ilc_dir)
+    path = ilc_dir / "ilc.json"
+    if not path.is_file():
+        raise ValueError(f"{ilc_dir} is not a ksztri ilc output (no ilc.json)")
+    info = json.loads(path.read_text())
+    cfg = load_ilc_config(info["config"])
+    if variants is not None:
+        missing = [v for v in variants if v not in cfg["variants"]]
+        if missing:
+            raise ValueError(f"{ilc_dir} has no ILC variant(s) {missing}; it has {cfg['variants']}")
+        cfg["variants"] = list(variants)
+    split_set = find_split_maps(maps_dir if maps_dir is not None else info["maps_dir"], cfg["channels"])
+    channels = _channel_meta(cfg, split_set)
+    names = [c.name for c in channels]
+    with np.load(ilc_dir / "ilc_spectra.npz", allow_pickle=False) as z:
+        spectra = {k: z[k] for k in z.files}
+    if [str(c) for c in spectra["channels"]] != names:
+        raise ValueError(f"{ilc_dir}: its channels {list(spectra['channels'])} are not those of the "
+                         f"maps {names}")
+    ilc = HarmonicILC(channels, spectra["cov_coadd" if cfg["weights_from"] == "coadd" else "cov_split"],
+                      cfg["lmax"], cfg["beam_floor"], cfg["cib"]["beta"], cfg["cib"]["t_k"],
+                      cfg["cib"]["ref_ghz"], cfg["regularization"])
+    weights = {v: ilc.weights(v) for v in cfg["variants"]}
+    with np.load(ilc_dir / "ilc_weights.npz", allow_pickle=False) as z:
+        for v, w in weights.items():
+            stored = z[f"weights_{v}"]
+            if stored.shape != w.shape or not np.allclose(w, stored, rtol=1e-9, atol=1e-12):
+                raise ValueError(f"{ilc_dir}: the weights rebuilt from ilc_spectra.npz differ from "
+                                 f"ilc_weights.npz ({v})")
+    mask = split_set.mask()
+    return ILCResult(cfg, split_set.geometry, channels, split_set.n_splits, wn(mask, 2), mask, ilc,
+                     weights, spectra)
 
 
 def run_ilc(maps_dir, out_dir, config: dict | None = None, plots: bool = False,

@@ -2,7 +2,8 @@
 
 The thin writer around :func:`~ksztri_infer.preprocess.source_pipeline.find_sources`:
 everything goes into an :class:`~ksztri_infer.flatsky.io.atomic_dir`, so a failed run
-leaves no partial output folder.
+leaves no partial output folder. :func:`read_sources` reads the catalogues back (the
+detections whose models were subtracted, e.g. for the foreground template of that sky).
 """
 
 from __future__ import annotations
@@ -10,6 +11,7 @@ from __future__ import annotations
 import json
 import shutil
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -18,7 +20,7 @@ from ..flatsky import ARCMIN, atomic_dir, atomic_path, write_map
 from .clusters import cluster_table
 from .sources import Detections, source_table
 
-__all__ = ["write_sources"]
+__all__ = ["write_sources", "read_sources", "WrittenSources"]
 
 
 def write_sources(result, split_set, out_dir: Path, plots: bool, t0: float) -> None:
@@ -57,6 +59,87 @@ def write_sources(result, split_set, out_dir: Path, plots: bool, t0: float) -> N
         result.summary["elapsed_s"] = round(time.time() - t0, 3)
         (tmp / "sources_summary.json").write_text(json.dumps(result.summary, indent=1,
                                                              default=float))
+
+
+@dataclass
+class WrittenSources:
+    """The catalogues of a ``ksztri sources`` folder: ``specs`` (per channel processed,
+    ``{freq_ghz, fwhm_arcmin}``, as the models used), ``point_sources`` (per channel,
+    :class:`~.sources.Detections` with ``amp`` in Jy), ``clusters`` (Detections with ``amp``
+    = Y in sr and ``extra["theta500"]`` in arcmin; ``None`` when cluster finding was off),
+    ``summary`` (``sources_summary.json``)."""
+
+    specs: dict
+    point_sources: dict
+    clusters: object
+    summary: dict
+
+    def point_source_models_harm(self, geometry) -> dict:
+        """Per channel the subtracted point-source models, harmonic (μK_CMB·sr,
+        beam-convolved), as :func:`~.source_pipeline.find_sources` builds them."""
+        from ..seds import uk_per_jy_sr
+        from .sources import beam_grid, point_source_model_harm
+
+        out = {c: np.zeros(geometry.hshape, complex) for c in self.specs}
+        for c, det in self.point_sources.items():
+            spec = self.specs[c]
+            out[c] = point_source_model_harm(geometry, det, beam_grid(geometry, spec["fwhm_arcmin"]),
+                                             float(uk_per_jy_sr(spec["freq_ghz"])))
+        return out
+
+    def cluster_models_harm(self, geometry) -> dict:
+        """Per channel the subtracted cluster models, harmonic (as find_sources builds them)."""
+        from .clusters import cluster_model_harm
+
+        names = list(self.specs)
+        if self.clusters is None or not len(self.clusters):
+            return {c: np.zeros(geometry.hshape, complex) for c in names}
+        mods = cluster_model_harm(geometry, self.clusters, [self.specs[c]["freq_ghz"] for c in names],
+                                  [self.specs[c]["fwhm_arcmin"] for c in names])
+        return dict(zip(names, mods))
+
+    def models_harm(self, geometry) -> dict:
+        """Per channel everything ``ksztri sources`` subtracted from every split (harmonic)."""
+        pt, cl = self.point_source_models_harm(geometry), self.cluster_models_harm(geometry)
+        return {c: pt[c] + cl[c] for c in self.specs}
+
+
+def read_sources(out_dir) -> WrittenSources:
+    """Read the catalogues and summary ``ksztri sources`` wrote to ``out_dir`` (the inverse
+    of :func:`write_sources` for what the models need; positions and fluxes are float64
+    in the tables, so the models rebuilt are those subtracted)."""
+    from astropy.table import Table
+
+    out_dir = Path(out_dir)
+    path = out_dir / "sources_summary.json"
+    if not path.is_file():
+        raise ValueError(f"{out_dir} is not a ksztri sources output (no sources_summary.json)")
+    summary = json.loads(path.read_text())
+    specs = {c: {"freq_ghz": float(v["freq_ghz"]), "fwhm_arcmin": float(v["fwhm_arcmin"])}
+             for c, v in summary["channels"].items()}
+    pts = {}
+    t = Table.read(out_dir / "point_sources.fits")
+    chan = np.array([x.decode() if isinstance(x, bytes) else str(x) for x in t["channel"]])
+    for c in summary["n_point_sources"]:
+        sel = chan == c
+        pts[c] = Detections(*(np.asarray(t[k][sel], float) for k in ("y_pix", "x_pix")),
+                            np.asarray(t["flux"][sel], float) * 1e-3,
+                            np.asarray(t["flux_err"][sel], float) * 1e-3, np.asarray(t["snr"][sel], float),
+                            {})
+        if int(sel.sum()) != int(summary["n_point_sources"][c]):
+            raise ValueError(f"{out_dir}: point_sources.fits holds {int(sel.sum())} sources of {c}, "
+                             f"the summary {summary['n_point_sources'][c]}")
+    clusters = None
+    if summary["config"]["clusters"]["enabled"] and summary.get("cluster_channels"):
+        t = Table.read(out_dir / "clusters.fits")
+        a2 = ARCMIN**2
+        clusters = Detections(np.asarray(t["y_pix"], float), np.asarray(t["x_pix"], float),
+                              np.asarray(t["Y"], float) * a2, np.asarray(t["Y_err"], float) * a2,
+                              np.asarray(t["snr"], float), {"theta500": np.asarray(t["theta500"], float)})
+        if len(clusters) != int(summary["n_clusters"]):
+            raise ValueError(f"{out_dir}: clusters.fits holds {len(clusters)} clusters, the summary "
+                             f"{summary['n_clusters']}")
+    return WrittenSources(specs, pts, clusters, summary)
 
 
 def _write_table(path, tables, geom, kind):
