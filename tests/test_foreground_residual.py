@@ -63,3 +63,64 @@ def test_same_seed_same_residual(sim, residuals):
 def test_holes_refused(sim):
     with pytest.raises(ValueError, match="holes"):
         ResidualBuilder(sim, {"holes": {"enabled": True}}, {}, VARIANTS)
+
+
+@pytest.fixture(scope="module")
+def written(tmp_path_factory):
+    """The SKY of these tests, seed 5, through ksztri simulate → sources → ilc on disk."""
+    import yaml
+
+    from ksztri_infer.cli import main
+
+    d = tmp_path_factory.mktemp("written")
+    (d / "sky.yaml").write_text(yaml.safe_dump(SKY))
+    (d / "src.yaml").write_text(yaml.safe_dump(SRC))
+    assert main(["simulate", "--config", str(d / "sky.yaml"), "--out", str(d / "sky"), "--seed", "5",
+                 "--quiet"]) == 0
+    assert main(["sources", "--config", str(d / "src.yaml"), "--maps", str(d / "sky"),
+                 "--out", str(d / "sources")]) == 0
+    assert main(["ilc", "--maps", str(d / "sources"), "--out", str(d / "ilc"), "--quiet"]) == 0
+    return d
+
+
+def test_written_catalogues_rebuild_the_subtracted_models(written):
+    from ksztri_infer.flatsky import read_map
+    from ksztri_infer.preprocess.source_output import read_sources
+
+    s = read_sources(written / "sources")
+    assert sum(len(d) for d in s.point_sources.values()) > 0
+    g, _ = read_map(written / "sky" / "maps" / "f090_split0.fits")
+    models = s.models_harm(g)
+    for c in s.specs:
+        _, sky = read_map(written / "sky" / "maps" / f"{c}_split2.fits")
+        _, cleaned = read_map(written / "sources" / "maps" / f"{c}_split2.fits")
+        m = g.harm2map(models[c])
+        assert np.max(np.abs(sky - cleaned - m)) < 1e-9 * max(1.0, np.max(np.abs(m))), c
+
+
+def test_ilc_filters_equal_split_maps(written):
+    from ksztri_infer.preprocess.ilc_maps import load_ilc
+    from ksztri_infer.preprocess.splitmaps import find_split_maps
+
+    ilc = load_ilc(written / "ilc", written / "sources", VARIANTS)
+    maps = find_split_maps(written / "sources")
+    direct = ilc.split_maps(maps, 1)
+    via = ilc.combine_maps({c: maps.read(c, 1) for c in maps.channels})
+    for v in VARIANTS:
+        np.testing.assert_allclose(via[v], direct[v], rtol=0, atol=1e-10 * np.max(np.abs(direct[v])))
+
+
+def test_written_sky_equals_in_memory_residual(written, sim, residuals):
+    # the written sky's own models and ILC give the residual the in-memory pipeline gives
+    # (up to the float32 FITS maps the written run detected sources in)
+    from ksztri_infer.biases.fg_residual import WrittenSky
+
+    w = WrittenSky(written / "sky", written / "sources", written / "ilc", VARIANTS)
+    res = w.residuals()
+    assert res.seed == 5 and res.info["n_point_sources"] == residuals.info["n_point_sources"]
+    for c in residuals.maps:
+        for v in VARIANTS:
+            a, b = res.maps[c][v], residuals.maps[c][v]
+            assert np.max(np.abs(a - b)) <= 1e-5 * max(np.max(np.abs(b)), 1e-3 * np.max(
+                np.abs(residuals.maps["total"][v]))), (c, v)
+    np.testing.assert_allclose(res.cl_tot["mv"][100:], residuals.cl_tot["mv"][100:], rtol=1e-6)

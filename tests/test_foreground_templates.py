@@ -123,3 +123,28 @@ def test_same_seed_same_template():
         np.testing.assert_array_equal(a["estimators"]["mv"]["components"][c]["samples"],
                                       b["estimators"]["mv"]["components"][c]["samples"])
     assert a["estimators"]["mv"]["filter"] == b["estimators"]["mv"]["filter"]
+
+
+def test_file_reads_as_a_likelihood_table(tfile):
+    # the L array (= L_centers) lets a likelihood's table component read the file itself
+    from ksztri_infer.inference.templates import header_convention, read_table
+
+    t = load_foreground_template(tfile, "mv")
+    L, vals, header = read_table(tfile, column="dclkk__mv__total")
+    np.testing.assert_array_equal(L, t.L_centers)
+    np.testing.assert_array_equal(vals, t.dclkk["total"])
+    assert header_convention(header) == "unit"
+
+
+def test_written_sky_config_checks():
+    from ksztri_infer.biases.fg_config import validate_foreground_config
+    from ksztri_infer.config import ConfigError
+
+    data = {"sky": "s", "sources": "p", "ilc": "i"}
+    assert validate_foreground_config({"data": data})["data"] == data
+    with pytest.raises(ConfigError, match="data.ilc"):
+        validate_foreground_config({"data": {"sky": "s", "sources": "p"}})
+    with pytest.raises(ConfigError, match="n_sims"):
+        validate_foreground_config({"data": data, "n_sims": 4})
+    with pytest.raises(ConfigError, match="mean_field"):
+        validate_foreground_config({"data": data, "mean_field": "sims"})

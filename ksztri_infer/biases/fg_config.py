@@ -1,9 +1,10 @@
 """The foreground-template YAML schema (``ksztri templates foreground --config``).
 
-Every key has a default (``docs/foregrounds.md``, "Configuration"): the default sky of
-the simulator, the paper's source and cluster thresholds, the measurement's baseline
-filter (ℓ 3000–4000, its L bins and Fourier mask) and the two baseline estimators (MV in
-every leg; one leg tSZ+CIB-nulled), each plain and lensing-hardened.
+Every key has a default (``docs/foregrounds.md``, "Configuration"): simulated skies
+(``data`` unset; or one written sky's folders), the default sky of the simulator, the
+paper's source and cluster thresholds, the measurement's baseline filter (ℓ 3000–4000,
+its L bins and Fourier mask) and the two baseline estimators (MV in every leg; one leg
+tSZ+CIB-nulled), each plain and lensing-hardened.
 """
 
 from __future__ import annotations
@@ -48,6 +49,12 @@ def _estimators_ok(v):
 
 FOREGROUND_SCHEMA = {
     "sky": Field(dict, default={}, doc="simulator config merged over the default sky"),
+    "data": {
+        "sky": Field(str, default=None, nullable=True,
+                     doc="a ksztri simulate folder: the template of that one sky (with sources, ilc)"),
+        "sources": Field(str, default=None, nullable=True, doc="the ksztri sources run on it"),
+        "ilc": Field(str, default=None, nullable=True, doc="the ksztri ilc run on that"),
+    },
     "seed": Field(int, default=0, check=lambda v: v >= 0, why="must be ≥ 0"),
     "n_sims": Field(int, default=8, check=lambda v: v >= 3, why="must be ≥ 3 (leave-one-out mean field)"),
     "subtract": Field(bool, default=True, doc="source and cluster finding on the full sky"),
@@ -87,9 +94,26 @@ FOREGROUND_SCHEMA = {
 }
 
 
+#: keys that describe the simulated skies, which a written sky (``data``) fixes itself
+DATA_FIXES = ("sky", "seed", "n_sims", "subtract", "sources", "detect_in_mask", "ilc")
+
+
 def validate_foreground_config(cfg: dict | None) -> dict:
     """Validated config with defaults; ConfigError naming the key on bad input."""
     out = validate(cfg, FOREGROUND_SCHEMA)
+    d = out["data"]
+    given = [k for k in ("sky", "sources", "ilc") if d[k] is not None]
+    if given and len(given) < 3:
+        missing = [k for k in ("sky", "sources", "ilc") if d[k] is None]
+        raise ConfigError(f"config key data.{missing[0]}: data needs sky, sources and ilc folders")
+    if given:
+        clash = [k for k in DATA_FIXES if k in (cfg or {})]
+        if clash:
+            raise ConfigError(f"config key {clash[0]}: not used with data (the written sky fixes its "
+                              "simulator config, seed, source subtraction and ILC)")
+        if out["mean_field"] != "gaussian":
+            raise ConfigError("config key mean_field: a single written sky (data) needs the per-sky "
+                              "gaussian mean field")
     if out["lmin"] >= out["lmax"]:
         raise ConfigError(f"config key lmin ({out['lmin']}) must be < lmax ({out['lmax']})")
     for e in out["estimators"]:

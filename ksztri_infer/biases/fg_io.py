@@ -6,8 +6,10 @@ estimator ``e`` and component ``c``: ``dclkk__e__c``, ``dclkk_err__e__c``,
 (per realisation); ``amplitude_weights__e``; ``cross__e`` and
 ``cross_err__e`` (total − Σ components); ``poisson__e__p`` (analytic, populations p);
 ``filter__e`` (JSON: fingerprint, legs, lmin, lmax, L_edges, Fourier mask, C^tot hash,
-convention); ``cl_tot__v`` (the filter power, ℓ-indexed); ``L_edges``, ``L_centers``,
-``clkk_fiducial``; and ``provenance`` (JSON: command, full config, version, date, seeds).
+convention); ``cl_tot__v`` (the filter power, ℓ-indexed); ``L_edges``, ``L_centers``
+(and ``L``, the same: a likelihood's table component reads the file with ``column:
+dclkk__e__c``), ``clkk_fiducial``; and ``provenance`` (JSON: command, full config,
+version, date, seeds, ``convention``).
 
 :func:`load_foreground_template` refuses a template whose filter is not the one asked
 for (a KPair, or the record of one): the estimator fingerprint must match, or — with
@@ -36,7 +38,7 @@ def save_foreground_templates(path, tpl: dict, command: str | None = None) -> Pa
     path = Path(path)
     if path.suffix != ".npz":
         raise ValueError(f"--out must end in .npz, got {path}")
-    arr = {"L_edges": tpl["L_edges"], "L_centers": tpl["L_centers"],
+    arr = {"L_edges": tpl["L_edges"], "L_centers": tpl["L_centers"], "L": tpl["L_centers"],
            "clkk_fiducial": tpl["clkk_fiducial"], "components": np.array(tpl["components"]),
            "estimators": np.array(list(tpl["estimators"]))}
     for v, cl in tpl["cl_tot"].items():

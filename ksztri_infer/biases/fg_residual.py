@@ -25,11 +25,20 @@
 
 Holes (inpainting) are refused: a constrained realisation is not a linear function of
 the maps, so the difference of two skies would not isolate the foregrounds.
+
+:class:`WrittenSky`: the same residual for a sky that was simulated *and processed* on
+disk (``ksztri simulate`` → ``ksztri sources`` → ``ksztri ilc`` folders, as the demo
+makes them): its foregrounds are redrawn from the simulator config and seed in
+``truth.json`` (named streams: the same numbers as the written maps), the models are
+those the sources run subtracted (rebuilt from its catalogues) and the weights those of
+the ILC run, so nothing is searched for or fitted again.
 """
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
@@ -38,7 +47,8 @@ from ..preprocess import ArraySplitMaps, compute_ilc, find_sources
 from ..preprocess.sources import beam_grid, point_source_model_harm
 from ..seds import uk_per_jy_sr
 
-__all__ = ["FOREGROUNDS", "COMPONENT_NAMES", "Residuals", "ResidualBuilder"]
+__all__ = ["FOREGROUNDS", "COMPONENT_NAMES", "Residuals", "ResidualBuilder", "WrittenSky",
+           "residual_maps"]
 
 #: foreground components of the simulator, in report order
 FOREGROUNDS = ("tsz", "radio", "dusty", "cib_clustered", "late_ksz")
@@ -119,42 +129,151 @@ class ResidualBuilder:
         ilc = compute_ilc(ArraySplitMaps(g, cleaned, freqs, fwhm, mask), self.ilc_cfg,
                           keep_maps=False)
         del cleaned
-        cl_tot = {v: np.asarray(ilc.spectra[f"cl_tot_{v}"], float) for v in self.variants}
+        specs = {c.name: {"freq_ghz": c.freq_ghz, "fwhm_arcmin": c.fwhm_arcmin} for c in chans}
+        return residual_maps(sim, g, chans, r.channel_components, specs, dets, models_cl, ilc,
+                             self.variants, info, int(seed), r.catalog)
 
-        # per-channel residuals of every component (real maps, beamed)
-        per = {c: {} for c in (*FOREGROUNDS, "unattributed")}
-        for ch in chans:
-            n = ch.name
-            b2d = spectrum_to_grid(sim.beam(ch), g.lmap)
-            comps = r.channel_components[n]
-            beamed = {c: g.harm2map(comps[c] * b2d) if c in comps else None for c in FOREGROUNDS}
-            m_radio = np.zeros(g.hshape, complex)
-            m_dusty = np.zeros(g.hshape, complex)
-            m_none = np.zeros(g.hshape, complex)
-            det = dets.get(n)
-            if det is not None and len(det):
-                fr, fd = _attribution(det, beamed["radio"], beamed["dusty"])
-                bg, u = beam_grid(g, fwhm[n]), float(uk_per_jy_sr(freqs[n]))
-                for frac, acc in ((fr, m_radio), (fd, m_dusty), (1.0 - fr - fd, m_none)):
-                    if np.any(frac != 0):
-                        acc += point_source_model_harm(
-                            g, type(det)(det.iy, det.ix, det.amp * frac, det.err, det.snr, det.extra),
-                            bg, u)
-            models = {"tsz": models_cl[n], "radio": m_radio, "dusty": m_dusty}
-            for c in FOREGROUNDS:
-                mp = beamed[c] if beamed[c] is not None else np.zeros(g.shape)
-                if c in models and np.any(models[c] != 0):
-                    mp = mp - g.harm2map(models[c])
-                per[c][n] = mp
-            per["unattributed"][n] = -g.harm2map(m_none)
-        maps = {}
-        for c, chmaps in per.items():
-            one = ArraySplitMaps(g, {n: [chmaps[n]] for n in names}, freqs, fwhm, mask)
-            maps[c] = ilc.split_maps(one, 0)
-        maps["total"] = {v: sum(maps[c][v] for c in per) for v in self.variants}
-        return Residuals(int(seed), g, mask, maps, cl_tot,
-                         {v: np.asarray(ilc.weights[v], float) for v in self.variants}, info,
-                         r.catalog)
+
+class WrittenSky:
+    """The residual maps of one written, processed simulated sky (module doc).
+
+    ``sky_dir``: a ``ksztri simulate`` folder (``truth.json``: the full simulator config
+    and the seed); ``sources_dir``: the ``ksztri sources`` run on it (catalogues, summary,
+    the cleaned maps' FITS cards and ``mask.fits``); ``ilc_dir``: the ``ksztri ilc`` run on
+    that (weights rebuilt and checked, :func:`~ksztri_infer.preprocess.ilc_maps.load_ilc`).
+    Call :meth:`residuals` for the :class:`Residuals` (seed = the sky's).
+    """
+
+    def __init__(self, sky_dir, sources_dir, ilc_dir, variants):
+        from ..preprocess.ilc_maps import load_ilc
+        from ..preprocess.source_output import read_sources
+        from ..sky import SkySimulator
+
+        self.sky_dir, self.sources_dir, self.ilc_dir = Path(sky_dir), Path(sources_dir), Path(ilc_dir)
+        path = self.sky_dir / "truth.json"
+        if not path.is_file():
+            raise ValueError(f"{sky_dir} is not a ksztri simulate output (no truth.json)")
+        self.truth = json.loads(path.read_text())
+        self.sim = SkySimulator(self.truth["config"])
+        self.seed = int(self.truth["seed"])
+        self.variants = list(dict.fromkeys(variants))
+        self.sources = read_sources(self.sources_dir)
+        if self.sources.summary["config"]["holes"]["enabled"]:
+            raise ValueError(f"{sources_dir}: holes were inpainted (not linear); the foreground "
+                             "residual needs subtraction only")
+        self.ilc = load_ilc(self.ilc_dir, maps_dir=self.sources_dir, variants=self.variants)
+        self.mask = self.ilc.mask
+        g, gi = self.sim.written_geometry(), self.ilc.geometry
+        if g.shape != gi.shape or not np.allclose(g.res_yx, gi.res_yx, rtol=1e-9):
+            raise ValueError(f"{sky_dir}: the simulator's geometry {g.shape} is not that of the "
+                             f"maps of {sources_dir} {gi.shape}")
+        names = set(self.sim.instrument.channel_names)
+        extra = sorted(set(self.sources.specs) - names) + sorted(
+            {c.name for c in self.ilc.channels} - names)
+        if extra:
+            raise ValueError(f"channel(s) {extra} of {sources_dir} / {ilc_dir} are not the "
+                             f"simulator's {sorted(names)}")
+
+    def foregrounds_on(self) -> list:
+        return [c for c in FOREGROUNDS if self.sim.enabled(c)]
+
+    def residuals(self) -> Residuals:
+        """The residual maps of the written sky (its own models, its own ILC weights)."""
+        sim = self.sim
+        # only the foregrounds (the CMB, the patchy kSZ and the noise cancel from r), and
+        # only their unbeamed harmonic maps per channel: the same named streams as the
+        # written sky, without its (unused) total maps
+        active = sim.active_components({"cmb": False, "patchy_ksz": False, "noise": False})
+        fields = sim.draw_fields(self.seed, active, keep_parts=True)
+        chans = list(sim.instrument.channels)
+
+        def components(ch):  # one channel's unbeamed foregrounds, when residual_maps needs them
+            parts = {}
+            sim.channel_sky(fields, ch, parts, active)
+            return {**fields.parts, **parts}
+
+        info = {"seed": self.seed, **{k: int(v) if isinstance(v, (int, np.integer)) else v
+                                      for k, v in fields.info.items()}}
+        want = self.truth.get("n_clusters")
+        if want is not None and info.get("n_clusters", want) != want:
+            raise ValueError(f"{self.sky_dir}: the redrawn sky has {info['n_clusters']} clusters, "
+                             f"truth.json {want} (another simulator version?)")
+        s = self.sources
+        g = sim.written_geometry()
+        summ = s.summary
+        info["n_point_sources"] = {c: int(v) for c, v in summ["n_point_sources"].items()}
+        info["n_clusters_found"] = int(summ["n_clusters"])
+        info["sigma_mjy"] = {c: float(v) for c, v in summ["point_source_sigma_mjy"].items()}
+        info["snr_min"] = float(summ["config"]["sources"]["snr_min"])
+        info["written_sky"] = {"sky": str(self.sky_dir), "sources": str(self.sources_dir),
+                               "ilc": str(self.ilc_dir)}
+        return residual_maps(sim, g, chans, components, s.specs, s.point_sources, s.cluster_models_harm(g),
+                             self.ilc, self.variants, info, self.seed, {})
+
+
+def residual_maps(sim, g, chans, components, specs: dict, dets: dict, models_cl: dict, ilc,
+                  variants, info: dict, seed: int, catalogs=None) -> Residuals:
+    """:class:`Residuals` on geometry ``g`` of a sky whose unbeamed foregrounds per channel
+    are ``components[channel][component]`` (harmonic; or ``components(channel)`` returning
+    that dict, called once per channel), for the subtracted models — point sources ``dets``
+    (per channel, Detections with fluxes in Jy) and cluster models ``models_cl`` (per
+    channel, harmonic) — and the ILC ``ilc`` (an :class:`~ksztri_infer.preprocess.ILCResult`:
+    its weights, filters and mask), module doc. ``chans``: the simulator's channels;
+    ``specs``: per channel ``{freq_ghz, fwhm_arcmin}`` of the models.
+
+    Channel by channel, each component's residual map is masked, transformed and added
+    to its ILC sums Σ_i F_i FFT(mask · r_i) (:meth:`~ksztri_infer.preprocess.ILCResult.
+    channel_filters`), so at most one channel's maps are held."""
+    variants = list(variants)
+    cl_tot = {v: np.asarray(ilc.spectra[f"cl_tot_{v}"], float) for v in variants}
+    parts_all = (*FOREGROUNDS, "unattributed")
+    acc = {c: {v: np.zeros(g.hshape, complex) for v in variants} for c in parts_all}
+    filters = {v: ilc.channel_filters(v) for v in variants}
+    by_name = {ch.name: ch for ch in chans}
+    for i, ich in enumerate(ilc.channels):
+        n = ich.name
+        ch = by_name[n]
+        b2d = spectrum_to_grid(sim.beam(ch), g.lmap)
+        comps = components(ch) if callable(components) else components[n]
+        det = dets.get(n)
+        attribute = det is not None and len(det) > 0
+        # real beamed truth maps: radio and dusty where detections are attributed by them
+        beamed = {c: g.harm2map(comps[c] * b2d) for c in ("radio", "dusty") if c in comps and attribute}
+        m_radio = np.zeros(g.hshape, complex)
+        m_dusty = np.zeros(g.hshape, complex)
+        m_none = np.zeros(g.hshape, complex)
+        if attribute:
+            fr, fd = _attribution(det, beamed.get("radio"), beamed.get("dusty"))
+            bg = beam_grid(g, specs[n]["fwhm_arcmin"])
+            u = float(uk_per_jy_sr(specs[n]["freq_ghz"]))
+            for frac, m in ((fr, m_radio), (fd, m_dusty), (1.0 - fr - fd, m_none)):
+                on = frac != 0  # only the detections with a share (the cost is ∝ their number)
+                if np.any(on):
+                    m += point_source_model_harm(
+                        g, type(det)(det.iy[on], det.ix[on], det.amp[on] * frac[on], det.err[on],
+                                     det.snr[on], {}), bg, u)
+        models = {"tsz": models_cl.get(n), "radio": m_radio, "dusty": m_dusty, "unattributed": m_none}
+        for c in parts_all:
+            mod = models.get(c)
+            has_model = mod is not None and np.any(mod != 0)
+            if c in beamed:
+                mp = beamed.pop(c) - g.harm2map(mod) if has_model else beamed.pop(c)
+            elif c in comps:
+                mp = g.harm2map(comps[c] * b2d - mod if has_model else comps[c] * b2d)
+            elif has_model:
+                mp = -g.harm2map(mod)
+            else:
+                continue  # nothing of c in this channel
+            h = g.map2harm(mp * ilc.mask)
+            del mp
+            for v in variants:
+                acc[c][v] += filters[v][i] * h
+        del comps
+    maps = {c: {v: g.harm2map(acc[c].pop(v)) for v in variants} for c in parts_all}
+    maps["total"] = {v: sum(maps[c][v] for c in parts_all) for v in variants}
+    return Residuals(int(seed), g, ilc.mask, maps, cl_tot,
+                     {v: np.asarray(ilc.weights[v], float) for v in variants}, info,
+                     {} if catalogs is None else catalogs)
 
 
 def _attribution(det, radio_map, dusty_map):

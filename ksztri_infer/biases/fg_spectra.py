@@ -125,8 +125,10 @@ def dclkk_samples(ck: ComponentK, n0_form: str = "own") -> dict:
     if n0_form not in ("own", "rd_linear"):
         raise ValueError(f"n0_form must be 'own' or 'rd_linear', got {n0_form!r}")
     p, n = ck.pair, ck.n
-    if n < 3:
+    if n < 3 and not ck.mf:
         raise ValueError(f"the leave-one-out mean field needs ≥ 3 realisations, got {n}")
+    if n < 1:
+        raise ValueError("no realisation added")
     kab, kcd = np.array(ck.k_ab), np.array(ck.k_cd)
     pbar = {k: np.mean([pw[k] for pw in ck.power], axis=0) for k in ck.pkeys}
     n_ss = _n0(p, pbar, pbar) if n0_form == "rd_linear" else None

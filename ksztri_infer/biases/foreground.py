@@ -11,6 +11,12 @@ sub-threshold radio and dusty sources through the same estimators (:mod:`.poisso
 
 The residual is noise-free and the same in every split, so the cross-split C^× of a
 measurement equals the coadd spectrum computed here.
+
+With ``data: {sky, sources, ilc}`` the one realisation is a written, processed sky (the
+demo's): its foregrounds redrawn from its ``truth.json``, the models its ``ksztri
+sources`` run subtracted and its ``ksztri ilc`` weights (:class:`~.fg_residual.WrittenSky`);
+the template is then that sky's own foreground bias, with no scatter over skies (errors
+NaN).
 """
 
 from __future__ import annotations
@@ -25,7 +31,7 @@ from ..flatsky.masks import fourier_mask as make_fourier_mask
 from ..flatsky.masks import wn
 from .config import HARDENING
 from .fg_config import validate_foreground_config
-from .fg_residual import COMPONENT_NAMES, FOREGROUNDS, ResidualBuilder
+from .fg_residual import COMPONENT_NAMES, FOREGROUNDS, ResidualBuilder, WrittenSky
 from .fg_spectra import ComponentK, amplitude_weights, dclkk_samples, delta_amplitude
 from .inputs import analysis_grid
 from .kspectra import KPair
@@ -82,14 +88,26 @@ def build_foreground_templates(config: dict | None = None, progress=None) -> dic
 
     t0 = time.time()
     cfg = validate_foreground_config(config)
-    sim = SkySimulator(cfg["sky"])
     variants = list(dict.fromkeys(v for e in cfg["estimators"] for v in e["legs"]))
-    builder = ResidualBuilder(sim, cfg["sources"], cfg["ilc"], variants, subtract=cfg["subtract"],
-                              detect_in_mask=cfg["detect_in_mask"])
+    data = cfg["data"]
+    if data["sky"] is not None:
+        # the written sky itself: one realisation, its own models and ILC weights
+        written = WrittenSky(data["sky"], data["sources"], data["ilc"], variants)
+        sim, mask_native, base_seed = written.sim, written.mask, written.seed
+        seeds = [written.seed]
+
+        def realise(seed):
+            return written.residuals()
+    else:
+        sim = SkySimulator(cfg["sky"])
+        builder = ResidualBuilder(sim, cfg["sources"], cfg["ilc"], variants, subtract=cfg["subtract"],
+                                  detect_in_mask=cfg["detect_in_mask"])
+        mask_native, base_seed = builder.mask, cfg["seed"]
+        seeds = [cfg["seed"] + i for i in range(cfg["n_sims"])]
+        realise = builder
     Lmax = float(cfg["L_edges"][-1])
     native = sim.written_geometry()
     geom = analysis_grid(native, cfg["lmax"], Lmax, cfg["band"])
-    mask_native = builder.mask
     mask_an = _crop(native, mask_native, geom)
     w2, w4 = wn(mask_an, 2), wn(mask_an, 4)
     fm = cfg["fourier_mask"]
@@ -99,15 +117,15 @@ def build_foreground_templates(config: dict | None = None, progress=None) -> dic
     comps = [c for c in COMPONENT_NAMES if c in (*[f for f in FOREGROUNDS if sim.enabled(f)],
                                                    "unattributed", "total")]
     harms, cl_sky, weights, infos, cats = [], [], [], [], []
-    n = cfg["n_sims"]
-    for i in range(n):
-        res = builder(cfg["seed"] + i)
+    n = len(seeds)
+    for i, seed in enumerate(seeds):
+        res = realise(seed)
         harms.append({c: {v: native.transfer_harm(native.map2harm(res.maps[c][v]), geom)
                           for v in variants} for c in comps})
         cl_sky.append(res.cl_tot)
         weights.append(res.weights)
         infos.append(res.info)
-        if not cfg["subtract"]:
+        if not cfg["subtract"] and data["sky"] is None:
             cats.append(res.catalogs)
         if progress:
             progress(i + 1, n)
@@ -148,14 +166,14 @@ def build_foreground_templates(config: dict | None = None, progress=None) -> dic
         for c in comps:
             gauss = cfg["mean_field"] == "gaussian"
             ck = ComponentK(pair, w2, w4, cfg["smooth_2d_pixels"], mask=mask_an,
-                            n_mf=cfg["n_mf"] if gauss else 0, seed=cfg["seed"], name=c)
-            for i, h in enumerate(harms):
-                ck.add(h[c], index=cfg["seed"] + i)
+                            n_mf=cfg["n_mf"] if gauss else 0, seed=base_seed, name=c)
+            for seed, h in zip(seeds, harms):
+                ck.add(h[c], index=seed)
             d = dclkk_samples(ck, cfg["n0_form"])
             s = d["samples"]
             mean = s.mean(axis=0)
             rec["components"][c] = {
-                "dclkk": mean, "dclkk_err": s.std(axis=0, ddof=1) / np.sqrt(n), "samples": s,
+                "dclkk": mean, "dclkk_err": _sem(s), "samples": s,
                 "n0": d["n0_mean"], "raw": d["raw"].mean(axis=0),
                 "delta_A": delta_amplitude(mean, fid, wts),
                 "delta_A_samples": np.array([delta_amplitude(x, fid, wts) for x in s]),
@@ -163,8 +181,7 @@ def build_foreground_templates(config: dict | None = None, progress=None) -> dic
         parts = [c for c in comps if c not in ("total",)]
         tot = rec["components"]["total"]["samples"]
         cross = tot - sum(rec["components"][c]["samples"] for c in parts)
-        rec["cross_terms"] = {"dclkk": cross.mean(axis=0),
-                              "dclkk_err": cross.std(axis=0, ddof=1) / np.sqrt(n)}
+        rec["cross_terms"] = {"dclkk": cross.mean(axis=0), "dclkk_err": _sem(cross)}
         if pops:
             a_legs = leg_responses(wmean, freqs)
             rec["poisson"] = poisson_dclkk(pair, a_legs, freqs, pops, s_cut)
@@ -179,7 +196,7 @@ def build_foreground_templates(config: dict | None = None, progress=None) -> dic
         "config": cfg, "version": __version__, "L_edges": np.asarray(cfg["L_edges"], float),
         "L_centers": KPair(est_ab, est_ab, ["x"] * 4, cfg["L_edges"]).binner.centers,
         "clkk_fiducial": fid, "components": comps, "estimators": out_est,
-        "cl_tot": cl_tot, "w2": w2, "w4": w4, "n_sims": n, "seeds": [cfg["seed"] + i for i in range(n)],
+        "cl_tot": cl_tot, "w2": w2, "w4": w4, "n_sims": n, "seeds": seeds,
         "analysis_grid": {"shape": list(geom.shape),
                           "res_arcmin": list(map(float, np.atleast_1d(geom.res_arcmin)))},
         "info": infos, "poisson_s_cut_mjy": s_cut_mjy,
@@ -207,6 +224,14 @@ def poisson_cut_mjy(cfg: dict, infos: list, sim, pops) -> dict:
                 for k, c in enumerate(have)]
         out[p.name] = float(min(cuts)) if cuts else None
     return out
+
+
+def _sem(s) -> np.ndarray:
+    """Standard error of the mean over the rows of ``s``; NaN for a single realisation."""
+    s = np.asarray(s, float)
+    if s.shape[0] < 2:
+        return np.full(s.shape[1:], np.nan)
+    return s.std(axis=0, ddof=1) / np.sqrt(s.shape[0])
 
 
 def _crop(native, m, geom):
