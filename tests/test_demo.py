@@ -1,13 +1,17 @@
-"""ksztri demo: the injection's C^KK bookkeeping and the CLI's argument checks.
+"""ksztri demo: the injection's C^KK bookkeeping, the CLI's argument checks, and every
+step on a tiny patch (the foreground-template step and its use by the sampling).
 
 (The whole demo runs as `ksztri demo --fast` in .ci/run, outside the unit tests.)
 """
 
+import json
+
 import numpy as np
 import pytest
+import yaml
 
 from ksztri_infer.biases.pipeline import filter_pksz
-from ksztri_infer.commands.demo_run import TAU_RMS, _injection_files, format_summary
+from ksztri_infer.commands.demo_run import FG_PRIOR_SIGMA, TAU_RMS, _injection_files, format_summary, run_demo
 from ksztri_infer.sky.schema import read_cl_file
 from ksztri_infer.theory.templates import fiducial_template
 
@@ -47,8 +51,88 @@ def test_summary_and_bad_injection(capsys):
         "converged": True,
         "pksz_power_boost": None,
         "report": "x/report.md",
+        "foreground": {"delta_A_kSZ": 1.5, "prior_A_fg": [1.0, 0.5]},
+        "amplitude_fit_fg_subtracted": {"value": 1.5, "sigma": 1.0},
     }
     text = format_summary(res)
     assert "A_kSZ < 5.0 at 95%" in text and "3.0 ± 1.0" in text
+    assert "ΔA_kSZ = 1.5" in text and "template subtracted) = 1.5 ± 1.0" in text and "N(1, 0.5²)" in text
     assert main(["demo", "--injection", "-1", "--out", "never"]) == 2
     assert "--injection" in capsys.readouterr().err
+
+
+#: a 6°×6° patch at 1.2′, 3 L bins, a handful of simulations, serial measurements (≈ 15 s)
+TINY = {
+    "sky": {"geometry": {"shape": [300, 300], "res_arcmin": 1.2}, "lmax": 8000,
+            "mask": {"apod_arcmin": 25.0}},
+    "measure": {"L_edges": [60.0, 140.0, 220.0, 300.0], "executor": {"kind": "serial"},
+                "sims": {"n_rdn0": 4, "n_cov": 10, "n_transfer": 2, "n_n1": 2, "n_calibration": 1}},
+    "sample": {"walkers": 8, "max_steps": 400},
+}
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    out = tmp_path_factory.mktemp("demo") / "demo"
+    return out, run_demo(out, preset=TINY, quiet=True)
+
+
+def test_tiny_demo_builds_and_uses_the_foreground_template(tiny):
+    from ksztri_infer.biases.fg_io import load_foreground_template
+    from ksztri_infer.biases.fg_residual import COMPONENT_NAMES
+    from ksztri_infer.inference.templates import read_table
+    from ksztri_infer.theory.templates import TemplateGrid
+
+    out, res = tiny
+    steps = {name: how for name, how, _ in res["steps"]}
+    assert all(how == "ran" for how in steps.values()) and "templates (foreground)" in steps
+    npz = out / "templates_foreground" / "foreground.npz"
+    for name in ("baseline", "lensing_hardened"):
+        m = json.loads((out / f"measure_{name}" / "measurement.json").read_text())
+        # the template is for the measurement's own estimator, filter and bins
+        t = load_foreground_template(npz, name, expect={"fingerprint": m["fingerprint"]})
+        np.testing.assert_allclose(t.L_centers, m["L_centers"], rtol=1e-12)
+        np.testing.assert_allclose(t.L_edges, m["L_edges"], rtol=1e-12)
+        assert set(t.dclkk) == set(COMPONENT_NAMES) and t.filter["hardening"] == m["hardening"]
+        assert t.provenance["seeds"] == [0] and t.provenance["config"]["data"]["sky"] == str(out / "sky")
+        assert np.all(np.isfinite(t.dclkk["total"])) and np.all(np.isnan(t.dclkk_err["total"]))
+        # the likelihood table: ΔC^KK(total) divided by the measurement's transfer
+        L, vals, _ = read_table(out / "templates_foreground" / f"dclkk_{name}.csv", column="clkk")
+        np.testing.assert_allclose(L, m["L_centers"], rtol=1e-8)
+        np.testing.assert_allclose(vals, t.dclkk["total"] / np.asarray(m["transfer"]), rtol=1e-7)
+    # the sampling used it: a foregrounds component with amplitude A_fg ~ N(1, σ²)
+    table = str(out / "templates_foreground" / "dclkk_baseline.csv")
+    for lik in ("amplitude", "reionization"):
+        cfg = yaml.safe_load((out / "configs" / f"likelihood_{lik}.yaml").read_text())
+        fg = [c for c in cfg["components"] if c["name"] == "foregrounds"]
+        assert fg == [{"name": "foregrounds", "template": {"table": table}, "amplitude": "A_fg"}]
+        assert cfg["params"]["A_fg"] == {"gauss": [1.0, FG_PRIOR_SIGMA]}
+        summ = json.loads((out / f"chains_{lik}" / "summary.json").read_text())
+        assert "A_fg" in summ["params"]
+    assert "foregrounds (table, amplitude A_fg)" in (out / "report.md").read_text()
+    # the summary: the GLS amplitude less that with the template subtracted, which is the
+    # GLS amplitude of the baseline's table against the same kSZ template
+    f = res["foreground"]
+    assert f["table"] == table and f["prior_A_fg"] == [1.0, FG_PRIOR_SIGMA]
+    tk = np.asarray(TemplateGrid.from_npz(out / "templates" / "ksz_grid.npz").eval(10.0, 2.8))
+    cov = json.loads((out / "measure_baseline" / "measurement.json").read_text())["cov"]
+    ci = np.linalg.inv(np.asarray(cov))
+    d = read_table(table, column="clkk")[1]
+    assert f["delta_A_kSZ"] == pytest.approx(tk @ ci @ d / (tk @ ci @ tk), rel=1e-8)
+    shift = res["amplitude_fit"]["value"] - res["amplitude_fit_fg_subtracted"]["value"]
+    assert shift == pytest.approx(f["delta_A_kSZ"], rel=1e-12)
+    assert "ΔA_kSZ" in format_summary(res)
+
+
+def test_tiny_demo_resumes(tiny):
+    out, _ = tiny
+    fg = out / "templates_foreground"
+    npz_time = (fg / "foreground.npz").stat().st_mtime_ns
+    before = (fg / "dclkk_baseline.csv").read_text()
+    (fg / "foreground.json").unlink()  # as if the step stopped after the template
+    (fg / "dclkk_baseline.csv").unlink()
+    res = run_demo(out, preset=TINY, quiet=True)
+    steps = {name: how for name, how, _ in res["steps"]}
+    assert steps.pop("templates (foreground)") == "ran" and set(steps.values()) == {"reused"}
+    assert (fg / "foreground.npz").stat().st_mtime_ns == npz_time  # the template is reused
+    assert (fg / "dclkk_baseline.csv").read_text() == before

@@ -1,9 +1,11 @@
 """Run the whole analysis on the built-in simulated sky (docs/demo.md).
 
-simulate → sources → ILC → measure (baseline and lensing-hardened) → kSZ templates for
-that filter → MCMC → report. Writes every step's folder under --out (a rerun reuses
-finished steps) and prints the measured bins, the amplitude fit, the 95% upper limit
-and where the report is. --fast: a 10°×10° patch and fewer simulations (≈ 3 min on 2
+simulate → sources → ILC → measure (baseline and lensing-hardened) → templates for that
+filter (kSZ grid; foreground-bias ΔC^KK of the sky's own residual foregrounds) → MCMC
+(with a foreground amplitude A_fg ~ N(1, 0.5²)) → report. Writes every step's folder
+under --out (a rerun reuses finished steps) and prints the measured bins, the amplitude
+fit (also with the foreground template subtracted), the 95% upper limit and where the
+report is. --fast: a 10°×10° patch and fewer simulations (≈ 3 min on 2
 cores); --injection A: inject a patchy-kSZ C_L^KK of A times the fiducial template.
 """
 

@@ -2,10 +2,26 @@
 
 simulate (ACT-DR6-like, 4 splits, five channels, lensing, foregrounds, optionally an
 injected patchy-kSZ signal) → sources → ILC → measurement (baseline and
-lensing-hardened) → kSZ templates for that filter and those bins → sampling → report.
-Every step writes its own folder under OUT and is skipped when that folder exists (a
-rerun resumes); each step is the package's own command, so the demo exercises what a
-user runs.
+lensing-hardened) → templates for that filter and those bins (the kSZ grid, and the
+foreground-bias templates ΔC_L^KK of the sky's residual foregrounds) → sampling (kSZ
+template plus the foreground template with a nuisance amplitude) → report. Every step
+writes its own folder under OUT and is skipped when that folder (its last output)
+exists, so a rerun resumes; each step is the package's own command, so the demo
+exercises what a user runs.
+
+The foreground templates: ``ksztri templates foreground`` with ``data`` set to the
+demo's own ``sky/``, ``sources/`` and ``ilc/`` (docs/foregrounds.md): the foregrounds of
+*this* sky, redrawn from its seed, minus the models the ``sources`` step subtracted,
+through the ``ilc`` step's weights, with each measurement's estimator (legs, hardening)
+and filter (C^tot, ℓ range, L bins, Fourier mask; the estimator fingerprints are checked
+against the measurements'); mean field and N0 removed as for any template. One
+realisation, the data's own: a known approximation (the template also removes this
+sky's foreground scatter, so the foreground term is known better than it would be for
+real data), chosen because a new sky costs the whole source finding (minutes on the
+default patch). The likelihoods get a component ``foregrounds`` = A_fg × ΔC_L^KK(total)
+/ T_L (the measurement's transfer, by which its C^KK was divided) with A_fg ~ N(1,
+``FG_PRIOR_SIGMA``²), marginalised in the chains; the summary gives the template's
+ΔA_kSZ and the GLS amplitude with the template subtracted.
 
 The injection: ``--injection A`` makes the sky's patchy kSZ a field g·sqrt(1+τ) whose
 C_L^KK in the measurement's normalisation is A times the fiducial template. τ is kept
@@ -24,9 +40,11 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-__all__ = ["run_demo", "FAST", "DEFAULT"]
+__all__ = ["run_demo", "FAST", "DEFAULT", "FG_PRIOR_SIGMA"]
 
 TAU_RMS = 0.3
+#: width of the Gaussian prior A_fg ~ N(1, σ²) on the foreground template's amplitude
+FG_PRIOR_SIGMA = 0.5
 
 #: the default demo: the built-in 20°×20° sky at 0.5′ and the paper's simulation counts
 DEFAULT = {
@@ -38,7 +56,7 @@ DEFAULT = {
 FAST = {
     "sky": {"geometry": {"shape": [800, 800], "res_arcmin": 0.75}, "lmax": 12000},
     "measure": {"sims": {"n_rdn0": 16, "n_cov": 40, "n_transfer": 4, "n_n1": 4}},
-    "sample": {"walkers": 16, "max_steps": 3000},
+    "sample": {"walkers": 16, "max_steps": 6000},
 }
 
 
@@ -86,11 +104,14 @@ def _injection_files(out: Path, amplitude: float, lmax: int) -> tuple[dict, floa
     }, b
 
 
-def run_demo(out_dir, fast: bool = False, injection: float = 0.0, seed: int = 0, quiet: bool = False) -> dict:
-    """Run the demo (module doc); returns the summary it prints."""
+def run_demo(out_dir, fast: bool = False, injection: float = 0.0, seed: int = 0, quiet: bool = False,
+             preset: dict | None = None) -> dict:
+    """Run the demo (module doc); returns the summary it prints. ``preset``: another size
+    than :data:`FAST` / :data:`DEFAULT` (a dict with the same keys; the tests' tiny one)."""
     from ..config import merge
 
-    preset = FAST if fast else DEFAULT
+    if preset is None:
+        preset = FAST if fast else DEFAULT
     out = Path(out_dir).resolve()
     out.mkdir(parents=True, exist_ok=True)
     log = []
@@ -123,7 +144,7 @@ def run_demo(out_dir, fast: bool = False, injection: float = 0.0, seed: int = 0,
     # 2. measurements
     results = {}
     for name, extra in (("baseline", {}), ("lensing_hardened", {"hardening": "lensing"})):
-        cfg = merge(merge(preset["measure"], extra), {"executor": {"kind": "processes", "processes": 2}})
+        cfg = merge({"executor": {"kind": "processes", "processes": 2}}, merge(preset["measure"], extra))
         path = out / "configs" / f"measure_{name}.yaml"
         path.write_text(yaml.safe_dump(cfg))
         mdir = out / f"measure_{name}"
@@ -165,6 +186,23 @@ def run_demo(out_dir, fast: bool = False, injection: float = 0.0, seed: int = 0,
     grid = out / "templates" / "ksz_grid.npz"
     _step("templates", grid, lambda: _cli(["templates", "ksz", "--config", tpath, "--out", grid, *q]), log)
 
+    # foreground-bias templates of the sky's own residual foregrounds, for both
+    # measurements' filters (module doc), and the likelihood tables made from them
+    fg_dir = out / "templates_foreground"
+    fg_cfg = _foreground_config(out, results)
+    fg_yaml = out / "configs" / "templates_foreground.yaml"
+    fg_yaml.write_text(yaml.safe_dump(fg_cfg, sort_keys=False))
+    fg_npz = fg_dir / "foreground.npz"
+
+    def foreground_step():
+        fg_dir.mkdir(exist_ok=True)
+        if not fg_npz.exists():  # resumes after the template if the tables were not written
+            _cli(["templates", "foreground", "--config", fg_yaml, "--out", fg_npz, *q])
+        _foreground_tables(fg_dir, fg_npz, results, out)
+
+    _step("templates (foreground)", fg_dir / "foreground.json", foreground_step, log)
+    fg = json.loads((fg_dir / "foreground.json").read_text())
+
     # 4. likelihoods, sampling, report: the amplitude of the kSZ template at the fiducial
     # history (the headline limit), and (z_mid, Δz) at unit amplitude
     meas_file = str(out / "measure_baseline" / "measurement.json")
@@ -174,19 +212,22 @@ def run_demo(out_dir, fast: bool = False, injection: float = 0.0, seed: int = 0,
         "seed": seed,
     }
     fid = {"z_mid": {"fixed": 10.0}, "dz": {"fixed": 2.8}}  # Δz_90 = 1.34 × (z_10 − z_90 = 2.1)
+    # the foreground bias: the baseline's template table × A_fg, A_fg ~ N(1, σ²) (module doc)
+    fg_comp = {"name": "foregrounds", "template": {"table": fg["tables"]["baseline"]}, "amplitude": "A_fg"}
+    fg_prior = {"A_fg": {"gauss": [1.0, FG_PRIOR_SIGMA]}}
     likelihoods = {
         "amplitude": {
             "measurement": meas_file,
             "covariance": {"correction": "hartlap"},
-            "components": [{"name": "ksz", "template": {"grid": str(grid)}, "amplitude": "A_kSZ"}],
-            "params": {"A_kSZ": {"uniform": [0.0, 2.0e4]}, **fid},
+            "components": [{"name": "ksz", "template": {"grid": str(grid)}, "amplitude": "A_kSZ"}, fg_comp],
+            "params": {"A_kSZ": {"uniform": [0.0, 2.0e4]}, **fg_prior, **fid},
             "sampler": sampler,
         },
         "reionization": {
             "measurement": meas_file,
             "covariance": {"correction": "hartlap"},
-            "components": [{"name": "ksz", "template": {"grid": str(grid)}}],
-            "params": {"z_mid": {"uniform": [6.0, 12.0]}, "dz": {"uniform": [1.0, 7.0]}},
+            "components": [{"name": "ksz", "template": {"grid": str(grid)}}, fg_comp],
+            "params": {"z_mid": {"uniform": [6.0, 12.0]}, "dz": {"uniform": [1.0, 7.0]}, **fg_prior},
             "sampler": sampler,
         },
     }
@@ -208,7 +249,11 @@ def run_demo(out_dir, fast: bool = False, injection: float = 0.0, seed: int = 0,
     )
     summary = json.loads((out / "chains_amplitude" / "summary.json").read_text())
     amp = summary["params"]["A_kSZ"]
+    from ..inference.templates import read_table
+
+    fg_base = read_table(fg["tables"]["baseline"], column="clkk")[1]
     fit = _amplitude_fit(m, grid)
+    fit_fg = _amplitude_fit(m, grid, subtract=fg_base)
     res = {
         "out": str(out),
         "fast": fast,
@@ -218,6 +263,13 @@ def run_demo(out_dir, fast: bool = False, injection: float = 0.0, seed: int = 0,
         "clkk": m["clkk"],
         "clkk_err": m["clkk_err"],
         "amplitude_fit": fit,
+        "amplitude_fit_fg_subtracted": fit_fg,
+        "foreground": {"template": str(fg_npz), "table": fg["tables"]["baseline"],
+                       # the GLS amplitude of the table itself: A_kSZ(GLS) less that with
+                       # the template subtracted
+                       "delta_A_kSZ": fit["value"] - fit_fg["value"], "prior_A_fg": [1.0, FG_PRIOR_SIGMA],
+                       "realisation": fg["realisation"]},
+        "A_fg_mean": summary["params"].get("A_fg", {}).get("mean"),
         "A_kSZ_upper_95": amp.get("upper_95"),
         "A_kSZ_mean": amp.get("mean"),
         "converged": summary.get("converged"),
@@ -229,13 +281,77 @@ def run_demo(out_dir, fast: bool = False, injection: float = 0.0, seed: int = 0,
     return res
 
 
-def _amplitude_fit(m: dict, grid_path: Path) -> dict:
-    """GLS amplitude of the measurement against the grid's fiducial-like node (Hartlap)."""
+def _foreground_config(out: Path, results: dict) -> dict:
+    """``ksztri templates foreground`` config: the sky's own realisation (``data``), and
+    every measurement's estimator and filter (legs, hardening, ℓ range, L bins, Fourier
+    mask, band, C^pkSZ; C^tot from the ILC run the measurements read)."""
+    keys = ("lmin", "lmax", "L_edges", "band", "fourier_mask")
+    ref = results["baseline"]["config"]
+    for name, m in results.items():
+        c = m["config"]
+        diff = [k for k in keys if c[k] != ref[k]] + (["filter.pksz"] if c["filter"]["pksz"] != ref["filter"][
+            "pksz"] else [])
+        if diff:
+            raise ValueError(f"measurement {name} has another filter ({diff[0]}) than the baseline")
+    return {
+        "data": {"sky": str(out / "sky"), "sources": str(out / "sources"), "ilc": str(out / "ilc")},
+        **{k: ref[k] for k in keys},
+        "filter": {"pksz": ref["filter"]["pksz"], "cl_tot_file": str(out / "ilc" / "ilc_spectra.npz")},
+        "estimators": [{"name": name, "legs": list(m["config"]["legs"]),
+                        "hardening": m["config"]["hardening"]} for name, m in results.items()],
+        "poisson": {"enabled": False},  # the analytic sub-threshold model: not used by the demo
+    }
+
+
+def _foreground_tables(fg_dir: Path, npz: Path, results: dict, out: Path) -> None:
+    """Check each estimator's template against its measurement's filter (the estimator
+    fingerprint), write the likelihood table ΔC_L^KK(total) / T_L on the measurement's
+    bins (T_L: the transfer the measurement divided its C^KK by) and ``foreground.json``
+    (written last: the step's marker)."""
+    from ..biases.fg_io import load_foreground_template
+    from ..flatsky.io import atomic_path
+    from ..theory.template_io import write_csv_template
+
+    tables, dA = {}, {}
+    for name, m in results.items():
+        t = load_foreground_template(npz, name, expect={"fingerprint": m["fingerprint"]})
+        if not np.allclose(t.L_centers, m["L_centers"], rtol=1e-9):
+            raise ValueError(f"{npz}: the template's L bins are not those of measurement {name}")
+        transfer = np.asarray(m["transfer"], float)
+        d = np.asarray(t.dclkk["total"], float) / transfer
+        prov = {"convention": "unit", "what": "foreground bias ΔC_L^KK (total) / T_L for the likelihood",
+                "template": str(npz), "estimator": name, "component": "total",
+                "measurement": str(out / f"measure_{name}" / "measurement.json"),
+                "fingerprint": m["fingerprint"], "seeds": t.provenance.get("seeds")}
+        path = fg_dir / f"dclkk_{name}.csv"
+        write_csv_template(path, {"L": t.L_centers, "clkk": d, "dclkk": t.dclkk["total"],
+                                  "transfer": transfer}, json.dumps(prov))
+        tables[name] = str(path)
+        dA[name] = float(t.delta_A["total"])
+    info = {
+        "template": str(npz),
+        "component": "total",
+        "realisation": "the demo's own sky (its seed, its source/cluster models and ILC weights): "
+                       "the same realisation as the data",
+        "tables": tables,
+        "delta_A_kSZ": dA,  # the file's ΔA (diagonal weights, no transfer): docs/foregrounds.md
+        "likelihood": {"component": "foregrounds", "amplitude": "A_fg",
+                       "prior": {"gauss": [1.0, FG_PRIOR_SIGMA]}},
+    }
+    with atomic_path(fg_dir / "foreground.json") as tmp:
+        Path(tmp).write_text(json.dumps(info, indent=1))
+
+
+def _amplitude_fit(m: dict, grid_path: Path, subtract=None) -> dict:
+    """GLS amplitude of the measurement (less ``subtract``, e.g. the foreground template)
+    against the grid's fiducial-like node (Hartlap)."""
     from ..theory.templates import TemplateGrid
 
     g = TemplateGrid.from_npz(grid_path)
     t = np.asarray(g.eval(10.0, 2.8), float)  # ≈ the fiducial history (Δz_90 = 1.34 × 2.1)
     c = np.asarray(m["clkk"], float)
+    if subtract is not None:
+        c = c - np.asarray(subtract, float)
     cov = np.asarray(m["cov"], float)
     n, nb = m["n_sims"], c.size
     icov = np.linalg.inv(cov) * (n - nb - 2) / (n - 1)
@@ -254,9 +370,18 @@ def format_summary(res: dict) -> str:
         f"A_kSZ (GLS, fiducial shape) = {f['value']:.1f} ± {f['sigma']:.1f}"
         + (f"   (injected {res['injection']:g})" if res["injection"] else "   (no injection)")
     )
-    if res["A_kSZ_upper_95"] is not None:
+    fg = res.get("foreground")
+    ff = res.get("amplitude_fit_fg_subtracted")
+    if fg and ff:
         lines.append(
-            f"A_kSZ < {res['A_kSZ_upper_95']:.1f} at 95% (MCMC, fiducial history; "
+            f"foregrounds: template ΔC^KK of this sky's residual foregrounds (ΔA_kSZ = "
+            f"{fg['delta_A_kSZ']:.1f}); A_kSZ (GLS, template subtracted) = "
+            f"{ff['value']:.1f} ± {ff['sigma']:.1f}"
+        )
+    if res["A_kSZ_upper_95"] is not None:
+        fgtxt = (f"A_fg ~ N(1, {fg['prior_A_fg'][1]:g}²) marginalised; " if fg else "")
+        lines.append(
+            f"A_kSZ < {res['A_kSZ_upper_95']:.1f} at 95% (MCMC, fiducial history; {fgtxt}"
             f"converged: {res['converged']})"
         )
     if res["pksz_power_boost"]:
