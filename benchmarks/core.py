@@ -112,7 +112,7 @@ def run_core_bench(grid: int = 2048, splits: int = 4, res_arcmin: float = 0.5, l
     from .measurement import time_rdn0_simulation
 
     rd = time_rdn0_simulation(grid, res_arcmin, splits, lmin, lmax, (cmb, pksz, ctot),
-                              repeats=max(repeats, 2))
+                              repeats=max(repeats, 6))
     out[f"rdn0_simulation_{splits}split"] = {
         "seconds": rd["seconds"],
         "fft_units": rd["seconds"] / fft_seconds,

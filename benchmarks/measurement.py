@@ -1,8 +1,9 @@
 """Timing of one RDN0 simulation of ``ksztri measure`` (for ``ksztri bench``).
 
-One simulation index of the mean-field/MCN0/RDN0 loop: drawing the two data-tuned
-simulations s, s' of every split (signal + per-split noise, masking), filtering their
-legs, and every K combination the loop needs — K(s,s) for the mean field, K(s,s') and
+One simulation index of the mean-field/MCN0/RDN0 loop in its steady state (indices run
+in order, so s = simulation idx was drawn by the previous index as its MCN0 partner):
+drawing the partner s' = simulation idx + 1 (signal + per-split noise, masking),
+filtering its legs, and every K combination the loop needs — K(s,s) for the mean field, K(s,s') and
 K(s',s) for MCN0, K(d,s) and K(s,d) for RDN0, cross-split and coadd spectra — on the
 measurement's analysis grid, with the data's legs filtered once beforehand. The K's are
 needed at L ≤ L_max only: their forward transforms are pruned ones (about half a full
@@ -70,7 +71,7 @@ def time_rdn0_simulation(
     x = np.random.default_rng(0).standard_normal(geom.shape)
     fftmod.rfft2(x)
     t_fft = []
-    for _ in range(5):
+    for _ in range(25):
         t0 = time.perf_counter()
         fftmod.rfft2(x)
         t_fft.append(time.perf_counter() - t0)

@@ -8,8 +8,10 @@ arrays and no barriers beyond the end of the loop are needed).
 FFTs run under one global lock (``docs/conventions.md``, "Threads and processes"), so
 loops are parallelised with *processes*, each with one FFT thread: the process executor
 starts its workers with ``KSZTRI_FFT_THREADS=1`` (spawned, so no FFTW state is
-inherited) and sends the task to each worker once. Under MPI, rank r takes
-``indices[r::size]``; mpi4py is imported only when asked for (extra ``[mpi]``). Each
+inherited) and sends the task to each worker once. Under MPI, rank r takes the r-th of
+``size`` contiguous blocks of the indices; the process executor hands out contiguous
+chunks too (a task may reuse work between consecutive indices, e.g. the MCN0 partner
+simulation idx + 1). mpi4py is imported only when asked for (extra ``[mpi]``). Each
 simulation's randomness comes from named streams keyed by its index, so results do not
 depend on the executor or the number of workers.
 """
@@ -62,7 +64,8 @@ def run_indices(
         raise ValueError(f"executor must be one of {EXECUTORS}, got {executor!r}")
     if executor == "mpi":
         comm, rank, size = mpi_world()
-        mine = indices[rank::size]
+        n = len(indices)
+        mine = indices[rank * n // size:(rank + 1) * n // size]
         for idx in _progress(mine, progress and rank == 0, desc):
             task(idx)
         comm.Barrier()
@@ -77,7 +80,8 @@ def run_indices(
     with ProcessPoolExecutor(
         max_workers=int(processes), mp_context=ctx, initializer=_init_worker, initargs=(task,)
     ) as pool:
-        for _ in _progress(pool.map(_call, indices), progress, desc, total=len(indices)):
+        chunk = max(1, -(-len(indices) // (4 * int(processes))))  # contiguous, 4 per worker
+        for _ in _progress(pool.map(_call, indices, chunksize=chunk), progress, desc, total=len(indices)):
             pass
 
 

@@ -65,7 +65,9 @@ MEASURE_SCHEMA = {
     },
     "sims": {
         "seed": Field(int, default=0, **_count(0)),
-        "n_rdn0": Field(int, default=64, **_count(2), doc="mean field, MCN0 and RDN0 (pairs s, s')"),
+        "n_rdn0": Field(
+            int, default=64, **_count(2), doc="mean field, MCN0 and RDN0 (s = sim i, s' = sim i + 1)"
+        ),
         "n_cov": Field(int, default=128, **_count(2)),
         "n_rdn0_cov": Field(
             int,

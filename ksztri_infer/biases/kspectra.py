@@ -100,12 +100,11 @@ class KPair:
         if missing:
             raise ValueError(f"maps lack leg variant(s) {missing}")
         m = len(maps[self.variants[0]])
-        legs, coadd = {}, {}
+        legs = {}
         caches = {}
         for (e, leg), v in self.variant.items():
             if e == "cd" and self.same_cd:
                 legs[(e, leg)] = legs[("ab", leg)]
-                coadd[(e, leg)] = coadd[("ab", leg)]
                 continue
             est = self.est[e]
             out = []
@@ -114,7 +113,13 @@ class KPair:
                 cache = caches.setdefault((id(est), v, i), {})
                 out.append(est.filter_leg(maps[v][i], leg, f"{name}[{v}][{i}]", cache=cache))
             legs[(e, leg)] = out
-            coadd[(e, leg)] = _mean_maps(out)
+        # split averages, once per set of shared (by then complete) factor-map dicts
+        coadd, done = {}, {}
+        for k, out in legs.items():
+            key = tuple(id(mp) for mp in out)
+            if key not in done:
+                done[key] = _mean_maps(out)
+            coadd[k] = done[key]
         return Filtered(legs, coadd, m)
 
     # ------------------------------------------------------------------ K products

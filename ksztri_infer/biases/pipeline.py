@@ -278,7 +278,9 @@ def run_measurement(
     # ---- mean field, MCN0, RDN0
     fdata = pair.filter(data.splits, "data")
     c_sims = ResultCache(
-        cache_root, "sims", {**base_key, "sims": setup.sims.fingerprint(), "data": data.checksum}
+        cache_root,
+        "sims",
+        {**base_key, "sims": setup.sims.fingerprint(), "data": data.checksum, "mcn0_partner": "idx+1"},
     )
     run_indices(SimTerms(pair, setup.sims, c_sims, fdata), range(nr), desc="mean field / RDN0", **ex)
     recs = _records(c_sims, nr)

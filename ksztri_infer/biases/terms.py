@@ -3,7 +3,7 @@
 Each task is a picklable callable ``task(idx)`` that draws simulation ``idx`` of its set,
 builds every K combination it needs from filtered leg maps (:class:`~.kspectra.KPair`)
 and writes one small ``.npz`` to its :class:`~.cache.ResultCache`; a finished index is
-skipped. With s, s' = parts "a", "b" of index idx and d the data:
+skipped. With s, s' = simulations idx and idx + 1 (part "a") and d the data:
 
 * :class:`SimTerms` — mean field samples K(s, s) (compact modes, per split pair and
   coadd), MCN0 = C[K(s,s'),K(s,s')] + C[K(s,s'),K(s',s)], and, given the data,
@@ -65,19 +65,37 @@ def _four_terms(pair: KPair, d: Filtered, s: Filtered):
 
 @dataclass
 class SimTerms:
-    """Mean-field samples, MCN0 and (with ``data``) RDN0 of one simulation pair."""
+    """Mean-field samples, MCN0 and (with ``data``) RDN0 of simulation ``idx``.
+
+    s is simulation idx and s' — its MCN0 partner — simulation idx + 1 of the same set
+    (the pairs (i, i+1) share one simulation with each neighbour: the MCN0 average stays
+    unbiased, and a worker running consecutive indices draws each simulation once: the
+    filtered s' is kept for the next index).
+    """
 
     pair: KPair
     sims: object
     cache: ResultCache
     data: Filtered | None = None
 
+    def __getstate__(self):
+        state = dict(self.__dict__)
+        state.pop("_next", None)  # the kept simulation stays in its process
+        return state
+
+    def _filtered(self, idx: int) -> Filtered:
+        kept = self.__dict__.pop("_next", None)
+        if kept is not None and kept[0] == idx:
+            return kept[1]
+        return self.pair.filter(self.sims.splits(idx, "a"), f"s[{idx}]")
+
     def __call__(self, idx: int) -> None:
         if self.cache.has(idx):
             return
         p = self.pair
-        s = p.filter(self.sims.splits(idx, "a"), "s")
-        s2 = p.filter(self.sims.splits(idx, "b"), "s'")
+        s = self._filtered(idx)
+        s2 = self._filtered(idx + 1)
+        self._next = (idx + 1, s2)
         out = {}
         out["mf_ab"] = p.pairs_array(p.kset("ab", s, s))
         out["mfc_ab"] = p.kcoadd("ab", s, s)

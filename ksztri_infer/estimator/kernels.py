@@ -21,6 +21,7 @@ the number of transforms is (#distinct factors) + (#distinct L-monomial/phase gr
 
 from __future__ import annotations
 
+import threading
 from collections import defaultdict
 from dataclasses import dataclass
 
@@ -159,15 +160,17 @@ def combine(geometry: FlatSkyGeometry, kernel, maps_a: dict, maps_b: dict, modes
     return np.zeros(geometry.hshape, dtype=complex) if out is None else out
 
 
-def _group_products(kernel, maps_a: dict, maps_b: dict):
-    """(lmono, odd, Σ_t w_t p_t q_t) per group of terms sharing L^{lmono} and parity."""
+def _group_products(kernel, maps_a: dict, maps_b: dict, scratch=None):
+    """(lmono, odd, Σ_t w_t p_t q_t) per group of terms sharing L^{lmono} and parity; with
+    ``scratch`` (an array of the maps' shape) every product is written into it, so each
+    must be used before the next is asked for."""
     for (lmono, odd), items in _groups(kernel).items():
         prod = None
         for t, sign in items:
             w = t.weight * sign
             a, b = maps_a[t.left.key], maps_b[t.right.key]
             if prod is None:
-                prod = a * b
+                prod = a * b if scratch is None else np.multiply(a, b, out=scratch)
                 if w != 1.0:
                     prod *= w
             else:
@@ -175,9 +178,21 @@ def _group_products(kernel, maps_a: dict, maps_b: dict):
         yield lmono, odd, prod
 
 
+_SCRATCH = threading.local()
+
+
+def _scratch(shape) -> np.ndarray:
+    """A per-thread real work array of ``shape`` (products consumed at once: no allocation)."""
+    buf = getattr(_SCRATCH, "buf", None)
+    if buf is None or buf.shape != tuple(shape):
+        buf = _SCRATCH.buf = np.empty(shape)
+    return buf
+
+
 def _combine_compact(kernel, maps_a: dict, maps_b: dict, modes) -> np.ndarray:
     out = np.zeros(modes.size, dtype=complex)
-    for lmono, odd, prod in _group_products(kernel, maps_a, maps_b):
+    scratch = _scratch(modes.geometry.shape)
+    for lmono, odd, prod in _group_products(kernel, maps_a, maps_b, scratch):
         h = modes.forward(prod)
         if odd:
             h *= -1j
