@@ -10,7 +10,8 @@ the lensed sky only: the unlensed sky has no lensing N1, and MC-N1 does not depe
 data, so subtracting it from both would cancel it in the difference), and
 compared with the first-order ("primary") term M_Kφ² C^φφ_L of plain K, where M_Kφ is the
 unit-normalised K's response to φ (the hardening's response matrix). Prints a table and
-the ratios of the bin-summed biases; ``--json`` writes them.
+the ratios of the bin-summed biases and of the biases of a fitted fiducial-template
+amplitude (weights t_L/σ_L² of a diagonal covariance); ``--json`` writes them.
 
 Usage::
 
@@ -36,7 +37,7 @@ sys.path.insert(0, str(ROOT / "tests"))
 
 from measure_helpers import make_ilc_dir  # noqa: E402
 
-from ksztri_infer.biases.pipeline import prepare, run_measurement  # noqa: E402
+from ksztri_infer.biases.pipeline import fiducial_clkk, prepare, run_measurement  # noqa: E402
 from ksztri_infer.sky.cmb import cmb_spectra  # noqa: E402
 
 
@@ -81,6 +82,10 @@ def main(argv=None) -> int:
                 clkk = np.array(m["clkk"])
                 n1 = 0.0 if m["n1"] is None else np.array(m["n1"]) / m["w4"] / np.array(m["transfer"])
                 got[(on, h)] = (clkk + n1, clkk, np.array(m["clkk_err"]))
+                if on and h == "none" and seed == 0:
+                    # weights of a fitted fiducial-template amplitude (diagonal covariance)
+                    tmpl = np.interp(m["L_centers"], np.arange(4000), fiducial_clkk(4000))
+                    w_amp = tmpl / np.array(m["clkk_err"])
                 if on and h == "lensing" and seed == 0:
                     st = prepare(root, root / "mask.fits", c)
                     est = st.pair.est["ab"]
@@ -108,9 +113,19 @@ def main(argv=None) -> int:
     for k, b in res["bins"].items():
         print(f"  {k:12s}", " ".join(f"{m:6.2f}±{s:4.2f}" for m, s in zip(b["mean"], b["sem"])),
               f"| Σ_L {res['sum'][k]['mean']:6.2f}±{res['sum'][k]['sem']:4.2f}")
+    # the bias of a fitted fiducial-template amplitude: Σ_L (t_L/σ_L) bias_L/σ_L (per sky)
+    res["amplitude_weights"] = (w_amp / w_amp.sum()).tolist()
+    res["amplitude"] = {}
+    for k, v in rows.items():
+        d = np.array(v) @ w_amp
+        res["amplitude"][k] = {"mean": float(d.mean()),
+                               "sem": float(d.std(ddof=1) / np.sqrt(len(d))) if len(d) > 1 else 0.0}
     p = res["sum"]["plain"]["mean"]
+    pa = res["amplitude"]["plain"]["mean"]
     for k in ("hardened", "hardened_n1"):
-        print(f"  plain / {k}: {p / res['sum'][k]['mean']:.1f}")
+        print(f"  plain / {k}: {p / res['sum'][k]['mean']:.1f} (Σ_L bias/σ), "
+              f"{pa / res['amplitude'][k]['mean']:.1f} (fitted-amplitude bias, weights "
+              f"{np.round(res['amplitude_weights'], 2).tolist()})")
     if a.json:
         Path(a.json).write_text(json.dumps(res, indent=1))
     return 0
