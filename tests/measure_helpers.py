@@ -9,6 +9,19 @@ from ksztri_infer.seeding import stream
 from ksztri_infer.sky.cmb import lens_map
 
 
+def merged_config(base: dict, **over) -> dict:
+    """A deep copy of ``base`` with ``over`` applied (dict values update one level down)."""
+    import copy
+
+    c = copy.deepcopy(base)
+    for k, v in over.items():
+        if isinstance(v, dict):
+            c.setdefault(k, {}).update(v)
+        else:
+            c[k] = v
+    return c
+
+
 def signal_cl(lmax=9000):
     """CMB-damping-tail-like signal + a flat D_l = 40 μK² foreground, μK²."""
     ell = np.arange(lmax + 1, dtype=float)

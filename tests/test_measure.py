@@ -6,7 +6,7 @@ import sys
 
 import numpy as np
 import pytest
-from measure_helpers import make_ilc_dir, noise_cl, signal_cl
+from measure_helpers import make_ilc_dir, merged_config, noise_cl, signal_cl
 from scipy import stats
 
 from ksztri_infer.biases.pipeline import filter_pksz, prepare, run_measurement
@@ -23,15 +23,7 @@ BASE = {
 
 
 def _cfg(**over):
-    import copy
-
-    c = copy.deepcopy(BASE)
-    for k, v in over.items():
-        if isinstance(v, dict):
-            c.setdefault(k, {}).update(v)
-        else:
-            c[k] = v
-    return c
+    return merged_config(BASE, **over)
 
 
 def _chi2_pte(m):

@@ -2,12 +2,11 @@
 N0 (semi-analytic or Monte Carlo) instead of the common MCN0 (docs/measurement.md,
 "Bias terms")."""
 
-import copy
 import pickle
 
 import numpy as np
 import pytest
-from measure_helpers import make_ilc_dir
+from measure_helpers import make_ilc_dir, merged_config
 
 from ksztri_infer.biases.pipeline import covariance_n0_task, prepare, run_measurement
 from ksztri_infer.biases.simsets import GaussianSimSet, SplitSpectra
@@ -24,13 +23,7 @@ SMALL = {
 
 
 def _cfg(base=SMALL, **over):
-    c = copy.deepcopy(base)
-    for k, v in over.items():
-        if isinstance(v, dict):
-            c.setdefault(k, {}).update(v)
-        else:
-            c[k] = v
-    return c
+    return merged_config(base, **over)
 
 
 @pytest.fixture(scope="module")

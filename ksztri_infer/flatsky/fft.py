@@ -152,23 +152,26 @@ def rfft2(x: np.ndarray, scale: float = 1.0) -> np.ndarray:
     The result is a new array (the scale is applied in place on it: one pass).
     """
     COUNTER["r2c"] += 1
-    if _PYFFTW is None:
-        out = np.fft.rfft2(x)
-    else:
-        plan, buf = _plan("r2c", tuple(x.shape))
-        x = np.asarray(x, dtype=np.float64)
-        with _LOCK:
-            # r2c preserves its input: use the caller's array when FFTW can
-            if x.flags.c_contiguous and _PYFFTW.is_n_byte_aligned(x, plan.input_alignment):
-                inp = x
-            else:
-                buf[...] = x
-                inp = buf
-            out = _fresh_output(plan)
-            plan.update_arrays(inp, out)
-            plan.execute()
+    out = np.fft.rfft2(x) if _PYFFTW is None else _execute_r2c("r2c", x)
     if scale != 1.0:
         out *= scale
+    return out
+
+
+def _execute_r2c(kind: str, x: np.ndarray) -> np.ndarray:
+    """Run the cached r2c plan ``kind`` on x into a fresh output array (pyfftw only)."""
+    plan, buf = _plan(kind, tuple(x.shape))
+    x = np.asarray(x, dtype=np.float64)
+    with _LOCK:
+        # r2c preserves its input: use the caller's array when FFTW can
+        if x.flags.c_contiguous and _PYFFTW.is_n_byte_aligned(x, plan.input_alignment):
+            inp = x
+        else:
+            buf[...] = x
+            inp = buf
+        out = _fresh_output(plan)
+        plan.update_arrays(inp, out)
+        plan.execute()
     return out
 
 
@@ -185,21 +188,8 @@ def rfft2_columns(x: np.ndarray, ncols: int, scale: float = 1.0) -> np.ndarray:
     ny, nx = x.shape
     if not 1 <= ncols <= nx // 2 + 1:
         raise ValueError(f"ncols must be in [1, {nx // 2 + 1}], got {ncols}")
-    if _PYFFTW is None:
-        rows = np.fft.rfft(x, axis=-1)[:, :ncols]
-    else:
-        plan, buf = _plan("r2c_rows", tuple(x.shape))
-        x = np.asarray(x, dtype=np.float64)
-        with _LOCK:
-            if x.flags.c_contiguous and _PYFFTW.is_n_byte_aligned(x, plan.input_alignment):
-                inp = x
-            else:
-                buf[...] = x
-                inp = buf
-            full = _fresh_output(plan)
-            plan.update_arrays(inp, full)
-            plan.execute()
-        rows = full[:, :ncols]
+    full = np.fft.rfft(x, axis=-1) if _PYFFTW is None else _execute_r2c("r2c_rows", x)
+    rows = full[:, :ncols]
     out = np.fft.fft(rows, axis=0)
     if scale != 1.0:
         out *= scale
