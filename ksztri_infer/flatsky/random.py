@@ -46,8 +46,9 @@ def _on_grid(geometry: FlatSkyGeometry, cl, name: str) -> np.ndarray:
 def gaussian_harm(geometry: FlatSkyGeometry, cl, rng: np.random.Generator, name: str = "cl") -> np.ndarray:
     """Harmonic Gaussian field with power ``cl`` (ℓ-indexed, or a 2D half-plane array).
 
-    Drawn as white noise in real space (so the field is exactly real and periodic),
-    coloured by sqrt(C_l / Δ²): unit-variance white noise has ⟨|n(l)|²⟩ = Δ² A. Power
+    Drawn as the transform of unit-variance white noise (:func:`white_harm`, directly on
+    the half plane, so the field is exactly real and periodic), coloured by
+    sqrt(C_l / Δ²): such white noise has ⟨|n(l)|²⟩ = Δ² A. Power
     beyond an ℓ-indexed spectrum's last multipole, and its monopole, are zero.
     ``name`` labels the spectrum in error messages.
     """
