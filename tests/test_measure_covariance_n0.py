@@ -2,7 +2,6 @@
 N0 (semi-analytic or Monte Carlo) instead of the common MCN0 (docs/measurement.md,
 "Bias terms")."""
 
-import pickle
 
 import numpy as np
 import pytest
@@ -62,7 +61,7 @@ def test_covariance_n0_config_errors_name_the_key(sky, tmp_path, capsys):
 def test_per_realisation_rdn0_wiring_cache_and_resume(sky, tmp_path, monkeypatch):
     """Each choice debiases the same covariance simulations (same raw spectra) with its own
     N0; only the covariance cache depends on the choice; a killed per-realisation run
-    resumes to the same numbers; the task survives pickling (process and MPI executors)."""
+    resumes to the same numbers; the process executor gives the serial numbers."""
     from ksztri_infer.biases import terms
 
     out = tmp_path / "o"
@@ -116,16 +115,12 @@ def test_per_realisation_rdn0_wiring_cache_and_resume(sky, tmp_path, monkeypatch
     np.testing.assert_array_equal(again["arrays"]["cov_rdn0_sims"], first["arrays"]["cov_rdn0_sims"])
     np.testing.assert_array_equal(again["measurement"]["cov"], first["measurement"]["cov"])
 
-    # a pickled Monte-Carlo covariance task (what the process/MPI executors run) gives the same record
-    st = prepare(sky, sky / "mask.fits", _cfg(covariance={"n0": "monte_carlo"}))
-    task = covariance_n0_task(st)
-    clone = pickle.loads(pickle.dumps(task))
-    cov = st.sims.with_ksz("cov", None, None)
-    maps = cov.splits(1)
-    x = st.pair.filter(maps, "sim")
-    got, ref = clone(st.pair, maps, x, 1), task(st.pair, maps, x, 1)
-    for k in ref:
-        np.testing.assert_array_equal(got[k], ref[k])
+    # the process executor (which sends the task to spawned workers) gives the serial numbers
+    cfg = _cfg(covariance={"n0": "monte_carlo"}, executor={"kind": "processes", "processes": 2})
+    par = run_measurement(sky, sky / "mask.fits", tmp_path / "o3", cfg)
+    ser = res["monte_carlo"]
+    np.testing.assert_allclose(par["arrays"]["cov_rdn0_sims"], ser["arrays"]["cov_rdn0_sims"], rtol=1e-12)
+    np.testing.assert_allclose(par["measurement"]["cov"], ser["measurement"]["cov"], rtol=1e-12)
 
 
 # A narrow filter band and wide L bins: the realisation's N0 fluctuation, coherent over the
