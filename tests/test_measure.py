@@ -402,7 +402,7 @@ def test_noise_files_and_theory_simulations(tmp_path, gauss_dir):
         transfer={"enabled": False},
         L_edges=[150.0, 300.0, 450.0],
     )
-    need = 2 * 4 + 8
+    need = 4 + 1 + 8  # mean-field/RDN0 simulations 0 … n_rdn0, then the covariance's
     tmpl = str(tmp_path / "noise" / "{variant}" / "sim{sim:03d}_split{split}.fits")
     for sim in range(need):
         for k in range(4):
@@ -415,8 +415,8 @@ def test_noise_files_and_theory_simulations(tmp_path, gauss_dir):
     # the noise files hold the data's noise model: the same MCN0 within the MC scatter, not the same numbers
     assert not np.allclose(m["mcn0"], gauss["mcn0"], rtol=1e-6)
     np.testing.assert_allclose(m["mcn0"], gauss["mcn0"], rtol=0.25)
-    (tmp_path / "noise" / "mv" / "sim015_split3.fits").unlink()
-    with pytest.raises(ValueError, match="sim015_split3"):
+    (tmp_path / "noise" / "mv" / f"sim{need - 1:03d}_split3.fits").unlink()
+    with pytest.raises(ValueError, match=f"sim{need - 1:03d}_split3"):
         prepare(gauss_dir, gauss_dir / "mask.fits", c)
     # theory simulations need the per-split spectra of `ksztri ilc`
     with pytest.raises(ValueError, match="cl_tot_split_mv"):

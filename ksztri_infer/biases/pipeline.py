@@ -160,8 +160,10 @@ def prepare(maps_dir, mask_path, config: dict | None = None) -> Setup:
     )
     if cfg["sims"]["noise_files"]:
         lib = NoiseLibrary(cfg["sims"]["noise_files"], data.native, geom, data.variants, data.n_splits)
-        lib.check(2 * cfg["sims"]["n_rdn0"] + cfg["sims"]["n_cov"])
-        sims = sims.with_noise_files("gauss", lib, 0, 2)
+        # files 0 … n_rdn0 for the mean-field/RDN0 loop (index i and its MCN0 partner i + 1),
+        # then n_cov for the covariance
+        lib.check(cfg["sims"]["n_rdn0"] + 1 + cfg["sims"]["n_cov"])
+        sims = sims.with_noise_files("gauss", lib, 0, 1)
     return Setup(cfg, data, pair, sims, cl_pksz, fmask, w2, w4, spectra)
 
 
@@ -348,7 +350,7 @@ def run_measurement(
     if s_cov is None:
         s_cov = setup.sims.with_ksz("cov", None, None)
     if setup.sims.noise_library is not None:
-        s_cov = s_cov.with_noise_files("cov", setup.sims.noise_library, 2 * nr, 1)
+        s_cov = s_cov.with_noise_files("cov", setup.sims.noise_library, nr + 1, 1)
     cov_n0 = cfg["covariance"]["n0"]
     n0_task = covariance_n0_task(setup, model)
     cov_key = {**base_key, "sims": s_cov.fingerprint(), "mf": c_sims.hash}
