@@ -71,7 +71,6 @@ class KPair:
         self.same_cd = est_cd is est_ab and legs[:2] == legs[2:]
         self.work = est_ab.work
         self.modes = CompactModes(self.work, float(np.asarray(L_edges)[-1]))
-        self.lsel = self.modes.full
         # the binner's modes among the compact ones
         b = self.binner
         in_bins = np.zeros(self.work.hshape, dtype=bool)
@@ -80,9 +79,9 @@ class KPair:
         idx_full[b._sel] = b._idx
         w_full = np.zeros(self.work.hshape)
         w_full[b._sel] = b._w
-        self._csel = in_bins[self.lsel]
-        self._cidx = idx_full[self.lsel][self._csel]
-        self._cw = w_full[self.lsel][self._csel]
+        self._csel = self.modes.take(in_bins)
+        self._cidx = self.modes.take(idx_full)[self._csel]
+        self._cw = self.modes.take(w_full)[self._csel]
 
     @property
     def variants(self) -> list:

@@ -158,21 +158,27 @@ def rfft2(x: np.ndarray, scale: float = 1.0) -> np.ndarray:
     return out
 
 
-def _execute_r2c(kind: str, x: np.ndarray) -> np.ndarray:
-    """Run the cached r2c plan ``kind`` on x into a fresh output array (pyfftw only)."""
-    plan, buf = _plan(kind, tuple(x.shape))
-    x = np.asarray(x, dtype=np.float64)
+def _run(plan, buf, arr, use_arr: bool) -> np.ndarray:
+    """Execute ``plan`` into a fresh output: on ``arr`` itself when ``use_arr`` and FFTW can
+    (contiguous, aligned, the plan's dtype and shape), else on a copy in the plan's buffer."""
     with _LOCK:
-        # r2c preserves its input: use the caller's array when FFTW can
-        if x.flags.c_contiguous and _PYFFTW.is_n_byte_aligned(x, plan.input_alignment):
-            inp = x
+        if (use_arr and arr.dtype == buf.dtype and arr.shape == buf.shape and arr.flags.c_contiguous
+                and _PYFFTW.is_n_byte_aligned(arr, plan.input_alignment)):
+            inp = arr
         else:
-            buf[...] = x
+            buf[...] = arr
             inp = buf
         out = _fresh_output(plan)
         plan.update_arrays(inp, out)
         plan.execute()
     return out
+
+
+def _execute_r2c(kind: str, x: np.ndarray) -> np.ndarray:
+    """Run the cached r2c plan ``kind`` on x (r2c preserves its input: x itself is used
+    when FFTW can; pyfftw only)."""
+    plan, buf = _plan(kind, tuple(x.shape))
+    return _run(plan, buf, np.asarray(x, dtype=np.float64), True)
 
 
 def rfft2_columns(x: np.ndarray, ncols: int, scale: float = 1.0) -> np.ndarray:
@@ -210,16 +216,7 @@ def irfft2(h: np.ndarray, shape: tuple[int, int], scale: float = 1.0,
             out *= scale
         return out
     plan, buf = _plan("c2r", tuple(shape))
-    with _LOCK:
-        if (overwrite_input and h.dtype == np.complex128 and h.flags.c_contiguous
-                and h.shape == buf.shape and _PYFFTW.is_n_byte_aligned(h, plan.input_alignment)):
-            inp = h
-        else:
-            buf[...] = h
-            inp = buf
-        out = _fresh_output(plan)
-        plan.update_arrays(inp, out)
-        plan.execute()
+    out = _run(plan, buf, np.asarray(h), overwrite_input)
     out *= scale / (shape[0] * shape[1])
     return out
 
