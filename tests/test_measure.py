@@ -249,7 +249,7 @@ def test_injected_patchy_ksz_is_recovered(tmp_path):
     assert mean / err > 3  # the injection is detected by the ten skies together
 
 
-def test_bad_inputs_fail_before_work(tmp_path, gauss_dir):
+def test_bad_inputs_fail_before_work(tmp_path, gauss_dir, capsys):
     import shutil
 
     from ksztri_infer.cli import main
@@ -262,9 +262,11 @@ def test_bad_inputs_fail_before_work(tmp_path, gauss_dir):
             argv += ["--config", str(_write_yaml(tmp_path, cfg))]
         if mask is not None:
             argv += ["--mask", str(mask)]
-        with pytest.raises(SystemExit) if False else _nullctx():
-            rc = main(argv)
+        capsys.readouterr()
+        rc = main(argv)
+        err = capsys.readouterr().err.strip().splitlines()
         assert rc == 2
+        assert len(err) == 1 and match.lower() in err[0].lower(), (match, err)
         assert not out.exists()
 
     def copy():
@@ -296,14 +298,6 @@ def test_bad_inputs_fail_before_work(tmp_path, gauss_dir):
     fails(gauss_dir, "sims.noise_model",
           cfg=_cfg(sims={"noise_model": "inhomogeneous", "noise_files": "n/{variant}/{sim}_{split}.fits"}))
     fails(gauss_dir, "sims.noise_model", cfg=_cfg(sims={"noise_model": "patchy"}))
-
-
-class _nullctx:
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *a):
-        return False
 
 
 def test_bad_input_messages(tmp_path, gauss_dir, capsys):
