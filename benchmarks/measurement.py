@@ -17,13 +17,13 @@ import time
 
 import numpy as np
 
-from ksztri_infer.biases.cache import ResultCache
-from ksztri_infer.biases.kspectra import KPair
-from ksztri_infer.biases.simsets import GaussianSimSet, SplitSpectra
-from ksztri_infer.biases.terms import SimTerms
 from ksztri_infer.estimator import KEstimator
 from ksztri_infer.flatsky import FlatSkyGeometry, count_transforms, fourier_mask, patch_mask
 from ksztri_infer.flatsky import fft as fftmod
+from ksztri_infer.measure.cache import ResultCache
+from ksztri_infer.measure.kspectra import KPair
+from ksztri_infer.measure.simsets import GaussianSimSet, SplitSpectra
+from ksztri_infer.measure.terms import SimTerms
 
 __all__ = ["time_rdn0_simulation"]
 

@@ -1,7 +1,7 @@
 """Executors for simulation loops: serial, local processes, MPI (mpi4py).
 
 A loop is ``run_indices(task, indices, executor)`` where ``task(idx)`` computes one
-simulation and writes its result to a :class:`~ksztri_infer.biases.cache.ResultCache`
+simulation and writes its result to a :class:`~ksztri_infer.measure.cache.ResultCache`
 (results are never sent back: the final step reads the cache, so no gathering of
 arrays and no barriers beyond the end of the loop are needed).
 

@@ -1,5 +1,5 @@
 # Fisher forecast: CMB-S4 wide-field LAT (ksztri forecast --experiment THIS_FILE).
-# Schema: ksztri_infer.inference.experiment.EXPERIMENT_SCHEMA; method: docs/forecast.md.
+# Schema: ksztri_infer.forecast.experiment.EXPERIMENT_SCHEMA; method: docs/forecast.md.
 name: s4_wide
 base: s4_wide              # channels, beams, noise, 1/f of the instrument preset
 f_sky: 0.4

@@ -1,5 +1,5 @@
 # Fisher forecast: Simons Observatory LAT baseline (ksztri forecast --experiment THIS_FILE).
-# Schema: ksztri_infer.inference.experiment.EXPERIMENT_SCHEMA; method: docs/forecast.md.
+# Schema: ksztri_infer.forecast.experiment.EXPERIMENT_SCHEMA; method: docs/forecast.md.
 name: so_baseline
 base: so_baseline          # channels, beams, noise, 1/f of the instrument preset
 f_sky: 0.4

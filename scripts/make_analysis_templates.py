@@ -34,7 +34,7 @@ GRIDS = {"ksz_grid_measure_bins.npz": 4000, "ksz_grid_measure_bins_lmax5000.npz"
 def main(argv=None) -> int:
     import numpy as np
 
-    from ksztri_infer.biases.config import MEASURE_SCHEMA
+    from ksztri_infer.measure.config import MEASURE_SCHEMA
     from ksztri_infer.theory.templates import KSZTemplateModel, make_grid, save_grid
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])

@@ -37,9 +37,9 @@ CONFIG = {
 def main(argv=None) -> int:
     import numpy as np
 
-    from ksztri_infer.biases.fg_io import load_foreground_template, save_foreground_templates
-    from ksztri_infer.biases.fg_plot import plot_foreground_templates
-    from ksztri_infer.biases.foreground import build_foreground_templates
+    from ksztri_infer.foregrounds.io import load_foreground_template, save_foreground_templates
+    from ksztri_infer.foregrounds.plot import plot_foreground_templates
+    from ksztri_infer.foregrounds.templates import build_foreground_templates
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", default=str(ROOT / "templates" / "foreground_default_sky.npz"))

@@ -3,7 +3,7 @@
 
 Draws N Gaussian split skies carrying a patchy-kSZ modulation g·sqrt(1+τ) of known C^ττ
 (``tests/measure_helpers.make_ilc_dir``), runs the full measurement
-(``ksztri_infer.biases.pipeline.run_measurement``: mean field, RDN0, transfer, simulated
+(``ksztri_infer.measure.pipeline.run_measurement``: mean field, RDN0, transfer, simulated
 covariance) on each, fits the amplitude of the injected C^KK by GLS with the pipeline's own
 covariance, and compares
 
@@ -30,10 +30,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
 from measure_helpers import make_ilc_dir, noise_cl, signal_cl
 
-from ksztri_infer.biases.pipeline import filter_pksz, run_measurement
 from ksztri_infer.estimator import KEstimator
 from ksztri_infer.flatsky import Binner, FlatSkyGeometry, fourier_mask, patch_mask, wn
-from ksztri_infer.inference.fisher import gaussian_covariance, kk_noise
+from ksztri_infer.forecast.fisher import gaussian_covariance, kk_noise
+from ksztri_infer.measure.pipeline import filter_pksz, run_measurement
 
 SHAPE, RES, M, NOISE = (200, 200), 2.0, 4, 5.0
 BOOST, AMP = 30.0, 1.0e-6

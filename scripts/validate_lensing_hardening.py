@@ -37,7 +37,7 @@ sys.path.insert(0, str(ROOT / "tests"))
 
 from measure_helpers import make_ilc_dir  # noqa: E402
 
-from ksztri_infer.biases.pipeline import fiducial_clkk, prepare, run_measurement  # noqa: E402
+from ksztri_infer.measure.pipeline import fiducial_clkk, prepare, run_measurement  # noqa: E402
 from ksztri_infer.sky.cmb import cmb_spectra  # noqa: E402
 
 

@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 from ksztri_infer.likelihoods import __file__ as LIK_INIT
 
-from ksztri_infer.biases.config import validate_measure_config
 from ksztri_infer.cli import main
 from ksztri_infer.config import load_yaml
+from ksztri_infer.measure.config import validate_measure_config
 from ksztri_infer.theory.templates import TemplateGrid
 
 LIK = Path(LIK_INIT).parent

@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 import yaml
 
-from ksztri_infer.biases.pipeline import filter_pksz
-from ksztri_infer.commands.demo_run import FG_PRIOR_SIGMA, TAU_RMS, _injection_files, format_summary, run_demo
+from ksztri_infer.demo.run import FG_PRIOR_SIGMA, TAU_RMS, _injection_files, format_summary, run_demo
+from ksztri_infer.measure.pipeline import filter_pksz
 from ksztri_infer.sky.schema import read_cl_file
 from ksztri_infer.theory.templates import fiducial_template
 
@@ -78,8 +78,8 @@ def tiny(tmp_path_factory):
 
 
 def test_tiny_demo_builds_and_uses_the_foreground_template(tiny):
-    from ksztri_infer.biases.fg_io import load_foreground_template
-    from ksztri_infer.biases.fg_residual import COMPONENT_NAMES
+    from ksztri_infer.foregrounds.io import load_foreground_template
+    from ksztri_infer.foregrounds.residuals import COMPONENT_NAMES
     from ksztri_infer.inference.templates import read_table
     from ksztri_infer.theory.templates import TemplateGrid
 

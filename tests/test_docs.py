@@ -28,7 +28,9 @@ def test_every_cited_document_exists():
 
 def test_no_citation_of_notes_outside_the_repository():
     bad = []
-    for path in [*_sources(OWN), *_sources(["biases", "inference", "estimator", "theory", "parallel.py"]),
+    packages = ["measure", "foregrounds", "forecast", "demo", "inference", "estimator", "theory",
+                "parallel.py"]
+    for path in [*_sources(OWN), *_sources(packages),
                  *sorted((REPO / "benchmarks").rglob("*.py"))]:
         text = path.read_text()
         if "SCIENCE.md" in text or "DESIGN.md" in text or "reference/0" in text:

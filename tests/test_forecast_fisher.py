@@ -7,8 +7,8 @@ import pytest
 
 from ksztri_infer.cli import main
 from ksztri_infer.config import ConfigError
-from ksztri_infer.inference.experiment import experiment_from_dict, get_experiment, load_experiment
-from ksztri_infer.inference.fisher import (
+from ksztri_infer.forecast.experiment import experiment_from_dict, get_experiment, load_experiment
+from ksztri_infer.forecast.fisher import (
     derivative,
     fisher_matrix,
     gaussian_covariance,

@@ -4,12 +4,12 @@ trispectrum through the K filter"), and the simulated ΔC of Poisson-source skie
 import numpy as np
 import pytest
 
-from ksztri_infer.biases.foreground import build_foreground_templates
-from ksztri_infer.biases.kspectra import KPair
-from ksztri_infer.biases.poisson import PoissonPopulation, poisson_dclkk
 from ksztri_infer.estimator import KEstimator
 from ksztri_infer.estimator import kernels as kn
 from ksztri_infer.flatsky import FlatSkyGeometry
+from ksztri_infer.foregrounds.poisson import PoissonPopulation, poisson_dclkk
+from ksztri_infer.foregrounds.templates import build_foreground_templates
+from ksztri_infer.measure.kspectra import KPair
 from ksztri_infer.sky.sources import PowerLawCounts
 
 

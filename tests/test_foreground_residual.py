@@ -5,7 +5,7 @@ through the full sky's ILC weights (docs/foregrounds.md, "The residual map")."""
 import numpy as np
 import pytest
 
-from ksztri_infer.biases.fg_residual import FOREGROUNDS, ResidualBuilder
+from ksztri_infer.foregrounds.residuals import FOREGROUNDS, ResidualBuilder
 from ksztri_infer.preprocess import ArraySplitMaps, compute_ilc, subtract_sources
 from ksztri_infer.sky import SkySimulator
 
@@ -113,7 +113,7 @@ def test_ilc_filters_equal_split_maps(written):
 def test_written_sky_equals_in_memory_residual(written, sim, residuals):
     # the written sky's own models and ILC give the residual the in-memory pipeline gives
     # (up to the float32 FITS maps the written run detected sources in)
-    from ksztri_infer.biases.fg_residual import WrittenSky
+    from ksztri_infer.foregrounds.residuals import WrittenSky
 
     w = WrittenSky(written / "sky", written / "sources", written / "ilc", VARIANTS)
     res = w.residuals()

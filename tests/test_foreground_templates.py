@@ -7,10 +7,10 @@ import sys
 import numpy as np
 import pytest
 
-from ksztri_infer.biases.fg_io import external_template, load_foreground_template
-from ksztri_infer.biases.fg_spectra import n0_bh_footnote
 from ksztri_infer.estimator import KEstimator, harden_k
 from ksztri_infer.flatsky import FlatSkyGeometry
+from ksztri_infer.foregrounds.io import external_template, load_foreground_template
+from ksztri_infer.foregrounds.spectra import n0_bh_footnote
 from ksztri_infer.sky.cmb import cmb_spectra
 
 CFG = """\
@@ -103,7 +103,7 @@ def test_hardened_n0_footnote_equals_generic_route():
 
 
 def test_plot_writes_png(tfile, tmp_path):
-    from ksztri_infer.biases.fg_plot import plot_foreground_templates
+    from ksztri_infer.foregrounds.plot import plot_foreground_templates
 
     ests = {e: load_foreground_template(tfile, e) for e in ("mv", "one_leg_nulled")}
     t = ests["mv"]
@@ -112,7 +112,7 @@ def test_plot_writes_png(tfile, tmp_path):
 
 
 def test_same_seed_same_template():
-    from ksztri_infer.biases.foreground import build_foreground_templates
+    from ksztri_infer.foregrounds.templates import build_foreground_templates
 
     cfg = {"sky": {"geometry": {"shape": [128, 128], "res_arcmin": 1.5}, "lmax": 7000,
                    "mask": {"apod_arcmin": 20.0}},
@@ -137,8 +137,8 @@ def test_file_reads_as_a_likelihood_table(tfile):
 
 
 def test_written_sky_config_checks():
-    from ksztri_infer.biases.fg_config import validate_foreground_config
     from ksztri_infer.config import ConfigError
+    from ksztri_infer.foregrounds.config import validate_foreground_config
 
     data = {"sky": "s", "sources": "p", "ilc": "i"}
     assert validate_foreground_config({"data": data})["data"] == data

@@ -9,8 +9,8 @@ import pytest
 from measure_helpers import make_ilc_dir, merged_config, noise_cl, signal_cl
 from scipy import stats
 
-from ksztri_infer.biases.pipeline import filter_pksz, prepare, run_measurement
-from ksztri_infer.biases.simsets import GaussianSimSet, SplitSpectra
+from ksztri_infer.measure.pipeline import filter_pksz, prepare, run_measurement
+from ksztri_infer.measure.simsets import GaussianSimSet, SplitSpectra
 
 # L ≥ 150: on this 6.7° patch lower bins hold too few modes for a 30-simulation covariance
 BASE = {
@@ -107,7 +107,7 @@ def test_measurement_json_keys_and_resume(gauss_dir, tmp_path, monkeypatch):
     for png in ("clkk.png", "rdn0_mcn0.png", "meanfield.png", "bias_budget.png"):
         assert (out / png).stat().st_size > 1000
     # kill mid-run: a simulation that fails after 3 finished ones; the rerun redoes only the rest
-    from ksztri_infer.biases import terms
+    from ksztri_infer.measure import terms
 
     out2 = tmp_path / "out2"
     calls = []
@@ -435,7 +435,7 @@ def test_maps_masked_auto_follows_ilc_json(tmp_path, gauss_dir):
     import json as _json
     import shutil
 
-    from ksztri_infer.biases.pipeline import _maps_masked
+    from ksztri_infer.measure.pipeline import _maps_masked
 
     d = tmp_path / "c"
     shutil.copytree(gauss_dir, d)
@@ -455,9 +455,9 @@ def test_transfer_is_one_without_a_mask_and_carries_no_noise_term(gauss_dir, tmp
     """The injections' cross-spectrum of two independent g's recovers the unit response
     (T_L = 1 without a mask, within the τ cosmic variance); the auto-spectrum of one ΔK
     would be biased high by its g-noise × τ term."""
-    from ksztri_infer.biases.cache import ResultCache
-    from ksztri_infer.biases.pipeline import _binned_spectrum, _flat_tautau
-    from ksztri_infer.biases.terms import TransferInjection
+    from ksztri_infer.measure.cache import ResultCache
+    from ksztri_infer.measure.pipeline import _binned_spectrum, _flat_tautau
+    from ksztri_infer.measure.terms import TransferInjection
 
     st = prepare(gauss_dir, gauss_dir / "mask.fits", _cfg())
     cl, _ = _flat_tautau(st)

@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 from measure_helpers import make_ilc_dir, merged_config
 
-from ksztri_infer.biases.pipeline import covariance_n0_task, prepare, run_measurement
-from ksztri_infer.biases.simsets import GaussianSimSet, SplitSpectra
 from ksztri_infer.config import ConfigError
+from ksztri_infer.measure.pipeline import covariance_n0_task, prepare, run_measurement
+from ksztri_infer.measure.simsets import GaussianSimSet, SplitSpectra
 
 SMALL = {
     "lmin": 2000,
@@ -33,8 +33,8 @@ def sky(tmp_path_factory):
 
 
 def test_covariance_n0_config_errors_name_the_key(sky, tmp_path, capsys):
-    from ksztri_infer.biases.config import validate_measure_config
     from ksztri_infer.cli import main
+    from ksztri_infer.measure.config import validate_measure_config
 
     cfg = validate_measure_config(None)
     assert cfg["covariance"]["n0"] == "mcn0" and cfg["sims"]["n_rdn0_cov"] == 8
@@ -62,7 +62,7 @@ def test_per_realisation_rdn0_wiring_cache_and_resume(sky, tmp_path, monkeypatch
     """Each choice debiases the same covariance simulations (same raw spectra) with its own
     N0; only the covariance cache depends on the choice; a killed per-realisation run
     resumes to the same numbers; the process executor gives the serial numbers."""
-    from ksztri_infer.biases import terms
+    from ksztri_infer.measure import terms
 
     out = tmp_path / "o"
     res = {n0: run_measurement(sky, sky / "mask.fits", out, _cfg(covariance={"n0": n0}))
@@ -218,8 +218,8 @@ def test_data_power_smoothing_keeps_a_steep_spectrum():
     """Maps whose 2D power is exactly a steep damping-tail model: smoothing the ratio to
     the model returns the model itself, smoothing the power raises it (the curvature of
     the kernel over a steep spectrum) — the bias the semi-analytic RDN0 avoids."""
-    from ksztri_infer.biases.semianalytic import data_power_2d
     from ksztri_infer.flatsky import FlatSkyGeometry, spectrum_to_grid
+    from ksztri_infer.measure.semianalytic import data_power_2d
 
     g = FlatSkyGeometry((128, 128), 2.0)
     ell = np.arange(8000.0)

@@ -22,7 +22,7 @@ def add_arguments(p):
 
 
 def run(args) -> int:
-    from ksztri_infer.commands.demo_run import format_summary, run_demo
+    from ksztri_infer.demo.run import format_summary, run_demo
 
     if args.injection < 0:
         raise ValueError(f"--injection must be ≥ 0, got {args.injection}")

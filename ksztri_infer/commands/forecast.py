@@ -88,8 +88,8 @@ def run(args) -> int:
     import numpy as np
 
     from ksztri_infer.flatsky.io import atomic_dir
-    from ksztri_infer.inference.experiment import LMAX_LIMIT, load_experiment
-    from ksztri_infer.inference.fisher import forecast_table, run_forecast
+    from ksztri_infer.forecast.experiment import LMAX_LIMIT, load_experiment
+    from ksztri_infer.forecast.fisher import forecast_table, run_forecast
 
     # ---- everything is validated before any work
     main = load_experiment(args.experiment)

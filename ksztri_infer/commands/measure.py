@@ -26,9 +26,9 @@ def add_arguments(p):
 def run(args) -> int:
     from pathlib import Path
 
-    from ksztri_infer.biases.output import write_measurement
-    from ksztri_infer.biases.pipeline import run_measurement
     from ksztri_infer.config import load_yaml
+    from ksztri_infer.measure.output import write_measurement
+    from ksztri_infer.measure.pipeline import run_measurement
 
     cfg = load_yaml(args.config) if args.config else None
     mask = args.mask if args.mask else str(Path(args.maps) / "mask.fits")

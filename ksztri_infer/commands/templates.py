@@ -92,8 +92,8 @@ def _run(args, kind) -> int:
 
 def _run_foreground(args, cfg, command) -> int:
     """``ksztri templates foreground``: docs/foregrounds.md."""
-    from ..biases.fg_io import save_foreground_templates
-    from ..biases.foreground import build_foreground_templates
+    from ..foregrounds.io import save_foreground_templates
+    from ..foregrounds.templates import build_foreground_templates
     from .sources import _reuse_freed_memory
 
     _reuse_freed_memory()  # many short-lived full-resolution arrays, as in ksztri sources

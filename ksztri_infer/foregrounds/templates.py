@@ -29,14 +29,14 @@ import numpy as np
 from .. import __version__
 from ..flatsky.masks import fourier_mask as make_fourier_mask
 from ..flatsky.masks import wn
-from .config import HARDENING
-from .fg_config import validate_foreground_config
-from .fg_residual import COMPONENT_NAMES, FOREGROUNDS, ResidualBuilder, WrittenSky
-from .fg_spectra import ComponentK, amplitude_weights, dclkk_samples, delta_amplitude
-from .inputs import analysis_grid
-from .kspectra import KPair
-from .pipeline import _estimator, filter_pksz
+from ..measure.config import HARDENING
+from ..measure.inputs import analysis_grid
+from ..measure.kspectra import KPair
+from ..measure.pipeline import _estimator, filter_pksz
+from .config import validate_foreground_config
 from .poisson import PoissonPopulation, leg_responses, poisson_dclkk
+from .residuals import COMPONENT_NAMES, FOREGROUNDS, ResidualBuilder, WrittenSky
+from .spectra import ComponentK, amplitude_weights, dclkk_samples, delta_amplitude
 
 __all__ = ["build_foreground_templates", "cl_tot_hash", "filter_record"]
 

@@ -34,8 +34,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..measure.semianalytic import data_power_2d
 from ..seeding import stream
-from .semianalytic import data_power_2d
 
 __all__ = ["ComponentK", "dclkk_samples", "n0_bh_footnote", "delta_amplitude", "amplitude_weights"]
 

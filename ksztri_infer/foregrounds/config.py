@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..config import ConfigError, Field, validate
-from .config import HARDENING
+from ..measure.config import HARDENING
 
 __all__ = ["FOREGROUND_SCHEMA", "DEFAULT_ESTIMATORS", "validate_foreground_config"]
 

@@ -79,7 +79,7 @@ def _step(name: str, path: Path, fn, log: list) -> None:
 
 def _injection_files(out: Path, amplitude: float, lmax: int) -> tuple[dict, float]:
     """Sky config overrides for an injected C^KK = amplitude × fiducial (module doc)."""
-    from ..biases.pipeline import fiducial_clkk, filter_pksz
+    from ..measure.pipeline import fiducial_clkk, filter_pksz
 
     out.mkdir(parents=True, exist_ok=True)
     ell = np.arange(lmax + 1, dtype=float)
@@ -308,8 +308,8 @@ def _foreground_tables(fg_dir: Path, npz: Path, results: dict, out: Path) -> Non
     fingerprint), write the likelihood table ΔC_L^KK(total) / T_L on the measurement's
     bins (T_L: the transfer the measurement divided its C^KK by) and ``foreground.json``
     (written last: the step's marker)."""
-    from ..biases.fg_io import load_foreground_template
     from ..flatsky.io import atomic_path
+    from ..foregrounds.io import load_foreground_template
     from ..theory.template_io import write_csv_template
 
     tables, dA = {}, {}

@@ -1,1 +1,0 @@
-"""ksztri_infer.biases"""

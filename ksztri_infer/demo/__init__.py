@@ -1,0 +1,2 @@
+"""``ksztri demo``: the whole analysis chained through the package's own commands
+(``docs/demo.md``)."""
