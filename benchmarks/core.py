@@ -14,11 +14,11 @@ import time
 import numpy as np
 
 from ksztri_infer.estimator import (
-    KEstimator,
+    EstimatorSpec,
     LensingEstimator,
     SplitKSet,
+    build_k_estimator,
     cross_split_spectrum,
-    harden_k,
 )
 from ksztri_infer.flatsky import Binner, FlatSkyGeometry, count_transforms, gaussian_harm
 from ksztri_infer.flatsky import fft as fftmod
@@ -65,14 +65,15 @@ def run_core_bench(grid: int = 2048, splits: int = 4, res_arcmin: float = 0.5, l
     maps = [gaussian_harm(geom, ctot, rng) for _ in range(splits)]
     t, t2 = maps[0], maps[1]
 
-    def new_k(crop=True):
-        return KEstimator(geom, pksz, ctot, lmin, lmax, Lmax=Lmax, crop=crop)
+    def new_k(crop=True, hardening="none"):
+        spec = EstimatorSpec(lmin, lmax, Lmax, hardening, crop=crop)
+        return build_k_estimator(geom, spec, pksz, ctot, cl_grad=cmb)
 
     k = new_k()
     _ = k.norm_work
     k_full = new_k(crop=False)
     _ = k_full.norm_work
-    hk = harden_k(k, ["lensing"], cl_grad=cmb)
+    hk = new_k(hardening="lensing")
     _ = hk._coeffs
     edges = np.linspace(20, k.Lmax, 21)
     binner = Binner(k.work, edges)

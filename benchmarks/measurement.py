@@ -17,7 +17,7 @@ import time
 
 import numpy as np
 
-from ksztri_infer.estimator import KEstimator
+from ksztri_infer.estimator import EstimatorSpec, build_estimator_pair
 from ksztri_infer.flatsky import FlatSkyGeometry, count_transforms, fourier_mask, patch_mask
 from ksztri_infer.flatsky import fft as fftmod
 from ksztri_infer.measure.cache import ResultCache
@@ -50,7 +50,8 @@ def time_rdn0_simulation(
     mask = patch_mask(geom, 60.0, 10.0)
     fm = fourier_mask(geom, 90, 50)
     sims = GaussianSimSet("bench", geom, mask, sp, seed=0, n_cal=0, mode_mask=fm)
-    k = KEstimator(geom, pksz, ctot, lmin, lmax, Lmax=Lmax, fourier_mask=fm, crop=False)
+    spec = EstimatorSpec(lmin, lmax, Lmax, "none", crop=False)
+    k, _ = build_estimator_pair(geom, spec, ("mv",) * 4, {"mv": ctot}, pksz, fm)
     pair = KPair(k, k, ("mv",) * 4, np.linspace(5, Lmax, 9))
     data = pair.filter(GaussianSimSet("bench-data", geom, mask, sp, seed=1, n_cal=0).splits(0), "data")
     times, transforms, pruned = [], 0, 0

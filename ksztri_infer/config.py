@@ -4,20 +4,33 @@ A schema is a nested ``dict`` mapping each allowed key to either a :class:`Field
 nested schema (a sub-section). Unknown keys, wrong types and out-of-range values raise
 :class:`ConfigError` naming the dotted key (``sky.noise.f090.white_uk_arcmin``), before
 any work starts. Defaults fill in missing keys.
+
+:func:`validate_config` turns the validated mapping into a frozen, typed dataclass read
+by attribute (``cfg.sims.n_rdn0``): one class per schema section, made once from the
+schema, lists frozen to tuples and free-form mappings to read-only mappings.
+:func:`as_dict` gives the plain mapping back (for output files and cache keys; its
+:func:`config_hash` equals the dict's). The shared schema pieces — :func:`positive`,
+:func:`at_least`, :func:`increasing_edges` — are defined here once (``docs/conventions.md``,
+"Configuration objects").
 """
 
 from __future__ import annotations
 
 import copy
+import dataclasses
 import hashlib
 import json
+import types
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
 
 import yaml
 
-__all__ = ["ConfigError", "Field", "load_yaml", "validate", "config_hash", "merge"]
+__all__ = [
+    "ConfigError", "Field", "load_yaml", "validate", "validate_config", "as_dict", "freeze",
+    "config_hash", "merge", "positive", "at_least", "increasing_edges", "is_increasing_edges",
+]
 
 
 class ConfigError(ValueError):
@@ -134,6 +147,8 @@ def _canonical(obj):
     bytes, dtype and shape (never by numpy's abbreviated printing)."""
     import numpy as np
 
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type) or isinstance(obj, types.MappingProxyType):
+        obj = as_dict(obj)
     if isinstance(obj, dict):
         return {str(k): _canonical(v) for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):
@@ -159,3 +174,95 @@ def config_hash(cfg) -> str:
     numpy arrays), for cache keys. Arrays are hashed by their bytes, dtype and shape."""
     blob = json.dumps(_canonical(cfg), sort_keys=True).encode()
     return hashlib.sha256(blob).hexdigest()[:16]
+
+
+# ------------------------------------------------------------------ shared schema pieces
+def is_increasing_edges(v, positive_start: bool = True) -> bool:
+    """A list of ≥ 2 real numbers, strictly increasing (and starting above 0)."""
+    return (isinstance(v, (list, tuple)) and len(v) >= 2
+            and all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in v)
+            and all(b > a for a, b in zip(v, v[1:]))
+            and (not positive_start or v[0] > 0))
+
+
+def increasing_edges(default, positive_start: bool = True, **kw) -> Field:
+    """Bin edges in multipole: an increasing list (of positive multipoles)."""
+    why = "must be an increasing list of positive multipoles" if positive_start \
+        else "must be an increasing list of at least two numbers"
+    return Field(list, default=default, check=lambda v: is_increasing_edges(v, positive_start),
+                 why=why, **kw)
+
+
+def positive(kind=float, **kw) -> Field:
+    """A number > 0."""
+    return Field(kind, check=lambda v: v > 0, why="must be > 0", **kw)
+
+
+def at_least(minimum, kind=int, **kw) -> Field:
+    """A number ≥ ``minimum``."""
+    return Field(kind, check=lambda v, m=minimum: v >= m, why=f"must be ≥ {minimum}", **kw)
+
+
+# ------------------------------------------------------------------ config objects
+_CLASSES: dict = {}
+
+
+def _annotation(spec: Field):
+    kinds = spec.kind if isinstance(spec.kind, tuple) else (spec.kind,)
+    kinds = tuple(tuple if k is list else (types.MappingProxyType if k is dict else k) for k in kinds)
+    ann = kinds[0] if len(kinds) == 1 else kinds
+    return ann
+
+
+def _section_class(schema: dict, name: str):
+    """The frozen dataclass of one schema section (made once per schema object)."""
+    key = (id(schema), name)
+    cls = _CLASSES.get(key)
+    if cls is None:
+        fields = []
+        for k, spec in schema.items():
+            if not str(k).isidentifier():
+                raise TypeError(f"schema key {k!r} of {name} is not an attribute name")
+            sub = _section_class(spec, f"{name}_{k}") if isinstance(spec, dict) else None
+            fields.append((k, sub if sub is not None else _annotation(spec)))
+        cls = dataclasses.make_dataclass(name, fields, frozen=True)
+        cls.__doc__ = f"Validated configuration section {name} (attributes: {', '.join(schema)})."
+        _CLASSES[key] = (cls, schema)  # keep the schema alive so its id stays unique
+        return cls
+    return cls[0]
+
+
+def freeze(value):
+    """Lists → tuples and mappings → read-only mappings, recursively."""
+    if isinstance(value, dict):
+        return types.MappingProxyType({k: freeze(v) for k, v in value.items()})
+    if isinstance(value, (list, tuple)):
+        return tuple(freeze(v) for v in value)
+    return value
+
+
+def _build(validated: dict, schema: dict, name: str):
+    cls = _section_class(schema, name)
+    kw = {k: _build(validated[k], spec, f"{name}_{k}") if isinstance(spec, dict) else freeze(validated[k])
+          for k, spec in schema.items()}
+    return cls(**kw)
+
+
+def validate_config(cfg: dict | None, schema: dict, name: str = "Config", prefix: str = ""):
+    """Validate ``cfg`` against ``schema`` (as :func:`validate`) and return it as a frozen
+    dataclass named ``name`` (nested sections are nested frozen dataclasses)."""
+    if dataclasses.is_dataclass(cfg) and not isinstance(cfg, type):
+        cfg = as_dict(cfg)
+    return _build(validate(cfg, schema, prefix=prefix), schema, name)
+
+
+def as_dict(obj):
+    """The plain form of a config object: dataclasses and read-only mappings → dicts,
+    tuples → lists (recursively); other values unchanged."""
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        return {f.name: as_dict(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
+    if isinstance(obj, (dict, types.MappingProxyType)):
+        return {k: as_dict(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [as_dict(v) for v in obj]
+    return obj

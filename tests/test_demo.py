@@ -11,8 +11,8 @@ import pytest
 import yaml
 
 from ksztri_infer.demo.run import FG_PRIOR_SIGMA, TAU_RMS, _injection_files, format_summary, run_demo
-from ksztri_infer.measure.pipeline import filter_pksz
 from ksztri_infer.sky.schema import read_cl_file
+from ksztri_infer.theory.filters import filter_pksz
 from ksztri_infer.theory.templates import fiducial_template
 
 

@@ -9,8 +9,9 @@ import pytest
 from measure_helpers import make_ilc_dir, merged_config, noise_cl, signal_cl
 from scipy import stats
 
-from ksztri_infer.measure.pipeline import filter_pksz, prepare, run_measurement
+from ksztri_infer.measure.pipeline import prepare, run_measurement
 from ksztri_infer.measure.simsets import GaussianSimSet, SplitSpectra
+from ksztri_infer.theory.filters import filter_pksz
 
 # L ≥ 150: on this 6.7° patch lower bins hold too few modes for a 30-simulation covariance
 BASE = {

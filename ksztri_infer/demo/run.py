@@ -79,7 +79,8 @@ def _step(name: str, path: Path, fn, log: list) -> None:
 
 def _injection_files(out: Path, amplitude: float, lmax: int) -> tuple[dict, float]:
     """Sky config overrides for an injected C^KK = amplitude × fiducial (module doc)."""
-    from ..measure.pipeline import fiducial_clkk, filter_pksz
+    from ..measure.pipeline import fiducial_clkk
+    from ..theory.filters import filter_pksz
 
     out.mkdir(parents=True, exist_ok=True)
     ell = np.arange(lmax + 1, dtype=float)

@@ -31,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..estimator import KEstimator, harden_k
+from ..estimator import EstimatorSpec, KEstimator, build_k_estimator
 from ..estimator.lensing import LensingEstimator
 from ..flatsky import Binner, FlatSkyGeometry, fourier_mask, gaussian_beam
 from ..preprocess.ilc import HarmonicILC, ILCChannel
@@ -273,10 +273,8 @@ def build_estimator(geometry, cl_pksz, cl_tot, lmin, lmax, Lmax, hardening="none
                     fmask=None, cl_grad=None):
     """The measurement's estimator: plain K or K hardened against lensing."""
     fm = None if fmask is None else fourier_mask(geometry, *fmask)
-    k = KEstimator(geometry, cl_pksz, cl_tot, lmin, lmax, Lmax=Lmax, fourier_mask=fm)
-    if hardening == "lensing":
-        return harden_k(k, ["lensing"], cl_grad=cl_grad)
-    return k
+    spec = EstimatorSpec(lmin, lmax, Lmax, hardening, crop=True)
+    return build_k_estimator(geometry, spec, cl_pksz, cl_tot, fourier_mask=fm, cl_grad=cl_grad)
 
 
 def _bin_2d(geometry, field2d, edges, Lmax) -> np.ndarray:

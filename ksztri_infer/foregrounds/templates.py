@@ -27,12 +27,12 @@ import time
 import numpy as np
 
 from .. import __version__
+from ..estimator import HARDENING, EstimatorSpec, build_estimator_pair
 from ..flatsky.masks import fourier_mask as make_fourier_mask
 from ..flatsky.masks import wn
-from ..measure.config import HARDENING
 from ..measure.inputs import analysis_grid
 from ..measure.kspectra import KPair
-from ..measure.pipeline import _estimator, filter_pksz
+from ..theory.filters import filter_pksz
 from .config import validate_foreground_config
 from .poisson import PoissonPopulation, leg_responses, poisson_dclkk
 from .residuals import COMPONENT_NAMES, FOREGROUNDS, ResidualBuilder, WrittenSky
@@ -154,11 +154,8 @@ def build_foreground_templates(config: dict | None = None, progress=None) -> dic
 
     out_est = {}
     for e in cfg["estimators"]:
-        ecfg = {**cfg, "hardening": e["hardening"]}
-        A, B, C, D = e["legs"]
-        est_ab = _estimator(geom, cl_pksz, cl_tot, A, B, ecfg, fmask, cl_grad)
-        est_cd = est_ab if (C, D) == (A, B) else _estimator(geom, cl_pksz, cl_tot, C, D, ecfg, fmask,
-                                                            cl_grad)
+        spec = EstimatorSpec(cfg["lmin"], cfg["lmax"], cfg["L_edges"][-1], e["hardening"], crop=False)
+        est_ab, est_cd = build_estimator_pair(geom, spec, e["legs"], cl_tot, cl_pksz, fmask, cl_grad)
         pair = KPair(est_ab, est_cd, e["legs"], cfg["L_edges"])
         wts = amplitude_weights(pair)
         rec = {"filter": filter_record(pair, cfg, cl_tot), "hardening": e["hardening"],

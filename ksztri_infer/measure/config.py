@@ -7,6 +7,7 @@ import numpy as np
 
 from ..config import ConfigError, Field, validate
 from ..conventions import CONVENTIONS
+from ..estimator.build import HARDENING
 from ..parallel import EXECUTORS
 
 __all__ = ["MEASURE_SCHEMA", "validate_measure_config", "HARDENING", "COV_N0"]
@@ -14,7 +15,6 @@ __all__ = ["MEASURE_SCHEMA", "validate_measure_config", "HARDENING", "COV_N0"]
 #: the N0 that debiases each covariance simulation (``covariance.n0``)
 COV_N0 = ("mcn0", "semi_analytic", "monte_carlo")
 
-HARDENING = {"none": (), "lensing": ("lensing",), "sources": ("sources",), "both": ("lensing", "sources")}
 
 
 def _edges_ok(v):

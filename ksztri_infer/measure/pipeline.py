@@ -23,10 +23,11 @@ import numpy as np
 
 from .. import __version__
 from ..conventions import check_convention
-from ..estimator import KEstimator, harden_k
+from ..estimator import EstimatorSpec, build_estimator_pair
 from ..flatsky.masks import fourier_mask as make_fourier_mask
 from ..flatsky.spectra import spectrum_to_grid
 from ..parallel import run_indices
+from ..theory.filters import filter_pksz
 from .cache import ResultCache
 from .config import HARDENING, validate_measure_config
 from .inputs import LegData, read_leg_data
@@ -48,26 +49,6 @@ from .terms import (
 __all__ = ["Measurement", "prepare", "run_measurement", "sim_model_spectra", "covariance_n0_task"]
 
 
-def filter_pksz(kind: str, lmax: int) -> np.ndarray:
-    """C^pkSZ_ℓ (μK², ℓ ≤ lmax) of the filter u = sqrt(C^pkSZ): the theory fiducial
-    (extended beyond its table at constant D_ℓ) or a flat D_ℓ = 1 μK²."""
-    ell = np.arange(lmax + 1, dtype=float)
-    dfac = np.maximum(ell * (ell + 1), 1.0) / (2 * np.pi)
-    if kind == "flat":
-        out = 1.0 / dfac
-    else:
-        from ..theory.templates import KSZTemplateModel
-
-        fid = KSZTemplateModel().cl_pksz_fiducial
-        n = min(fid.size, lmax + 1)
-        out = np.empty(lmax + 1)
-        out[:n] = fid[:n]
-        if n < lmax + 1:
-            out[n:] = fid[n - 1] * dfac[n - 1] / dfac[n:]
-    out[0] = 0.0
-    return out
-
-
 @dataclass
 class Setup:
     """Everything the simulation loops need, built once (picklable)."""
@@ -81,23 +62,6 @@ class Setup:
     w2: float
     w4: float
     spectra: object
-
-
-def _estimator(geom, cl_pksz, cl_tot, a, b, cfg, fmask, cl_grad):
-    same = a == b
-    k = KEstimator(
-        geom,
-        cl_pksz,
-        cl_tot[a],
-        cfg["lmin"],
-        cfg["lmax"],
-        cl_tot_b=None if same else cl_tot[b],
-        Lmax=cfg["L_edges"][-1],
-        fourier_mask=fmask,
-        crop=False,
-    )
-    against = HARDENING[cfg["hardening"]]
-    return harden_k(k, against, cl_grad=cl_grad) if against else k
 
 
 def prepare(maps_dir, mask_path, config: dict | None = None) -> Setup:
@@ -129,8 +93,8 @@ def prepare(maps_dir, mask_path, config: dict | None = None) -> Setup:
         if cl.size < cfg["lmax"] + 1:
             raise ValueError(f"cl_tot_{v} covers ℓ ≤ {cl.size - 1}, the filter needs ℓ ≤ {cfg['lmax']}")
         cl_tot[v] = cl
-    est_ab = _estimator(geom, cl_pksz, cl_tot, A, B, cfg, fmask, cl_grad)
-    est_cd = est_ab if (C, D) == (A, B) else _estimator(geom, cl_pksz, cl_tot, C, D, cfg, fmask, cl_grad)
+    spec = EstimatorSpec(cfg["lmin"], cfg["lmax"], cfg["L_edges"][-1], cfg["hardening"], crop=False)
+    est_ab, est_cd = build_estimator_pair(geom, spec, (A, B, C, D), cl_tot, cl_pksz, fmask, cl_grad)
     pair = KPair(est_ab, est_cd, (A, B, C, D), cfg["L_edges"], mode_mask=None)
     w2, w4 = data.w(2), data.w(4)
     if not _maps_masked(cfg["filter"]["maps_masked"], Path(maps_dir), w2):

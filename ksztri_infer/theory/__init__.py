@@ -29,7 +29,7 @@ _EXPORTS = {
     "battaglia_d3000": "pksz",
     "KFilter": "clkk", "clkk": "clkk", "clkk_limber": "clkk", "clkk_binned": "clkk",
     "clkk_flat_sky_direct": "clkk", "nonlimber_ratio": "clkk", "dk_dz": "clkk",
-    "act_dr6_like_cltot": "filters",
+    "act_dr6_like_cltot": "filters", "filter_pksz": "filters",
     "KSZTemplateModel": "templates", "TemplateGrid": "templates", "Template1D": "templates",
     "PowerLawTemplate": "templates", "Template": "templates", "load_template": "templates",
     "make_grid": "templates", "save_grid": "templates", "fiducial_template": "templates",

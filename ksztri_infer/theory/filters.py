@@ -29,7 +29,7 @@ from ..flatsky.spectra import gaussian_beam
 from .cosmology import Cosmology, default_cosmology
 from .pksz import dl_to_cl
 
-__all__ = ["ACT_DR6_FOREGROUNDS", "act_dr6_like_cltot", "white_noise"]
+__all__ = ["ACT_DR6_FOREGROUNDS", "act_dr6_like_cltot", "white_noise", "filter_pksz"]
 
 
 
@@ -82,3 +82,23 @@ def act_dr6_like_cltot(lmax: int, cl_ksz=None, noise_uk_arcmin: float = 10.0,
     tot = np.sum(list(parts.values()), axis=0)
     tot[0] = tot[1]
     return (tot, parts) if components else tot
+
+
+def filter_pksz(kind: str, lmax: int) -> np.ndarray:
+    """C^pkSZ_ℓ (μK², ℓ ≤ lmax) of the filter u = sqrt(C^pkSZ): the theory fiducial
+    (extended beyond its table at constant D_ℓ) or a flat D_ℓ = 1 μK²."""
+    ell = np.arange(lmax + 1, dtype=float)
+    dfac = np.maximum(ell * (ell + 1), 1.0) / (2 * np.pi)
+    if kind == "flat":
+        out = 1.0 / dfac
+    else:
+        from .templates import KSZTemplateModel
+
+        fid = KSZTemplateModel().cl_pksz_fiducial
+        n = min(fid.size, lmax + 1)
+        out = np.empty(lmax + 1)
+        out[:n] = fid[:n]
+        if n < lmax + 1:
+            out[n:] = fid[n - 1] * dfac[n - 1] / dfac[n:]
+    out[0] = 0.0
+    return out

@@ -1,0 +1,186 @@
+"""Atomic outputs, strict JSON and figures: the package's one way to write a result.
+
+No command leaves a partial output behind (``docs/conventions.md``, "Atomic outputs"):
+:class:`atomic_path` writes one file (a temporary sibling renamed on success);
+:class:`atomic_dir` builds a whole output folder in a temporary sibling folder and moves
+it into place only when everything in it succeeded. :func:`json_text` /
+:func:`write_json` write strict JSON (no ``NaN``/``Infinity`` tokens: a non-finite
+number is written as ``null``); :func:`save_figure` saves a matplotlib figure
+atomically with the Agg backend; :func:`signed_errorbar` draws |values| on log axes with
+positive points filled and negative points open.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import shutil
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["atomic_path", "atomic_dir", "to_json_value", "json_text", "write_json",
+           "pyplot", "save_figure", "signed_errorbar"]
+
+
+class atomic_path:
+    """Context manager yielding a temporary path that replaces ``path`` on success only."""
+
+    def __init__(self, path):
+        self.path = Path(path)
+
+    def __enter__(self) -> Path:
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{self.path.name}.", suffix=".part", dir=self.path.parent)
+        os.close(fd)
+        self.tmp = Path(tmp)
+        return self.tmp
+
+    def __exit__(self, exc_type, exc, tb):
+        if exc_type is None:
+            # mkstemp makes 0600 files: give the result the permissions of a normal file
+            umask = os.umask(0)
+            os.umask(umask)
+            os.chmod(self.tmp, 0o666 & ~umask)
+            os.replace(self.tmp, self.path)
+        else:
+            self.tmp.unlink(missing_ok=True)
+        return False
+
+
+class atomic_dir:
+    """Context manager yielding a temporary folder that becomes the folder ``path`` on success.
+
+    The temporary folder is a hidden sibling of ``path`` (same file system, so moving it
+    is a rename). On success, when ``path`` does not exist the temporary folder is renamed
+    to it; when it exists (a folder) every file is moved into it (each move atomic; other
+    files already in ``path`` are kept). On any failure — an exception or an interruption —
+    the temporary folder is deleted, and so are parent folders it had to create: nothing
+    is left behind. ``path`` existing as a file is a ``ValueError`` at entry.
+    """
+
+    def __init__(self, path):
+        self.path = Path(path)
+
+    def __enter__(self) -> Path:
+        if self.path.exists() and not self.path.is_dir():
+            raise ValueError(f"output {self.path} exists and is not a folder")
+        self._created = []  # parent folders made here, deepest last
+        parent = self.path.parent
+        missing = []
+        while not parent.exists():
+            missing.append(parent)
+            parent = parent.parent
+        try:
+            for p in reversed(missing):
+                p.mkdir(exist_ok=True)
+                self._created.append(p)
+            self.tmp = Path(tempfile.mkdtemp(prefix=f".{self.path.name}.", suffix=".part",
+                                             dir=self.path.parent))
+        except OSError as exc:  # name the output the user asked for, not the temporary
+            self._remove_created()
+            raise type(exc)(exc.errno, exc.strerror, str(self.path)) from exc
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(self.tmp, 0o777 & ~umask)  # mkdtemp makes 0700 folders
+        return self.tmp
+
+    def __exit__(self, exc_type, exc, tb):
+        try:
+            if exc_type is None:
+                self._move_into_place()
+        finally:
+            shutil.rmtree(self.tmp, ignore_errors=True)
+            if exc_type is not None:
+                self._remove_created()
+        return False
+
+    def _remove_created(self):
+        for p in reversed(self._created):
+            try:
+                p.rmdir()
+            except OSError:
+                break
+
+    def _move_into_place(self):
+        if not self.path.exists():
+            os.replace(self.tmp, self.path)
+            return
+        for p in sorted(self.tmp.rglob("*")):
+            if p.is_file():
+                dst = self.path / p.relative_to(self.tmp)
+                dst.parent.mkdir(parents=True, exist_ok=True)
+                os.replace(p, dst)
+
+
+def to_json_value(obj):
+    """A strict-JSON form of ``obj``: mappings (keys as strings), sequences, numpy arrays
+    and scalars, dataclasses, paths; non-finite floats become None."""
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        from .config import as_dict
+
+        obj = as_dict(obj)
+    if isinstance(obj, dict) or hasattr(obj, "items") and hasattr(obj, "keys"):
+        return {str(k): to_json_value(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [to_json_value(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return to_json_value(obj.tolist())
+    if isinstance(obj, (np.bool_, bool)):
+        return bool(obj)
+    if isinstance(obj, (np.integer, int)):
+        return int(obj)
+    if isinstance(obj, (np.floating, float)):
+        return float(obj) if math.isfinite(obj) else None
+    if isinstance(obj, Path):
+        return str(obj)
+    if obj is None or isinstance(obj, str):
+        return obj
+    raise TypeError(f"cannot write a {type(obj).__name__} to JSON: {obj!r}")
+
+
+def json_text(obj, indent=1, sort_keys: bool = False) -> str:
+    """Strict JSON text of ``obj`` (see :func:`to_json_value`)."""
+    return json.dumps(to_json_value(obj), indent=indent, sort_keys=sort_keys, allow_nan=False)
+
+
+def write_json(path, obj, indent=1, sort_keys: bool = False, newline: bool = False) -> None:
+    """Write ``obj`` as strict JSON to ``path`` atomically."""
+    with atomic_path(path) as tmp:
+        tmp.write_text(json_text(obj, indent, sort_keys) + ("\n" if newline else ""))
+
+
+def pyplot():
+    """matplotlib.pyplot on the Agg backend (no screen needed)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def save_figure(fig, path, dpi: int = 110, **savefig_kw) -> Path:
+    """Save ``fig`` as PNG to ``path`` atomically and close it; returns the path."""
+    plt = pyplot()
+    path = Path(path)
+    try:
+        with atomic_path(path) as tmp:
+            fig.savefig(tmp, format="png", dpi=dpi, **savefig_kw)
+    finally:
+        plt.close(fig)
+    return path
+
+
+def signed_errorbar(ax, x, y, err, color="C0", label="data", negative_label=None):
+    """Error bars of |y| for log axes: y > 0 filled, y < 0 open (``negative_label``, default
+    "<label> (negative)"); y = 0 cannot be shown on a log axis and is left out."""
+    x, y, err = (np.asarray(v, float) for v in (x, y, err))
+    pos, neg = y > 0, y < 0
+    ax.errorbar(x[pos], y[pos], err[pos], fmt="o", color=color, label=label)
+    if np.any(neg):
+        ax.errorbar(x[neg], -y[neg], err[neg], fmt="o", mfc="none", color=color,
+                    label=negative_label or f"{label} (negative)")
