@@ -10,6 +10,7 @@ A *unit* is a subpackage (``measure``, ``sky`` …) or a top-level module (``con
 from __future__ import annotations
 
 import ast
+from functools import cache
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
@@ -72,11 +73,15 @@ def _resolve(target: str) -> str:
     return ".".join(parts) or target
 
 
+@cache
+def _tree(path: Path) -> ast.Module:
+    return ast.parse(path.read_text(), str(path))
+
+
 def _imports(name: str, path: Path, is_pkg: bool):
     """(line, imported module) of every package-internal import in one module."""
-    tree = ast.parse(path.read_text(), str(path))
     package = name.split(".") if is_pkg else name.split(".")[:-1]
-    for node in ast.walk(tree):
+    for node in ast.walk(_tree(path)):
         if isinstance(node, ast.Import):
             for a in node.names:
                 if a.name == "ksztri_infer" or a.name.startswith("ksztri_infer."):
@@ -107,14 +112,15 @@ def _node(module: str) -> str:
     return parts[0] if parts else "__init__"
 
 
-def _edges():
+@cache
+def _edges() -> tuple:
     """(importer, line, imported) of every import from one unit (or top-level module) to another."""
     out = set()
     for name, (path, is_pkg) in MODULES.items():
         for line, target in _imports(name, path, is_pkg):
             if target in MODULES and _node(target) != _node(name):
                 out.add((name, line, target))
-    return sorted(out)
+    return tuple(sorted(out))
 
 
 def _allowed(importer: str, target: str) -> bool:
@@ -165,7 +171,7 @@ def test_no_unit_imports_another_units_private_names():
     bad = []
     for name, (path, is_pkg) in MODULES.items():
         package = name.split(".") if is_pkg else name.split(".")[:-1]
-        for node in ast.walk(ast.parse(path.read_text(), str(path))):
+        for node in ast.walk(_tree(path)):
             if not isinstance(node, ast.ImportFrom) or not (node.level or (node.module or "").startswith(
                     "ksztri_infer")):
                 continue

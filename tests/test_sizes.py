@@ -10,6 +10,7 @@ and ``**kwargs`` all count). Nested functions and methods are functions too.
 from __future__ import annotations
 
 import ast
+from functools import cache
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
@@ -28,12 +29,12 @@ def _rel(path: Path) -> str:
     return path.relative_to(REPO).as_posix()
 
 
-def _functions():
+@cache
+def _functions() -> tuple:
     """(path, function node) of every ``def`` and ``async def`` of the package code."""
-    for path in _files():
-        for node in ast.walk(ast.parse(path.read_text(), str(path))):
-            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
-                yield path, node
+    return tuple((path, node) for path in _files()
+                 for node in ast.walk(ast.parse(path.read_text(), str(path)))
+                 if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)))
 
 
 def n_parameters(fn: ast.FunctionDef) -> int:
