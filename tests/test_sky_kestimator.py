@@ -1,12 +1,10 @@
 """The patchy-kSZ component through the K estimator recovers the injected C^ττ (L ≪ l_min)."""
 
 import numpy as np
-import pytest
 
+from ksztri_infer import estimator as est_mod
 from ksztri_infer.flatsky import Binner, FlatSkyGeometry, spectrum_to_grid
 from ksztri_infer.sky import patchy_ksz, pksz_spectrum, stream
-
-est_mod = pytest.importorskip("ksztri_infer.estimator")
 
 
 def test_k_estimator_recovers_injected_tautau():
