@@ -36,6 +36,7 @@ def _run(lik_path, out, **kw):
     return a, r, summary
 
 
+@pytest.mark.slow
 def test_linear_gaussian_matches_gls(tmp_path):
     """Two free amplitudes, flat wide priors: posterior = the GLS Gaussian (mean, σ, 95%)."""
     t1, t2 = (L8 / 100) ** -0.5, (L8 / 100) ** -1.5
@@ -67,6 +68,7 @@ def test_linear_gaussian_matches_gls(tmp_path):
     assert s["amplitude_fit"]["joint"]["a"]["value"] == pytest.approx(A[0], rel=1e-9)
 
 
+@pytest.mark.slow
 def test_bounded_amplitude_upper_limit_matches_dense_grid(tmp_path):
     """A ≥ 0 with data near zero: one-sided 95% upper limit = the 95% point of the 1D posterior."""
     t = (L8 / 100) ** -0.8
@@ -99,6 +101,7 @@ def _grid_marginals(lik, zs, ds):
     return p.sum(axis=1), p.sum(axis=0)
 
 
+@pytest.mark.slow
 def test_zmid_dz_posterior_from_grid_matches_brute_force(tmp_path):
     """(z_mid, Δz) from a theory grid file: getdist 95% limits vs the same posterior on a 2D grid."""
     gpath, _ = synthetic_grid(tmp_path / "grid.npz")
@@ -123,6 +126,7 @@ def test_zmid_dz_posterior_from_grid_matches_brute_force(tmp_path):
     assert s["dz_convention"] == "10-90"
 
 
+@pytest.mark.slow
 def test_power_law_table_with_constraint_matches_brute_force(tmp_path):
     """Power-law-scaled table, Gaussian z_mid prior and z_mid − Δz_50/2 ≥ 5.5 (via a derived
     linear parameter): 95% limits vs a brute-force 2D grid of the same posterior."""

@@ -155,6 +155,7 @@ def _write_yaml(tmp_path, cfg):
     return p
 
 
+@pytest.mark.slow
 def test_process_executor_matches_serial(gauss_dir, tmp_path):
     cfg = _cfg(sims={"n_rdn0": 4, "n_cov": 8, "n_transfer": 2, "n_n1": 0}, L_edges=[150.0, 300.0, 450.0])
     a = run_measurement(gauss_dir, gauss_dir / "mask.fits", tmp_path / "a", cfg)["measurement"]

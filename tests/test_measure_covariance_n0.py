@@ -139,6 +139,7 @@ NARROW = {
 }
 
 
+@pytest.mark.slow
 def test_per_realisation_rdn0_removes_the_n0_fluctuations_from_the_covariance(sky, tmp_path):
     """The same 100 signal-free covariance simulations (same seeds) debiased with the common
     MCN0 and with each one's semi-analytic RDN0: the latter scatter less, above all in their
