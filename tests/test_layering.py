@@ -17,7 +17,7 @@ REPO = Path(__file__).resolve().parents[1]
 #: source folder -> dotted package name it is installed as
 SOURCES = {REPO / "ksztri_infer": "ksztri_infer", REPO / "benchmarks": "ksztri_infer.benchmarks"}
 
-#: the harmonic backends: they import nothing of the package
+#: the harmonic backends: they import nothing of the package but its atomic writers
 BACKENDS = {"flatsky", "sphere"}
 #: the top level of the package: the modules ``ksztri_infer/*.py`` (``__init__`` included)
 #: except the CLI; any new top-level helper module joins this group by being one
@@ -33,8 +33,8 @@ FRONT = {"demo", "commands", "cli"}
 #: the top-level modules) or a dotted module below ``ksztri_infer`` ("preprocess.ilc"):
 #: then only that module (or its submodules), not its package's ``__init__``.
 ALLOWED = {
-    "flatsky": set(),
-    "sphere": set(),
+    "flatsky": {"outputs"},  # the package's atomic writers, which import no backend
+    "sphere": {"outputs"},
     TOP: BOTTOM,  # the backends and each other
     "estimator": BOTTOM,
     "sky": BOTTOM,
@@ -128,7 +128,8 @@ def _allowed(importer: str, target: str) -> bool:
     if rule is None:
         return True
     unit, rel = _unit(target), target.split(".", 1)[-1]
-    return unit in rule or any(r == rel or rel.startswith(r + ".") for r in rule if "." in r)
+    # a unit, a dotted module (and its submodules), or one top-level module by name
+    return unit in rule or any(r == rel or ("." in r and rel.startswith(r + ".")) for r in rule)
 
 
 def test_every_unit_has_a_rule():
