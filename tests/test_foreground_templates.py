@@ -137,11 +137,11 @@ def test_file_reads_as_a_likelihood_table(tfile):
 
 
 def test_written_sky_config_checks():
-    from ksztri_infer.config import ConfigError
+    from ksztri_infer.config import ConfigError, as_dict
     from ksztri_infer.foregrounds.config import validate_foreground_config
 
     data = {"sky": "s", "sources": "p", "ilc": "i"}
-    assert validate_foreground_config({"data": data})["data"] == data
+    assert as_dict(validate_foreground_config({"data": data}).data) == data
     with pytest.raises(ConfigError, match="data.ilc"):
         validate_foreground_config({"data": {"sky": "s", "sources": "p"}})
     with pytest.raises(ConfigError, match="n_sims"):
