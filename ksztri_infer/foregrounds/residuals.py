@@ -39,6 +39,7 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 
@@ -47,13 +48,22 @@ from ..preprocess import ArraySplitMaps, compute_ilc, find_sources
 from ..preprocess.sources import beam_grid, point_source_model_harm
 from ..seds import uk_per_jy_sr
 
-__all__ = ["FOREGROUNDS", "COMPONENT_NAMES", "Residuals", "ResidualBuilder", "WrittenSky",
-           "residual_maps"]
+__all__ = ["FOREGROUNDS", "COMPONENT_NAMES", "Residuals", "ForegroundSky", "SubtractedModels",
+           "ResidualBuilder", "WrittenSky", "residual_maps", "sky_components"]
 
 #: foreground components of the simulator, in report order
 FOREGROUNDS = ("tsz", "radio", "dusty", "cib_clustered", "late_ksz")
 #: what a :class:`Residuals` holds: the components, the unattributed models, the total
 COMPONENT_NAMES = (*FOREGROUNDS, "unattributed", "total")
+#: the parts that add up to the total
+_PARTS = (*FOREGROUNDS, "unattributed")
+
+
+def sky_components(sim) -> tuple:
+    """The :data:`COMPONENT_NAMES` a simulator's residuals have (its enabled foregrounds,
+    the unattributed models and the total), in report order."""
+    on = [f for f in FOREGROUNDS if sim.enabled(f)]
+    return tuple(c for c in COMPONENT_NAMES if c in (*on, "unattributed", "total"))
 
 
 @dataclass
@@ -72,10 +82,43 @@ class Residuals:
     catalogs: dict = field(default_factory=dict)
 
 
+@dataclass(frozen=True)
+class ForegroundSky:
+    """One sky's foregrounds, channel by channel: ``foregrounds(channel)`` returns the
+    unbeamed harmonic map of each component at that simulator channel (called once per
+    channel, so that at most one channel's maps are held); ``beams[name]`` the channel's
+    ℓ-indexed beam; ``info`` and ``catalogs`` are recorded with its :class:`Residuals`."""
+
+    seed: int
+    geometry: object
+    channels: tuple
+    beams: dict
+    foregrounds: Callable
+    info: dict
+    catalogs: dict
+
+
+@dataclass(frozen=True)
+class SubtractedModels:
+    """The models the sky's cleaning subtracted, per channel: ``point_sources``
+    (Detections, fluxes in Jy) with the ``specs`` ``{freq_ghz, fwhm_arcmin}`` they were
+    made with, and the harmonic cluster models ``clusters`` (attributed to tSZ)."""
+
+    specs: dict
+    point_sources: dict
+    clusters: dict
+
+
+def _plain_info(seed: int, drawn: dict) -> dict:
+    return {"seed": int(seed), **{k: int(v) if isinstance(v, (int, np.integer)) else v
+                                  for k, v in drawn.items()}}
+
+
 class ResidualBuilder:
     """Residual maps (module doc) for a simulator, a sources config and an ILC config.
 
     ``subtract=False`` skips source and cluster finding (then r_v = ILC_w[B * fg]).
+    Call it (or :meth:`residuals`) with a seed for that sky's :class:`Residuals`.
     """
 
     def __init__(self, simulator, sources_cfg: dict | None, ilc_cfg: dict | None, variants,
@@ -93,45 +136,49 @@ class ResidualBuilder:
         #: mask when ``detect_in_mask``, else everywhere on the periodic patch
         self.mask_detect = self.mask if detect_in_mask else None
 
-    def foregrounds_on(self) -> list:
-        return [c for c in FOREGROUNDS if self.sim.enabled(c)]
+    def residuals(self, seed: int) -> Residuals:
+        return self(seed)
 
     def __call__(self, seed: int) -> Residuals:
-        sim, mask = self.sim, self.mask
-        r = sim.draw(seed, keep_components=True)
-        g = r.geometry
-        chans = r.channels
+        r = self.sim.draw(seed, keep_components=True)
+        g, chans = r.geometry, r.channels
         freqs = {c.name: c.freq_ghz for c in chans}
         fwhm = {c.name: c.fwhm_arcmin for c in chans}
-        splits = ArraySplitMaps.from_realization(r, mask)
-        info = {"seed": int(seed), **{k: int(v) if isinstance(v, (int, np.integer)) else v
-                                      for k, v in r.fields.info.items()}}
+        splits = ArraySplitMaps.from_realization(r, self.mask)
+        info = _plain_info(seed, r.fields.info)
+        cleaned, models = self._clean(splits, g, chans, info)
+        ilc = compute_ilc(ArraySplitMaps(g, cleaned, freqs, fwhm, self.mask), self.ilc_cfg,
+                          keep_maps=False)
+        del cleaned
+        sky = ForegroundSky(int(seed), g, tuple(chans), {c.name: self.sim.beam(c) for c in chans},
+                            lambda ch: r.channel_components[ch.name], info, r.catalog)
+        return residual_maps(sky, models, ilc, self.variants)
+
+    def _clean(self, splits, g, chans, info: dict):
+        """The cleaned split maps and the models subtracted (point sources and clusters
+        apart); the detections' numbers go into ``info``."""
         names = [c.name for c in chans]
+        specs = {c.name: {"freq_ghz": c.freq_ghz, "fwhm_arcmin": c.fwhm_arcmin} for c in chans}
         models_pt = {c: np.zeros(g.hshape, complex) for c in names}
         models_cl = {c: np.zeros(g.hshape, complex) for c in names}
         dets = {}
-        if self.subtract:
-            res = find_sources(splits, self.sources_cfg, window=self.mask_detect)
-            cleaned = {c: res.cleaned(splits, c) for c in res.channels}
-            for c in names:
-                if c in res.point_sources:
-                    det = res.point_sources[c]
-                    dets[c] = det
-                    models_pt[c] = point_source_model_harm(g, det, beam_grid(g, fwhm[c]),
-                                                           float(uk_per_jy_sr(freqs[c])))
-                models_cl[c] = res.models[c] - models_pt[c]
-            info["n_point_sources"] = dict(res.summary["n_point_sources"])
-            info["n_clusters_found"] = int(res.summary["n_clusters"])
-            info["sigma_mjy"] = {c: float(v) for c, v in res.sigma_mjy.items()}
-            info["snr_min"] = float(res.cfg["sources"]["snr_min"])
-        else:
+        if not self.subtract:
             cleaned = {c: [splits.read(c, k) for k in range(splits.n_splits)] for c in names}
-        ilc = compute_ilc(ArraySplitMaps(g, cleaned, freqs, fwhm, mask), self.ilc_cfg,
-                          keep_maps=False)
-        del cleaned
-        specs = {c.name: {"freq_ghz": c.freq_ghz, "fwhm_arcmin": c.fwhm_arcmin} for c in chans}
-        return residual_maps(sim, g, chans, r.channel_components, specs, dets, models_cl, ilc,
-                             self.variants, info, int(seed), r.catalog)
+            return cleaned, SubtractedModels(specs, dets, models_cl)
+        res = find_sources(splits, self.sources_cfg, window=self.mask_detect)
+        cleaned = {c: res.cleaned(splits, c) for c in res.channels}
+        for c in names:
+            if c in res.point_sources:
+                det = res.point_sources[c]
+                dets[c] = det
+                models_pt[c] = point_source_model_harm(g, det, beam_grid(g, specs[c]["fwhm_arcmin"]),
+                                                       float(uk_per_jy_sr(specs[c]["freq_ghz"])))
+            models_cl[c] = res.models[c] - models_pt[c]
+        info["n_point_sources"] = dict(res.summary["n_point_sources"])
+        info["n_clusters_found"] = int(res.summary["n_clusters"])
+        info["sigma_mjy"] = {c: float(v) for c, v in res.sigma_mjy.items()}
+        info["snr_min"] = float(res.cfg["sources"]["snr_min"])
+        return cleaned, SubtractedModels(specs, dets, models_cl)
 
 
 class WrittenSky:
@@ -163,117 +210,131 @@ class WrittenSky:
                              "residual needs subtraction only")
         self.ilc = load_ilc(self.ilc_dir, maps_dir=self.sources_dir, variants=self.variants)
         self.mask = self.ilc.mask
+        self._check_matches()
+
+    def _check_matches(self) -> None:
+        """The simulator's geometry and channels are those of the processed maps."""
         g, gi = self.sim.written_geometry(), self.ilc.geometry
         if g.shape != gi.shape or not np.allclose(g.res_yx, gi.res_yx, rtol=1e-9):
-            raise ValueError(f"{sky_dir}: the simulator's geometry {g.shape} is not that of the "
-                             f"maps of {sources_dir} {gi.shape}")
+            raise ValueError(f"{self.sky_dir}: the simulator's geometry {g.shape} is not that of the "
+                             f"maps of {self.sources_dir} {gi.shape}")
         names = set(self.sim.instrument.channel_names)
         extra = sorted(set(self.sources.specs) - names) + sorted(
             {c.name for c in self.ilc.channels} - names)
         if extra:
-            raise ValueError(f"channel(s) {extra} of {sources_dir} / {ilc_dir} are not the "
+            raise ValueError(f"channel(s) {extra} of {self.sources_dir} / {self.ilc_dir} are not the "
                              f"simulator's {sorted(names)}")
 
-    def foregrounds_on(self) -> list:
-        return [c for c in FOREGROUNDS if self.sim.enabled(c)]
-
-    def residuals(self) -> Residuals:
-        """The residual maps of the written sky (its own models, its own ILC weights)."""
+    def residuals(self, seed: int | None = None) -> Residuals:
+        """The residual maps of the written sky (its own models, its own ILC weights);
+        ``seed`` is ignored (the sky's own)."""
         sim = self.sim
         # only the foregrounds (the CMB, the patchy kSZ and the noise cancel from r), and
         # only their unbeamed harmonic maps per channel: the same named streams as the
         # written sky, without its (unused) total maps
         active = sim.active_components({"cmb": False, "patchy_ksz": False, "noise": False})
         fields = sim.draw_fields(self.seed, active, keep_parts=True)
-        chans = list(sim.instrument.channels)
+        chans = tuple(sim.instrument.channels)
 
         def components(ch):  # one channel's unbeamed foregrounds, when residual_maps needs them
             parts = {}
             sim.channel_sky(fields, ch, parts, active)
             return {**fields.parts, **parts}
 
-        info = {"seed": self.seed, **{k: int(v) if isinstance(v, (int, np.integer)) else v
-                                      for k, v in fields.info.items()}}
+        info = _plain_info(self.seed, fields.info)
         want = self.truth.get("n_clusters")
         if want is not None and info.get("n_clusters", want) != want:
             raise ValueError(f"{self.sky_dir}: the redrawn sky has {info['n_clusters']} clusters, "
                              f"truth.json {want} (another simulator version?)")
-        s = self.sources
+        info.update(self._found_info())
         g = sim.written_geometry()
-        summ = s.summary
-        info["n_point_sources"] = {c: int(v) for c, v in summ["n_point_sources"].items()}
-        info["n_clusters_found"] = int(summ["n_clusters"])
-        info["sigma_mjy"] = {c: float(v) for c, v in summ["point_source_sigma_mjy"].items()}
-        info["snr_min"] = float(summ["config"]["sources"]["snr_min"])
-        info["written_sky"] = {"sky": str(self.sky_dir), "sources": str(self.sources_dir),
-                               "ilc": str(self.ilc_dir)}
-        return residual_maps(sim, g, chans, components, s.specs, s.point_sources, s.cluster_models_harm(g),
-                             self.ilc, self.variants, info, self.seed, {})
+        s = self.sources
+        sky = ForegroundSky(self.seed, g, chans, {ch.name: sim.beam(ch) for ch in chans}, components,
+                            info, {})
+        return residual_maps(sky, SubtractedModels(s.specs, s.point_sources, s.cluster_models_harm(g)),
+                             self.ilc, self.variants)
+
+    def _found_info(self) -> dict:
+        """What the written sources run found (its summary) and where the sky is."""
+        summ = self.sources.summary
+        return {"n_point_sources": {c: int(v) for c, v in summ["n_point_sources"].items()},
+                "n_clusters_found": int(summ["n_clusters"]),
+                "sigma_mjy": {c: float(v) for c, v in summ["point_source_sigma_mjy"].items()},
+                "snr_min": float(summ["config"]["sources"]["snr_min"]),
+                "written_sky": {"sky": str(self.sky_dir), "sources": str(self.sources_dir),
+                                "ilc": str(self.ilc_dir)}}
 
 
-def residual_maps(sim, g, chans, components, specs: dict, dets: dict, models_cl: dict, ilc,
-                  variants, info: dict, seed: int, catalogs=None) -> Residuals:
-    """:class:`Residuals` on geometry ``g`` of a sky whose unbeamed foregrounds per channel
-    are ``components[channel][component]`` (harmonic; or ``components(channel)`` returning
-    that dict, called once per channel), for the subtracted models — point sources ``dets``
-    (per channel, Detections with fluxes in Jy) and cluster models ``models_cl`` (per
-    channel, harmonic) — and the ILC ``ilc`` (an :class:`~ksztri_infer.preprocess.ILCResult`:
-    its weights, filters and mask), module doc. ``chans``: the simulator's channels;
-    ``specs``: per channel ``{freq_ghz, fwhm_arcmin}`` of the models.
+def residual_maps(sky: ForegroundSky, models: SubtractedModels, ilc, variants) -> Residuals:
+    """:class:`Residuals` of ``sky`` (its foregrounds per channel) for the subtracted
+    ``models`` and the ILC ``ilc`` (an :class:`~ksztri_infer.preprocess.ILCResult`: its
+    weights, filters and mask), module doc.
 
     Channel by channel, each component's residual map is masked, transformed and added
     to its ILC sums Σ_i F_i FFT(mask · r_i) (:meth:`~ksztri_infer.preprocess.ILCResult.
     channel_filters`), so at most one channel's maps are held."""
+    g = sky.geometry
     variants = list(variants)
     cl_tot = {v: np.asarray(ilc.spectra[f"cl_tot_{v}"], float) for v in variants}
-    parts_all = (*FOREGROUNDS, "unattributed")
-    acc = {c: {v: np.zeros(g.hshape, complex) for v in variants} for c in parts_all}
+    acc = {c: {v: np.zeros(g.hshape, complex) for v in variants} for c in _PARTS}
     filters = {v: ilc.channel_filters(v) for v in variants}
-    by_name = {ch.name: ch for ch in chans}
+    by_name = {ch.name: ch for ch in sky.channels}
     for i, ich in enumerate(ilc.channels):
         n = ich.name
-        ch = by_name[n]
-        b2d = spectrum_to_grid(sim.beam(ch), g.lmap)
-        comps = components(ch) if callable(components) else components[n]
-        det = dets.get(n)
+        b2d = spectrum_to_grid(sky.beams[n], g.lmap)
+        comps = sky.foregrounds(by_name[n])
+        det = models.point_sources.get(n)
         attribute = det is not None and len(det) > 0
         # real beamed truth maps: radio and dusty where detections are attributed by them
         beamed = {c: g.harm2map(comps[c] * b2d) for c in ("radio", "dusty") if c in comps and attribute}
-        m_radio = np.zeros(g.hshape, complex)
-        m_dusty = np.zeros(g.hshape, complex)
-        m_none = np.zeros(g.hshape, complex)
+        mods = {"tsz": models.clusters.get(n)}
         if attribute:
-            fr, fd = _attribution(det, beamed.get("radio"), beamed.get("dusty"))
-            bg = beam_grid(g, specs[n]["fwhm_arcmin"])
-            u = float(uk_per_jy_sr(specs[n]["freq_ghz"]))
-            for frac, m in ((fr, m_radio), (fd, m_dusty), (1.0 - fr - fd, m_none)):
-                on = frac != 0  # only the detections with a share (the cost is ∝ their number)
-                if np.any(on):
-                    m += point_source_model_harm(
-                        g, type(det)(det.iy[on], det.ix[on], det.amp[on] * frac[on], det.err[on],
-                                     det.snr[on], {}), bg, u)
-        models = {"tsz": models_cl.get(n), "radio": m_radio, "dusty": m_dusty, "unattributed": m_none}
-        for c in parts_all:
-            mod = models.get(c)
-            has_model = mod is not None and np.any(mod != 0)
-            if c in beamed:
-                mp = beamed.pop(c) - g.harm2map(mod) if has_model else beamed.pop(c)
-            elif c in comps:
-                mp = g.harm2map(comps[c] * b2d - mod if has_model else comps[c] * b2d)
-            elif has_model:
-                mp = -g.harm2map(mod)
-            else:
+            mods.update(_point_source_models(g, det, beamed, models.specs[n]))
+        for c in _PARTS:
+            mp = _component_map(g, c, comps, b2d, beamed, mods.get(c))
+            if mp is None:
                 continue  # nothing of c in this channel
             h = g.map2harm(mp * ilc.mask)
             del mp
             for v in variants:
                 acc[c][v] += filters[v][i] * h
         del comps
-    maps = {c: {v: g.harm2map(acc[c].pop(v)) for v in variants} for c in parts_all}
-    maps["total"] = {v: sum(maps[c][v] for c in parts_all) for v in variants}
-    return Residuals(int(seed), g, ilc.mask, maps, cl_tot,
-                     {v: np.asarray(ilc.weights[v], float) for v in variants}, info,
-                     {} if catalogs is None else catalogs)
+    maps = {c: {v: g.harm2map(acc[c].pop(v)) for v in variants} for c in _PARTS}
+    maps["total"] = {v: sum(maps[c][v] for c in _PARTS) for v in variants}
+    return Residuals(int(sky.seed), g, ilc.mask, maps, cl_tot,
+                     {v: np.asarray(ilc.weights[v], float) for v in variants}, sky.info,
+                     {} if sky.catalogs is None else sky.catalogs)
+
+
+def _point_source_models(g, det, beamed: dict, spec: dict) -> dict:
+    """One channel's point-source models (harmonic) split between ``radio``, ``dusty``
+    and ``unattributed`` by the beamed truth maps at each detection (module doc)."""
+    fr, fd = _attribution(det, beamed.get("radio"), beamed.get("dusty"))
+    bg = beam_grid(g, spec["fwhm_arcmin"])
+    u = float(uk_per_jy_sr(spec["freq_ghz"]))
+    out = {}
+    for name, frac in (("radio", fr), ("dusty", fd), ("unattributed", 1.0 - fr - fd)):
+        m = np.zeros(g.hshape, complex)
+        on = frac != 0  # only the detections with a share (the cost is ∝ their number)
+        if np.any(on):
+            m += point_source_model_harm(
+                g, type(det)(det.iy[on], det.ix[on], det.amp[on] * frac[on], det.err[on],
+                             det.snr[on], {}), bg, u)
+        out[name] = m
+    return out
+
+
+def _component_map(g, c: str, comps: dict, b2d, beamed: dict, mod):
+    """Residual real map of component ``c`` in one channel, B * fg_c − M_c (None when the
+    channel has neither)."""
+    has_model = mod is not None and np.any(mod != 0)
+    if c in beamed:
+        return beamed.pop(c) - g.harm2map(mod) if has_model else beamed.pop(c)
+    if c in comps:
+        return g.harm2map(comps[c] * b2d - mod if has_model else comps[c] * b2d)
+    if has_model:
+        return -g.harm2map(mod)
+    return None
 
 
 def _attribution(det, radio_map, dusty_map):
