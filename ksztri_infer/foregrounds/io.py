@@ -27,14 +27,15 @@ from pathlib import Path
 
 import numpy as np
 
-from ..flatsky.io import atomic_path
+from ..outputs import atomic_path, json_text
 
 __all__ = ["save_foreground_templates", "ForegroundTemplate", "load_foreground_template",
-           "external_template"]
+           "external_template", "pair_fingerprint", "check_filter"]
 
 
 def save_foreground_templates(path, tpl: dict, command: str | None = None) -> Path:
-    """Write the dict of :func:`~.foreground.build_foreground_templates` (module doc)."""
+    """Write the dict of :func:`~.templates.build_foreground_templates` (module doc)
+    atomically; JSON members are strict JSON (a non-finite number is ``null``)."""
     path = Path(path)
     if path.suffix != ".npz":
         raise ValueError(f"--out must end in .npz, got {path}")
@@ -44,26 +45,32 @@ def save_foreground_templates(path, tpl: dict, command: str | None = None) -> Pa
     for v, cl in tpl["cl_tot"].items():
         arr[f"cl_tot__{v}"] = cl
     for e, rec in tpl["estimators"].items():
-        arr[f"filter__{e}"] = np.array(json.dumps({**rec["filter"], "hardening": rec["hardening"]}))
-        for c, d in rec["components"].items():
-            for k in ("dclkk", "dclkk_err", "samples", "delta_A", "delta_A_samples", "n0"):
-                arr[f"{k}__{e}__{c}"] = np.asarray(d[k], float)
-        arr[f"amplitude_weights__{e}"] = np.asarray(rec["amplitude_weights"], float)
-        arr[f"cross__{e}"] = rec["cross_terms"]["dclkk"]
-        arr[f"cross_err__{e}"] = rec["cross_terms"]["dclkk_err"]
-        for p, v in rec.get("poisson", {}).items():
-            arr[f"poisson__{e}__{p}"] = v
+        arr.update(_estimator_arrays(e, rec))
     prov = {"command": command, "config": tpl["config"], "version": tpl["version"],
             "date": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), "seeds": tpl["seeds"],
             "n_sims": tpl["n_sims"], "w2": tpl["w2"], "w4": tpl["w4"],
             "analysis_grid": tpl["analysis_grid"], "poisson_s_cut_mjy": tpl["poisson_s_cut_mjy"],
             "elapsed_s": tpl["elapsed_s"], "convention": "unit"}
-    arr["provenance"] = np.array(json.dumps(prov, default=float))
+    arr["provenance"] = np.array(json_text(prov, indent=None))
     with atomic_path(path) as tmp:
         with open(tmp, "wb") as fh:
             np.savez_compressed(fh, **arr)
-        tmp.chmod(0o644)
     return path
+
+
+def _estimator_arrays(e: str, rec: dict) -> dict:
+    """The file's arrays of estimator ``e`` (module doc)."""
+    arr = {f"filter__{e}": np.array(json_text({**rec["filter"], "hardening": rec["hardening"]},
+                                              indent=None))}
+    for c, d in rec["components"].items():
+        for k in ("dclkk", "dclkk_err", "samples", "delta_A", "delta_A_samples", "n0"):
+            arr[f"{k}__{e}__{c}"] = np.asarray(d[k], float)
+    arr[f"amplitude_weights__{e}"] = np.asarray(rec["amplitude_weights"], float)
+    arr[f"cross__{e}"] = rec["cross_terms"]["dclkk"]
+    arr[f"cross_err__{e}"] = rec["cross_terms"]["dclkk_err"]
+    for p, v in rec.get("poisson", {}).items():
+        arr[f"poisson__{e}__{p}"] = v
+    return arr
 
 
 @dataclass
@@ -85,6 +92,13 @@ class ForegroundTemplate:
     provenance: dict
 
 
+def pair_fingerprint(pair) -> str:
+    """The fingerprint of a KPair's filter: its AB estimator's, or ``AB+CD`` when the two
+    differ."""
+    fps = (pair.est["ab"].fingerprint(), pair.est["cd"].fingerprint())
+    return fps[0] if fps[0] == fps[1] else f"{fps[0]}+{fps[1]}"
+
+
 def _record_of(pair_or_record) -> dict:
     """A filter record (dict) as it is, or the record of a KPair (fingerprint, legs, ℓ
     range, L bins)."""
@@ -93,10 +107,8 @@ def _record_of(pair_or_record) -> dict:
     p = pair_or_record
     ab = p.est["ab"]
     k = getattr(ab, "primary", ab)
-    fps = (ab.fingerprint(), p.est["cd"].fingerprint())
-    return {"fingerprint": fps[0] if fps[0] == fps[1] else f"{fps[0]}+{fps[1]}",
-            "legs": list(p.legs), "lmin": int(k.lmin), "lmax": int(k.lmax),
-            "L_edges": [float(x) for x in p.binner.edges]}
+    return {"fingerprint": pair_fingerprint(p), "legs": list(p.legs), "lmin": int(k.lmin),
+            "lmax": int(k.lmax), "L_edges": [float(x) for x in p.binner.edges]}
 
 
 def check_filter(stored: dict, stored_cl: dict, wanted: dict, wanted_cl: dict | None = None,

@@ -37,7 +37,8 @@ import numpy as np
 from ..measure.semianalytic import data_power_2d
 from ..seeding import stream
 
-__all__ = ["ComponentK", "dclkk_samples", "n0_bh_footnote", "delta_amplitude", "amplitude_weights"]
+__all__ = ["ComponentK", "dclkk_samples", "component_spectra", "cross_terms", "sem", "n0_bh_footnote",
+           "delta_amplitude", "delta_amplitudes", "amplitude_weights"]
 
 
 def _key(a, b):
@@ -157,6 +158,36 @@ def dclkk_samples(ck: ComponentK, n0_form: str = "own") -> dict:
             "n0_mean": n0.mean(axis=0)}
 
 
+def component_spectra(ck: ComponentK, harms: list, seeds, n0_form: str = "own") -> dict:
+    """Add every realisation (``harms[i]``: ``{variant: harmonic residual}`` of sky
+    ``seeds[i]``) to ``ck`` and return the component's binned template: ``dclkk`` (mean
+    ΔC over the skies), ``dclkk_err`` (:func:`sem`), ``samples`` (per sky), ``n0`` (mean
+    w4 N0 removed) and ``raw`` (mean mean-field-subtracted spectrum)."""
+    for seed, h in zip(seeds, harms):
+        ck.add(h, index=seed)
+    d = dclkk_samples(ck, n0_form)
+    s = d["samples"]
+    return {"dclkk": s.mean(axis=0), "dclkk_err": sem(s), "samples": s,
+            "n0": d["n0_mean"], "raw": d["raw"].mean(axis=0)}
+
+
+def cross_terms(components: dict) -> dict:
+    """ΔC of the total less the sum of the components' (per sky), its mean and
+    :func:`sem`: the cross terms of the quartic ΔC (``components``: name → the dicts of
+    :func:`component_spectra`, one named ``total``)."""
+    parts = [c for c in components if c not in ("total",)]
+    cross = components["total"]["samples"] - sum(components[c]["samples"] for c in parts)
+    return {"dclkk": cross.mean(axis=0), "dclkk_err": sem(cross)}
+
+
+def sem(s) -> np.ndarray:
+    """Standard error of the mean over the rows of ``s``; NaN for a single realisation."""
+    s = np.asarray(s, float)
+    if s.shape[0] < 2:
+        return np.full(s.shape[1:], np.nan)
+    return s.std(axis=0, ddof=1) / np.sqrt(s.shape[0])
+
+
 def n0_bh_footnote(hardened, cl_ac, cl_bd=None, cl_ad=None, cl_bc=None, literal: bool = False):
     """N0 of a singly hardened estimator x^BH = (x̂ − N^x R^{xy} ŷ)/(1 − N^x N^y (R^{xy})²)
     on a foreground map (the paper's §5 footnote), on the working grid:
@@ -205,3 +236,12 @@ def delta_amplitude(dclkk, template, weights=None, cov=None) -> float:
         return float(t @ ci @ d / (t @ ci @ t))
     w = np.ones_like(t) if weights is None else np.asarray(weights, float)
     return float(np.sum(w * t * d) / np.sum(w * t * t))
+
+
+def delta_amplitudes(spectra: dict, template, weights) -> dict:
+    """ΔA_kSZ of a component (``spectra`` of :func:`component_spectra`) against the binned
+    ``template`` with diagonal ``weights``: ``delta_A`` of the mean, ``delta_A_samples``
+    per sky."""
+    return {"delta_A": delta_amplitude(spectra["dclkk"], template, weights),
+            "delta_A_samples": np.array([delta_amplitude(x, template, weights)
+                                         for x in spectra["samples"]])}

@@ -1,0 +1,186 @@
+"""The inputs of a foreground template, the first steps of its flow
+(``docs/foregrounds.md``, "The flow").
+
+* :func:`open_skies`: the realisations — ``n_sims`` simulated skies (seeds ``seed …
+  seed + n_sims − 1``, cleaned by :class:`~.residuals.ResidualBuilder`) or the one written
+  sky of ``data`` (:class:`~.residuals.WrittenSky`) — as a :class:`SkySet`;
+* :func:`analysis_setup`: the measurement's analysis grid
+  (:func:`~ksztri_infer.measure.inputs.analysis_grid`), the mask on it with its w2, w4,
+  and the Fourier-mode mask, as an :class:`AnalysisGrid`;
+* :func:`collect_residuals`: every sky's residual maps moved to the analysis grid
+  (harmonic), its C^tot, ILC weights, numbers and (without subtraction) catalogues, as a
+  :class:`ResidualSet`;
+* :func:`filter_inputs`: the filter's C^tot (``filter.cl_tot_file``, read before any
+  sky is made, :func:`read_cl_tot`; or the skies' mean, :func:`mean_cl_tot`),
+  u² = C^pkSZ, the lensed gradient C^TT for lensing hardening and the binned fiducial
+  kSZ C^KK (the ΔA reference), as :class:`FilterInputs`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..config import as_dict
+from ..estimator import HARDENING
+from ..flatsky.masks import fourier_mask as make_fourier_mask
+from ..flatsky.masks import wn
+from ..measure.inputs import analysis_grid
+from ..theory.filters import filter_pksz
+from .residuals import ResidualBuilder, WrittenSky, sky_components
+
+__all__ = ["SkySet", "AnalysisGrid", "ResidualSet", "FilterInputs", "open_skies", "analysis_setup",
+           "collect_residuals", "mean_cl_tot", "filter_inputs", "read_cl_tot"]
+
+
+@dataclass(frozen=True)
+class SkySet:
+    """The realisations of a template: ``source.residuals(seed)`` for each of ``seeds``
+    (``base_seed`` names the Gaussian mean-field draws); ``sim`` the simulator and
+    ``mask`` its mask (native grid); ``keep_catalogs``: simulated skies without
+    subtraction, whose drawn catalogues give the realised Poisson term."""
+
+    sim: object
+    mask: np.ndarray
+    seeds: tuple
+    base_seed: int
+    source: object
+    keep_catalogs: bool = False
+
+    @property
+    def components(self) -> tuple:
+        return sky_components(self.sim)
+
+
+@dataclass(frozen=True)
+class AnalysisGrid:
+    """The written (``native``) and analysis (``geometry``) grids, the mask on the
+    analysis grid with its w2, w4, and the Fourier-mode mask (None: off)."""
+
+    native: object
+    geometry: object
+    mask: np.ndarray
+    w2: float
+    w4: float
+    fourier_mask: np.ndarray | None
+
+
+@dataclass
+class ResidualSet:
+    """Per sky (in the order of the seeds): ``harms[i][component][variant]`` the residual
+    on the analysis grid (harmonic), ``cl_tot[i][variant]`` the full sky's ILC power,
+    ``weights[i][variant]`` its ILC weights, ``info[i]`` its numbers, ``catalogs[i]`` its
+    drawn catalogues (only when the skies keep them)."""
+
+    components: tuple
+    harms: list = field(default_factory=list)
+    cl_tot: list = field(default_factory=list)
+    weights: list = field(default_factory=list)
+    info: list = field(default_factory=list)
+    catalogs: list = field(default_factory=list)
+
+    def of(self, component: str) -> list:
+        """The skies' ``{variant: harmonic residual}`` of one component."""
+        return [h[component] for h in self.harms]
+
+
+@dataclass(frozen=True)
+class FilterInputs:
+    """The estimators' spectra: ``cl_tot[variant]`` (μK², ℓ-indexed), ``cl_pksz`` (u²),
+    ``cl_grad`` (lensed gradient C^TT, or None without lensing hardening) and
+    ``fiducial`` (the fiducial kSZ C^KK in the L bins, ``unit`` convention)."""
+
+    cl_tot: dict
+    cl_pksz: np.ndarray
+    cl_grad: np.ndarray | None
+    fiducial: np.ndarray
+
+
+def open_skies(cfg, variants) -> SkySet:
+    """The :class:`SkySet` of a validated foreground config (module doc)."""
+    data = cfg.data
+    if data.sky is not None:
+        # the written sky itself: one realisation, its own models and ILC weights
+        written = WrittenSky(data.sky, data.sources, data.ilc, variants)
+        return SkySet(written.sim, written.mask, (written.seed,), written.seed, written)
+    from ..sky import SkySimulator
+
+    sim = SkySimulator(as_dict(cfg.sky))
+    builder = ResidualBuilder(sim, as_dict(cfg.sources), as_dict(cfg.ilc), variants,
+                              subtract=cfg.subtract, detect_in_mask=cfg.detect_in_mask)
+    seeds = tuple(cfg.seed + i for i in range(cfg.n_sims))
+    return SkySet(sim, builder.mask, seeds, cfg.seed, builder, keep_catalogs=not cfg.subtract)
+
+
+def analysis_setup(cfg, skies: SkySet) -> AnalysisGrid:
+    """The analysis grid of the config's filter on the skies' patch (module doc)."""
+    native = skies.sim.written_geometry()
+    geom = analysis_grid(native, cfg.lmax, float(cfg.L_edges[-1]), cfg.band)
+    mask = analysis_mask(native, skies.mask, geom)
+    w2, w4 = wn(mask, 2), wn(mask, 4)
+    fm = cfg.fourier_mask
+    fmask = make_fourier_mask(geom, fm.lx, fm.ly) if fm.enabled else None
+    return AnalysisGrid(native, geom, mask, w2, w4, fmask)
+
+
+def analysis_mask(native, m, geom) -> np.ndarray:
+    """The mask ``m`` of the ``native`` grid on ``geom`` (band-limited, clipped to [0, 1])."""
+    if geom.shape == native.shape:
+        return np.asarray(m, float)
+    return np.clip(geom.harm2map(native.transfer_harm(native.map2harm(m), geom)), 0.0, 1.0)
+
+
+def collect_residuals(skies: SkySet, grid: AnalysisGrid, variants, progress=None) -> ResidualSet:
+    """Every sky's residuals on the analysis grid (module doc); ``progress(i, n)`` after
+    sky i of n."""
+    native, geom = grid.native, grid.geometry
+    out = ResidualSet(skies.components)
+    n = len(skies.seeds)
+    for i, seed in enumerate(skies.seeds):
+        res = skies.source.residuals(seed)
+        out.harms.append({c: {v: native.transfer_harm(native.map2harm(res.maps[c][v]), geom)
+                              for v in variants} for c in out.components})
+        out.cl_tot.append(res.cl_tot)
+        out.weights.append(res.weights)
+        out.info.append(res.info)
+        if skies.keep_catalogs:
+            out.catalogs.append(res.catalogs)
+        if progress:
+            progress(i + 1, n)
+    return out
+
+
+def mean_cl_tot(residuals: ResidualSet, variants) -> dict:
+    """The skies' mean full-sky ILC power per variant (on the shortest ℓ range)."""
+    size = min(cl[v].size for cl in residuals.cl_tot for v in variants)
+    return {v: np.mean([cl[v][:size] for cl in residuals.cl_tot], axis=0) for v in variants}
+
+
+def filter_inputs(cfg, grid: AnalysisGrid, cl_tot: dict) -> FilterInputs:
+    """The estimators' spectra of the config's filter with the C^tot ``cl_tot`` (module
+    doc: ``filter.cl_tot_file``'s, :func:`read_cl_tot`, or :func:`mean_cl_tot`)."""
+    lmax_grid = int(np.ceil(grid.geometry.lmap.max())) + 1
+    cl_pksz = filter_pksz(cfg.filter.pksz, lmax_grid)
+    cl_grad = None
+    if any("lensing" in HARDENING[e.hardening] for e in cfg.estimators):
+        from ..sky.cmb import cmb_spectra
+
+        cl_grad = np.array(cmb_spectra().tt_grad)
+    return FilterInputs(cl_tot, cl_pksz, cl_grad, fiducial_binned(cfg.L_edges))
+
+
+def fiducial_binned(L_edges) -> np.ndarray:
+    """The fiducial kSZ C^KK (``theory.fiducial_template``) rebinned to ``L_edges``."""
+    from ..theory import fiducial_template
+
+    return fiducial_template().rebin(L_edges).values
+
+
+def read_cl_tot(path, variants) -> dict:
+    """``cl_tot_<variant>`` of each variant from an npz (ValueError naming the file)."""
+    with np.load(path, allow_pickle=False) as z:
+        missing = [v for v in variants if f"cl_tot_{v}" not in z.files]
+        if missing:
+            raise ValueError(f"filter.cl_tot_file {path} has no cl_tot_{missing[0]}")
+        return {v: np.asarray(z[f"cl_tot_{v}"], float) for v in variants}
