@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..flatsky.io import atomic_path
+from ..outputs import pyplot, save_figure
 
 __all__ = ["plot_foreground_templates"]
 
@@ -17,12 +17,9 @@ STYLE = {"total": ("k", 2.0), "tsz": ("C0", 1.2), "radio": ("C1", 1.2), "dusty":
 
 
 def plot_foreground_templates(path, estimators: dict, L_centers, clkk_fiducial, title: str = "") -> Path:
-    """One panel per estimator of ``estimators`` ({name: ForegroundTemplate}); writes a PNG."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    """One panel per estimator of ``estimators`` ({name: ForegroundTemplate}); writes a PNG
+    (atomically, :func:`~ksztri_infer.outputs.save_figure`)."""
+    plt = pyplot()
     n = len(estimators)
     fig, axes = plt.subplots(1, n, figsize=(4.6 * n, 4.0), squeeze=False, sharey=True)
     L = np.asarray(L_centers, float)
@@ -45,8 +42,4 @@ def plot_foreground_templates(path, estimators: dict, L_centers, clkk_fiducial, 
     if title:
         fig.suptitle(title, fontsize=9)
     fig.tight_layout()
-    path = Path(path)
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=110, format="png")
-    plt.close(fig)
-    return path
+    return save_figure(fig, path, dpi=110)
