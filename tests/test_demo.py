@@ -10,14 +10,17 @@ import numpy as np
 import pytest
 import yaml
 
-from ksztri_infer.demo.run import FG_PRIOR_SIGMA, TAU_RMS, _injection_files, format_summary, run_demo
+from ksztri_infer.demo.injection import injection_files
+from ksztri_infer.demo.presets import FG_PRIOR_SIGMA, TAU_RMS
+from ksztri_infer.demo.run import run_demo
+from ksztri_infer.demo.summary import format_summary
 from ksztri_infer.sky.schema import read_cl_file
 from ksztri_infer.theory.filters import filter_pksz
 from ksztri_infer.theory.templates import fiducial_template
 
 
 def test_injection_gives_amplitude_times_fiducial(tmp_path):
-    over, b = _injection_files(tmp_path, 300.0, 8000)
+    over, b = injection_files(tmp_path, 300.0, 8000)
     pk = over["components"]["patchy_ksz"]
     cl_pksz = read_cl_file(pk["cl_file"], "pksz")
     cl_tt = read_cl_file(pk["tautau"]["cl_file"], "tt")

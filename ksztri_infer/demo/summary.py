@@ -1,0 +1,111 @@
+"""The demo's summary: ``demo_summary.json`` and the printed lines (``docs/demo.md``,
+"Reading the summary").
+
+The baseline C_L^KK bins (unit convention) with their errors, the generalised-least-squares
+amplitude of the kSZ template at the fiducial-like grid node (z_mid = 10, Δz_90 = 2.8;
+Hartlap factor on the inverse covariance), the same with the foreground table
+subtracted (their difference is the table's ΔA_kSZ), the MCMC's 95% upper limit on A_kSZ
+and mean A_fg, and the steps' log (name, ran/reused, seconds).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from .presets import FG_PRIOR_SIGMA
+
+__all__ = ["amplitude_fit", "demo_summary", "format_summary"]
+
+
+def amplitude_fit(m: dict, grid_path: Path, subtract=None) -> dict:
+    """GLS amplitude of the measurement (less ``subtract``, e.g. the foreground template)
+    against the grid's fiducial-like node (Hartlap)."""
+    from ..theory.templates import TemplateGrid
+
+    g = TemplateGrid.from_npz(grid_path)
+    t = np.asarray(g.eval(10.0, 2.8), float)  # ≈ the fiducial history (Δz_90 = 1.34 × 2.1)
+    c = np.asarray(m["clkk"], float)
+    if subtract is not None:
+        c = c - np.asarray(subtract, float)
+    cov = np.asarray(m["cov"], float)
+    n, nb = m["n_sims"], c.size
+    icov = np.linalg.inv(cov) * (n - nb - 2) / (n - 1)
+    f = float(t @ icov @ t)
+    return {"value": float(t @ icov @ c) / f, "sigma": f**-0.5, "template": "grid at z_mid=10, dz_90=2.8"}
+
+
+def demo_summary(run, m: dict, grid: Path, fg: tuple, flags: dict) -> dict:
+    """The summary dict of ``run`` (a :class:`~ksztri_infer.demo.steps.DemoRun`):
+    ``m`` the baseline measurement, ``grid`` the kSZ grid, ``fg`` (parsed
+    ``foreground.json``, template path), ``flags`` {fast, injection, pksz_power_boost}."""
+    from ..inference.templates import read_table
+
+    out = run.out
+    fg_info, fg_npz = fg
+    summary = json.loads((out / "chains_amplitude" / "summary.json").read_text())
+    amp = summary["params"]["A_kSZ"]
+    fg_base = read_table(fg_info["tables"]["baseline"], column="clkk")[1]
+    fit = amplitude_fit(m, grid)
+    fit_fg = amplitude_fit(m, grid, subtract=fg_base)
+    return {
+        "out": str(out),
+        "fast": flags["fast"],
+        "injection": flags["injection"],
+        "pksz_power_boost": flags["pksz_power_boost"],
+        "L_centers": m["L_centers"],
+        "clkk": m["clkk"],
+        "clkk_err": m["clkk_err"],
+        "amplitude_fit": fit,
+        "amplitude_fit_fg_subtracted": fit_fg,
+        "foreground": {"template": str(fg_npz), "table": fg_info["tables"]["baseline"],
+                       # the GLS amplitude of the table itself: A_kSZ(GLS) less that with
+                       # the template subtracted
+                       "delta_A_kSZ": fit["value"] - fit_fg["value"], "prior_A_fg": [1.0, FG_PRIOR_SIGMA],
+                       "realisation": fg_info["realisation"]},
+        "A_fg_mean": summary["params"].get("A_fg", {}).get("mean"),
+        "A_kSZ_upper_95": amp.get("upper_95"),
+        "A_kSZ_mean": amp.get("mean"),
+        "converged": summary.get("converged"),
+        "report": str(out / "report.md"),
+        "steps": run.log,
+        "elapsed_s": round(time.time() - run.t_start, 1),
+    }
+
+
+def format_summary(res: dict) -> str:
+    """The lines ``ksztri demo`` prints for the summary dict ``res``."""
+    kind = "fast" if res["fast"] else "default"
+    lines = [f"ksztri demo ({kind}) -> {res['out']}  [{res['elapsed_s']:.0f} s]"]
+    lines.append("  L      C_L^KK        σ")
+    for L, c, e in zip(res["L_centers"], res["clkk"], res["clkk_err"]):
+        lines.append(f"  {L:6.1f} {c: .3e}  {e:.3e}")
+    f = res["amplitude_fit"]
+    lines.append(
+        f"A_kSZ (GLS, fiducial shape) = {f['value']:.1f} ± {f['sigma']:.1f}"
+        + (f"   (injected {res['injection']:g})" if res["injection"] else "   (no injection)")
+    )
+    fg = res.get("foreground")
+    ff = res.get("amplitude_fit_fg_subtracted")
+    if fg and ff:
+        lines.append(
+            f"foregrounds: template ΔC^KK of this sky's residual foregrounds (ΔA_kSZ = "
+            f"{fg['delta_A_kSZ']:.1f}); A_kSZ (GLS, template subtracted) = "
+            f"{ff['value']:.1f} ± {ff['sigma']:.1f}"
+        )
+    if res["A_kSZ_upper_95"] is not None:
+        fgtxt = (f"A_fg ~ N(1, {fg['prior_A_fg'][1]:g}²) marginalised; " if fg else "")
+        lines.append(
+            f"A_kSZ < {res['A_kSZ_upper_95']:.1f} at 95% (MCMC, fiducial history; {fgtxt}"
+            f"converged: {res['converged']})"
+        )
+    if res["pksz_power_boost"]:
+        lines.append(
+            f"note: the injection raises the sky's patchy-kSZ power {res['pksz_power_boost']:.0f}× "
+            "over the filter's (τ kept small), so that it is detectable on this patch"
+        )
+    lines.append(f"report: {res['report']}")
+    return "\n".join(lines)
