@@ -4,17 +4,15 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..flatsky import atomic_path
+from ..outputs import pyplot, save_figure
 
 __all__ = ["write_preview"]
 
 
 def write_preview(sim, out_dir, coadds, measured, truth) -> None:
-    """``preview_maps.png`` (coadd of every channel) and ``preview_spectra.png`` (components)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    """``preview_maps.png`` (coadd of every channel, μK) and ``preview_spectra.png``
+    (components' D_ℓ in μK², this sky's against the input; ``docs/simulator.md``)."""
+    plt = pyplot()
 
     n = len(coadds)
     fig, axes = plt.subplots(1, n, figsize=(3.2 * n, 3.4), squeeze=False)
@@ -26,9 +24,7 @@ def write_preview(sim, out_dir, coadds, measured, truth) -> None:
         ax.set_yticks([])
         fig.colorbar(im, ax=ax, fraction=0.046)
     fig.tight_layout()
-    with atomic_path(out_dir / "preview_maps.png") as tmp:
-        fig.savefig(tmp, dpi=90, format="png")
-    plt.close(fig)
+    save_figure(fig, out_dir / "preview_maps.png", dpi=90)
     fig, ax = plt.subplots(figsize=(7, 5))
     lc = np.asarray(measured["ell_centers"])
     fac = lc * (lc + 1) / (2 * np.pi)
@@ -53,6 +49,4 @@ def write_preview(sim, out_dir, coadds, measured, truth) -> None:
     ax.set_title(f"components at {ref}: points = this sky, lines = input")
     ax.legend(fontsize=7, ncol=2)
     fig.tight_layout()
-    with atomic_path(out_dir / "preview_spectra.png") as tmp:
-        fig.savefig(tmp, dpi=90, format="png")
-    plt.close(fig)
+    save_figure(fig, out_dir / "preview_spectra.png", dpi=90)

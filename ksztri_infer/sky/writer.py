@@ -21,17 +21,34 @@ failed or interrupted run leaves no partial output. Maps are not multiplied by t
 from __future__ import annotations
 
 import copy
-import json
 import shutil
 import time
-from dataclasses import asdict
+from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from ..flatsky import Binner, atomic_dir, atomic_path, write_map
+from ..outputs import write_json
 
 __all__ = ["write_sky"]
+
+
+@dataclass(frozen=True)
+class _WritePlan:
+    """What one written sky needs besides the simulator: its seed, the components drawn,
+    the binner of the measured spectra (ℓ bins of ``truth.json``), the map header's WCS,
+    the maps' dtype, the Fourier-mode mask, whether to draw previews, the start time."""
+
+    seed: int
+    active: Any
+    binner: Binner
+    wcs: Any
+    dtype: np.dtype
+    fmask: Any
+    preview: bool
+    t0: float
 
 
 def write_sky(sim, out_dir, seed: int | None = None, preview: bool = False,
@@ -51,20 +68,23 @@ def write_sky(sim, out_dir, seed: int | None = None, preview: bool = False,
     edges = edges[(edges >= 2 * max(g.fundamental)) & (edges <= min(sim.lmax, g.nyquist))]
     binner = Binner(g, edges)
     active = sim.active_components()
+    plan = _WritePlan(seed, active, binner, wcs, dtype, fmask, preview, t0)
     with atomic_dir(out_dir) as tmp:
         bar = _progress(progress, total=len(sim.instrument.channels) * sim.n_splits + 2)
         try:
-            truth = _write_all(sim, tmp, seed, active, binner, wcs, dtype, fmask, preview, bar, t0)
+            truth = _write_all(sim, tmp, plan, bar)
         finally:
             bar.close()
     return truth
 
 
-def _write_all(sim, out_dir, seed, active, binner, wcs, dtype, fmask, preview, bar, t0):
+def _write_all(sim, out_dir, plan: _WritePlan, bar):
+    """Write every file of one sky into ``out_dir`` (module doc); returns the truth dict."""
     g = sim.geometry
+    seed, wcs, dtype, binner = plan.seed, plan.wcs, plan.dtype, plan.binner
     maps_dir = out_dir / "maps"
     maps_dir.mkdir()
-    fields = sim.draw_fields(seed, active, keep_parts=True)
+    fields = sim.draw_fields(seed, plan.active, keep_parts=True)
     measured = {"ell_centers": binner.mode_centers.tolist(), "bb": {}, "channels": {}}
     for name, h in fields.parts.items():
         measured["bb"][name] = binner.spectrum(h).tolist()
@@ -82,23 +102,46 @@ def _write_all(sim, out_dir, seed, active, binner, wcs, dtype, fmask, preview, b
         write_map(out_dir / "hits.fits", hits, g, unit="relative hits", dtype=np.float32, wcs=wcs)
     write_map(out_dir / "mask.fits", sim.mask(), g, unit="", dtype=np.float32, wcs=wcs)
     bar.update(1)
+    written, coadds = _write_channels(sim, out_dir, plan, fields, hits, measured, bar)
+    _write_catalog(sim, out_dir / "catalog.npz", fields)
+    truth = _truth(sim, seed, fields.info, measured, written, time.time() - plan.t0)
+    spectra = {f"{ch.name}__{k}": v for ch in sim.instrument.channels
+               for k, v in sim.expected_spectra(ch).items()}
+    spectra["cl_tautau"] = sim.cl_tautau
+    spectra["cl_pksz"] = sim.cl_pksz
+    with atomic_path(out_dir / "truth_spectra.npz") as tmp:
+        with open(tmp, "wb") as f:
+            np.savez(f, **spectra)
+    write_json(out_dir / "truth.json", truth)
+    if plan.preview:
+        from .preview import write_preview
 
+        write_preview(sim, out_dir, coadds, measured, truth)
+    return truth
+
+
+def _write_channels(sim, out_dir, plan: _WritePlan, fields, hits, measured, bar):
+    """Write every channel's split maps (``maps/{channel}_split{k}.fits``), recording the
+    channel's measured component spectra in ``measured``; returns the written paths
+    (relative to ``out_dir``) and, with previews, the channels' coadds (every 4th pixel)."""
+    g = sim.geometry
+    maps_dir = out_dir / "maps"
     written, coadds = [], {}
     for ch in sim.instrument.channels:
         parts = {}
-        maps = sim.channel_maps(fields, ch, seed, hits, fmask, active, parts)
-        measured["channels"][ch.name] = {k: binner.spectrum(v).tolist() for k, v in parts.items()}
+        maps = sim.channel_maps(fields, ch, plan.seed, hits, plan.fmask, plan.active, parts)
+        measured["channels"][ch.name] = {k: plan.binner.spectrum(v).tolist() for k, v in parts.items()}
         del parts
-        coadd = np.zeros(g.shape) if preview else None
+        coadd = np.zeros(g.shape) if plan.preview else None
         first = None
         for k, m in enumerate(maps):
             path = maps_dir / f"{ch.name}_split{k}.fits"
             if ch.shared_splits and first is not None:
                 _copy_atomic(first, path)
             else:
-                write_map(path, m, g, dtype=dtype, wcs=wcs,
+                write_map(path, m, g, dtype=plan.dtype, wcs=plan.wcs,
                           header_cards={"CHANNEL": ch.name, "SPLIT": k, "FREQ": ch.freq_ghz,
-                                        "FWHM": ch.fwhm_arcmin, "SEED": seed})
+                                        "FWHM": ch.fwhm_arcmin, "SEED": plan.seed})
                 if coadd is not None:
                     coadd += m if not ch.shared_splits else m * sim.n_splits
                 first = path
@@ -107,22 +150,7 @@ def _write_all(sim, out_dir, seed, active, binner, wcs, dtype, fmask, preview, b
         if coadd is not None:
             coadds[ch.name] = (coadd / sim.n_splits)[::4, ::4].astype(np.float32)
         del maps
-    _write_catalog(sim, out_dir / "catalog.npz", fields)
-    truth = _truth(sim, seed, fields.info, measured, written, time.time() - t0)
-    spectra = {f"{ch.name}__{k}": v for ch in sim.instrument.channels
-               for k, v in sim.expected_spectra(ch).items()}
-    spectra["cl_tautau"] = sim.cl_tautau
-    spectra["cl_pksz"] = sim.cl_pksz
-    with atomic_path(out_dir / "truth_spectra.npz") as tmp:
-        with open(tmp, "wb") as f:
-            np.savez(f, **spectra)
-    with atomic_path(out_dir / "truth.json") as tmp:
-        tmp.write_text(json.dumps(truth, indent=1))
-    if preview:
-        from .preview import write_preview
-
-        write_preview(sim, out_dir, coadds, measured, truth)
-    return truth
+    return written, coadds
 
 
 def _write_catalog(sim, path, fields) -> None:
@@ -158,6 +186,7 @@ def _write_catalog(sim, path, fields) -> None:
     with atomic_path(path) as tmp:
         with open(tmp, "wb") as f:
             np.savez(f, **out)
+
 
 def _truth(sim, seed, info, measured, written, elapsed) -> dict:
     g = sim.geometry
