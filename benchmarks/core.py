@@ -50,48 +50,15 @@ def _time(fn, repeats: int):
 
 def run_core_bench(grid: int = 2048, splits: int = 4, res_arcmin: float = 0.5, lmin: float = 3000,
                    lmax: float = 4000, Lmax: float | None = None, repeats: int = 3, seed: int = 0):
-    """Time the core operations; returns the JSON-ready dict of ``ksztri bench``."""
-    if grid < 64:
-        raise ValueError(f"grid must be ≥ 64 pixels, got {grid}")
-    if splits < 4:
-        raise ValueError(f"splits must be ≥ 4 for the cross-split estimator, got {splits}")
-    geom = FlatSkyGeometry((grid, grid), res_arcmin)
-    if lmax > geom.nyquist:
-        raise ValueError(f"lmax={lmax} exceeds the grid's Nyquist {geom.nyquist:.0f} at {res_arcmin}'")
+    """Time the core operations; returns the JSON-ready dict of ``ksztri bench`` (seconds,
+    FFT units and transforms per operation; module doc, ``docs/estimator.md``)."""
+    geom = _geometry(grid, splits, res_arcmin, lmax)
     rng = np.random.default_rng(seed)
-    cmb, pksz, ctot = default_spectra()
+    spectra = default_spectra()
     x = rng.standard_normal(geom.shape)
     fft_seconds, _ = _time(lambda: fftmod.rfft2(x), max(repeats, 5))
-    maps = [gaussian_harm(geom, ctot, rng) for _ in range(splits)]
-    t, t2 = maps[0], maps[1]
-
-    def new_k(crop=True, hardening="none"):
-        spec = EstimatorSpec(lmin, lmax, Lmax, hardening, crop=crop)
-        return build_k_estimator(geom, spec, pksz, ctot, cl_grad=cmb)
-
-    k = new_k()
-    _ = k.norm_work
-    k_full = new_k(crop=False)
-    _ = k_full.norm_work
-    hk = new_k(hardening="lensing")
-    _ = hk._coeffs
-    edges = np.linspace(20, k.Lmax, 21)
-    binner = Binner(k.work, edges)
-
-    ops = {
-        "k_reconstruction": lambda: k.reconstruct(t),
-        "k_reconstruction_two_maps": lambda: k.reconstruct(t, t2),
-        "k_reconstruction_uncropped": lambda: k_full.reconstruct(t),
-        "k_normalisation": lambda: new_k().norm_work,
-        "analytic_n0": lambda: k.n0_work(),
-        "lensing_normalisation": lambda: LensingEstimator(
-            geom, cmb, ctot, lmin, lmax, Lmax=Lmax
-        ).norm_work,
-        "hardened_k_reconstruction": lambda: hk.reconstruct(t),
-        f"split{splits}_k_set_cross_spectrum": lambda: cross_split_spectrum(
-            SplitKSet.from_splits(k, maps), binner=binner
-        ),
-    }
+    maps = [gaussian_harm(geom, spectra[2], rng) for _ in range(splits)]
+    k, ops = _operations(geom, lmin, lmax, Lmax, maps, spectra)
     xw = rng.standard_normal(k.work.shape)
     work_fft_seconds, _ = _time(lambda: fftmod.rfft2(xw), max(repeats, 5))
     out = {
@@ -112,8 +79,7 @@ def run_core_bench(grid: int = 2048, splits: int = 4, res_arcmin: float = 0.5, l
                                                for s in range(repeats))
     from .measurement import time_rdn0_simulation
 
-    rd = time_rdn0_simulation(grid, res_arcmin, splits, lmin, lmax, (cmb, pksz, ctot),
-                              repeats=max(repeats, 6))
+    rd = time_rdn0_simulation(grid, res_arcmin, splits, lmin, lmax, spectra, repeats=max(repeats, 6))
     out[f"rdn0_simulation_{splits}split"] = {
         "seconds": rd["seconds"],
         "fft_units": rd["seconds"] / fft_seconds,
@@ -131,3 +97,49 @@ def run_core_bench(grid: int = 2048, splits: int = 4, res_arcmin: float = 0.5, l
             "transforms": nt,
         }
     return out
+
+
+def _geometry(grid: int, splits: int, res_arcmin: float, lmax: float) -> FlatSkyGeometry:
+    """The N×N input grid; ValueError for a grid, split count or lmax the bench cannot run."""
+    if grid < 64:
+        raise ValueError(f"grid must be ≥ 64 pixels, got {grid}")
+    if splits < 4:
+        raise ValueError(f"splits must be ≥ 4 for the cross-split estimator, got {splits}")
+    geom = FlatSkyGeometry((grid, grid), res_arcmin)
+    if lmax > geom.nyquist:
+        raise ValueError(f"lmax={lmax} exceeds the grid's Nyquist {geom.nyquist:.0f} at {res_arcmin}'")
+    return geom
+
+
+def _operations(geom, lmin, lmax, Lmax, maps, spectra):
+    """The K estimator (normalised) and the timed operations: name → callable."""
+    cmb, pksz, ctot = spectra
+    t, t2 = maps[0], maps[1]
+
+    def new_k(crop=True, hardening="none"):
+        spec = EstimatorSpec(lmin, lmax, Lmax, hardening, crop=crop)
+        return build_k_estimator(geom, spec, pksz, ctot, cl_grad=cmb)
+
+    k = new_k()
+    _ = k.norm_work
+    k_full = new_k(crop=False)
+    _ = k_full.norm_work
+    hk = new_k(hardening="lensing")
+    _ = hk._coeffs
+    edges = np.linspace(20, k.Lmax, 21)
+    binner = Binner(k.work, edges)
+    ops = {
+        "k_reconstruction": lambda: k.reconstruct(t),
+        "k_reconstruction_two_maps": lambda: k.reconstruct(t, t2),
+        "k_reconstruction_uncropped": lambda: k_full.reconstruct(t),
+        "k_normalisation": lambda: new_k().norm_work,
+        "analytic_n0": lambda: k.n0_work(),
+        "lensing_normalisation": lambda: LensingEstimator(
+            geom, cmb, ctot, lmin, lmax, Lmax=Lmax
+        ).norm_work,
+        "hardened_k_reconstruction": lambda: hk.reconstruct(t),
+        f"split{len(maps)}_k_set_cross_spectrum": lambda: cross_split_spectrum(
+            SplitKSet.from_splits(k, maps), binner=binner
+        ),
+    }
+    return k, ops

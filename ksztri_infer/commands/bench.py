@@ -8,8 +8,6 @@ of transforms each takes; and the time of one likelihood call (8 bins, grid temp
 
 from __future__ import annotations
 
-import json
-
 
 def add_arguments(p):
     p.add_argument("--grid", type=int, default=2048, help="grid side N in pixels (default 2048)")
@@ -25,19 +23,17 @@ def add_arguments(p):
 
 def run(args) -> int:
     from ksztri_infer.benchmarks.core import run_core_bench
-    from ksztri_infer.flatsky.io import atomic_path
+    from ksztri_infer.outputs import json_text, write_json
 
     res = run_core_bench(args.grid, args.splits, args.res, args.lmin, args.lmax, args.Lmax,
                          args.repeats)
     from ksztri_infer.benchmarks.likelihood import time_likelihood_call
 
     res["likelihood_call_seconds"] = time_likelihood_call()
-    text = json.dumps(res, indent=2)
     if args.out:
-        with atomic_path(args.out) as tmp:
-            tmp.write_text(text + "\n")
+        write_json(args.out, res, indent=2, newline=True)
     if args.json:
-        print(text)
+        print(json_text(res, indent=2))
         return 0
     print(f"grid {res['grid'][0]}x{res['grid'][1]} at {res['res_arcmin']}'  "
           f"(estimator work grid {res['work_grid'][0]}x{res['work_grid'][1]}, "
