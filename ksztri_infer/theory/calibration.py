@@ -61,15 +61,16 @@ class PowerLawScaling:
                 "dz_convention": self.dz_convention, "source": self.source}
 
 
-def scaling_from_config(p: dict) -> PowerLawScaling:
-    """The scaling for a validated ``pksz`` config section (preset + optional overrides)."""
-    name = p["scaling"]
+def scaling_from_config(p) -> PowerLawScaling:
+    """The scaling for a validated ``pksz`` config section (the config object's
+    ``pksz``: preset + optional exponent overrides; ``docs/theory.md``)."""
+    name = p.scaling
     if name not in SCALING_PRESETS:
         raise ValueError(f"pksz.scaling must be one of {sorted(SCALING_PRESETS)}, got {name!r}")
     pre = SCALING_PRESETS[name]
-    a_dz = pre["alpha_dz"] if p.get("alpha_dz") is None else float(p["alpha_dz"])
-    a_z = pre["alpha_zmid"] if p.get("alpha_zmid") is None else float(p["alpha_zmid"])
-    custom = p.get("alpha_dz") is not None or p.get("alpha_zmid") is not None
+    a_dz = pre["alpha_dz"] if p.alpha_dz is None else float(p.alpha_dz)
+    a_z = pre["alpha_zmid"] if p.alpha_zmid is None else float(p.alpha_zmid)
+    custom = p.alpha_dz is not None or p.alpha_zmid is not None
     return PowerLawScaling(a_dz, a_z, pre["dz_convention"],
                            name=name + (" (exponents overridden)" if custom else ""),
                            source=pre["source"])

@@ -194,9 +194,9 @@ def write_fiducial(path, model: KSZTemplateModel | None = None, command: str | N
         "tau": optical_depth(h, cosmo=model.cosmo),
         "n0_inv": model.filter.n0_inv,
         "dz_convention": model.dz_convention,
-        "convention": model.config["convention"],
+        "convention": model.config.convention,
         "columns": "L; clkk_reion, clkk_late, clkk_total (dimensionless, convention "
-                   f"{model.config['convention']!r})",
+                   f"{model.config.convention!r})",
     })
     text = json.dumps(prov, sort_keys=True, indent=1, default=str)
     return write_csv_template(path, {"L": L, "clkk_reion": reion, "clkk_late": late,

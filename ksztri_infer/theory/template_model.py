@@ -4,7 +4,9 @@ The model holds the cosmology, the K filter (u = sqrt(C^pkSZ) of the fiducial hi
 C^tot as configured), the patchy-kSZ model and the late-time kSZ, and computes binned or
 unbinned C^KK(z_mid, Δz, A_z) in the configured normalisation convention, Limber or
 flat-sky non-Limber (``docs/theory.md``). Durations passed to its methods are in the
-config's ``dz_convention``.
+config's ``dz_convention``. The config is validated into a frozen object
+(:func:`ksztri_infer.config.validate_config` of ``TEMPLATE_SCHEMA``) read by attribute;
+the files record its plain form (:func:`ksztri_infer.config.as_dict`).
 """
 
 from __future__ import annotations
@@ -15,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..config import validate
+from ..config import as_dict, validate_config
 from .calibration import scaling_from_config
 from .clkk import KFilter, clkk, clkk_binned
 from .cosmology import Cosmology, default_cosmology, load_linear_table
@@ -27,6 +29,7 @@ from .shipped import DEFAULT_CLTOT_FILE, default_template_path
 from .template_schema import FIDUCIAL_HISTORY, TEMPLATE_SCHEMA, axis_values
 
 __all__ = ["KSZTemplateModel", "make_grid", "provenance"]
+
 
 def _read_spectrum(path) -> np.ndarray:
     path = Path(path)
@@ -51,51 +54,49 @@ class KSZTemplateModel:
     """
 
     def __init__(self, config: dict | None = None, cosmo: Cosmology | None = None):
-        cfg = validate(config or {}, TEMPLATE_SCHEMA)
+        cfg = validate_config(config or {}, TEMPLATE_SCHEMA, "TemplateConfig")
         self.config = cfg
-        self.dz_convention = cfg["dz_convention"]
+        self.dz_convention = cfg.dz_convention
         if cosmo is None:
-            c = cfg["cosmology"]
-            if c["linear_table"] is None and c["y_he"] == 0.2454:
+            c = cfg.cosmology
+            if c.linear_table is None and c.y_he == 0.2454:
                 cosmo = default_cosmology()
             else:
-                table = None if c["linear_table"] is None else load_linear_table(c["linear_table"])
-                cosmo = Cosmology(table=table, y_he=c["y_he"])
+                table = None if c.linear_table is None else load_linear_table(c.linear_table)
+                cosmo = Cosmology(table=table, y_he=c.y_he)
         self.cosmo = cosmo
-        f = cfg["filter"]
-        if f["lmin"] >= f["lmax"]:
-            raise ValueError(f"filter.lmin ({f['lmin']}) must be < filter.lmax ({f['lmax']})")
-        self.L_edges = np.asarray(cfg["L_edges"], dtype=float)
+        f = cfg.filter
+        if f.lmin >= f.lmax:
+            raise ValueError(f"filter.lmin ({f.lmin}) must be < filter.lmax ({f.lmax})")
+        self.L_edges = np.asarray(cfg.L_edges, dtype=float)
         self.L_centers = 0.5 * (self.L_edges[1:] + self.L_edges[:-1])
-        fid = cfg["fiducial"]
-        dz_fid = fid["dz"]
+        fid = cfg.fiducial
+        dz_fid = fid.dz
         if dz_fid is None:
             fh = FIDUCIAL_HISTORY
-            dz_fid = convert_duration(fh["dz"], fh["dz_convention"], self.dz_convention, fid["a_z"])
-        self.fiducial = dict(z_mid=fid["z_mid"], dz=float(dz_fid), a_z=fid["a_z"])
-        self.scaling = scaling_from_config(cfg["pksz"]) if cfg["pksz"]["model"] == "amber" else None
-        ell = np.arange(f["lmax"] + 1, dtype=float)
+            dz_fid = convert_duration(fh["dz"], fh["dz_convention"], self.dz_convention, fid.a_z)
+        self.fiducial = dict(z_mid=fid.z_mid, dz=float(dz_fid), a_z=fid.a_z)
+        self.scaling = scaling_from_config(cfg.pksz) if cfg.pksz.model == "amber" else None
+        ell = np.arange(f.lmax + 1, dtype=float)
         fid_model = self.pksz_model(**self.fiducial)
         cl_fid = np.zeros(ell.size)
         cl_fid[1:] = fid_model.cl(ell[1:])
         self.late = None
         cl_late = np.zeros(ell.size)
-        if cfg["late"]["include"]:
-            lt = cfg["late"]
-            self.late = LateKSZ(d3000=lt["d3000"], alpha=lt["alpha"], z_max=lt["z_max"],
-                                cosmo=self.cosmo)
+        if cfg.late.include:
+            lt = cfg.late
+            self.late = LateKSZ(d3000=lt.d3000, alpha=lt.alpha, z_max=lt.z_max, cosmo=self.cosmo)
             cl_late[1:] = self.late.cl(ell[1:])
-        if f["cltot"] == "default_sky_ilc":
+        if f.cltot == "default_sky_ilc":
             cltot = _read_spectrum(default_template_path(DEFAULT_CLTOT_FILE))
-        elif f["cltot"] == "act_dr6_like":
-            cltot = act_dr6_like_cltot(f["lmax"], cl_ksz=cl_fid + cl_late,
-                                       noise_uk_arcmin=f["noise_uk_arcmin"],
-                                       beam_fwhm_arcmin=f["beam_fwhm_arcmin"], cosmo=self.cosmo)
+        elif f.cltot == "act_dr6_like":
+            cltot = act_dr6_like_cltot(f.lmax, cl_ksz=cl_fid + cl_late, noise_uk_arcmin=f.noise_uk_arcmin,
+                                       beam_fwhm_arcmin=f.beam_fwhm_arcmin, cosmo=self.cosmo)
         else:
-            cltot = _read_spectrum(f["cltot"])
+            cltot = _read_spectrum(f.cltot)
         self.cl_pksz_fiducial = cl_fid
-        self.filter = KFilter(np.sqrt(cl_fid), cltot, f["lmin"], f["lmax"], n0_inv=f["n0_inv"])
-        self._conv = self.filter.convention_factor(cfg["convention"], self.L_centers)
+        self.filter = KFilter(np.sqrt(cl_fid), cltot, f.lmin, f.lmax, n0_inv=f.n0_inv)
+        self._conv = self.filter.convention_factor(cfg.convention, self.L_centers)
         self._anchor = None
         if self.scaling is not None:
             self._anchor = self._pivot_lnc(fid_model)
@@ -112,25 +113,25 @@ class KSZTemplateModel:
         For ``amber`` this is the SPT model whose L shape the template keeps; the C^KK
         amplitude scaling is applied by :meth:`clkk_reion` / :meth:`clkk_at`."""
         h = self.history(z_mid, dz, a_z)
-        p = self.config["pksz"]
-        if p["model"] in ("spt", "amber"):
-            return SPTPatchyKSZ(h, d3000=p["d3000"])
-        return VisibilityPatchyKSZ(h, bubble_radius=p["bubble_radius"],
-                                   radius_growth=p["radius_growth"], b=p["b"], cosmo=self.cosmo)
+        p = self.config.pksz
+        if p.model in ("spt", "amber"):
+            return SPTPatchyKSZ(h, d3000=p.d3000)
+        return VisibilityPatchyKSZ(h, bubble_radius=p.bubble_radius,
+                                   radius_growth=p.radius_growth, b=p.b, cosmo=self.cosmo)
 
     def _kw(self):
-        return dict(cosmo=self.cosmo, n_z=self.config["n_z"],
-                    exact_response=self.config["exact_response"],
-                    limber=self.config["limber"])
+        return dict(cosmo=self.cosmo, n_z=self.config.n_z,
+                    exact_response=self.config.exact_response,
+                    limber=self.config.limber)
 
     def _physical_binned(self, model, edges=None) -> np.ndarray:
         edges = self.L_edges if edges is None else edges
-        return clkk_binned(edges, model, self.filter, n_sub=self.config["n_sub"], **self._kw())
+        return clkk_binned(edges, model, self.filter, n_sub=self.config.n_sub, **self._kw())
 
     def _pivot_lnc(self, model, binned=None) -> float:
         """ln of the physical C^KK where the amplitude is pinned: the mean of ln C over the
         config's L bins (``pksz.L_pivot`` null) or ln C at ``L_pivot``."""
-        Lp = self.config["pksz"]["L_pivot"]
+        Lp = self.config.pksz.L_pivot
         if Lp is None:
             binned = self._physical_binned(model) if binned is None else binned
             return float(np.mean(np.log(binned)))
@@ -156,7 +157,7 @@ class KSZTemplateModel:
         """Binned reionization C^KK (in the configured convention) on ``L_edges``."""
         edges = self.L_edges if L_edges is None else np.asarray(L_edges, dtype=float)
         conv = self._conv if L_edges is None else self.filter.convention_factor(
-            self.config["convention"], 0.5 * (edges[1:] + edges[:-1]))
+            self.config.convention, 0.5 * (edges[1:] + edges[:-1]))
         m = self.pksz_model(z_mid, dz, a_z)
         phys = self._physical_binned(m, edges)
         amp = self.amplitude_factor(z_mid, dz, a_z, model=m,
@@ -168,9 +169,9 @@ class KSZTemplateModel:
         edges = self.L_edges if L_edges is None else np.asarray(L_edges, dtype=float)
         if self.late is None:
             return np.zeros(edges.size - 1)
-        conv = self.filter.convention_factor(self.config["convention"],
+        conv = self.filter.convention_factor(self.config.convention,
                                              0.5 * (edges[1:] + edges[:-1]))
-        return conv * clkk_binned(edges, self.late, self.filter, n_sub=self.config["n_sub"],
+        return conv * clkk_binned(edges, self.late, self.filter, n_sub=self.config.n_sub,
                                   **self._kw())
 
     def clkk_at(self, L, z_mid=None, dz=None, a_z=1.0, component="reion") -> np.ndarray:
@@ -183,29 +184,30 @@ class KSZTemplateModel:
         model = self.pksz_model(z_mid, dz, a_z) if component == "reion" else self.late
         if model is None:
             return np.zeros(L.size)
-        conv = self.filter.convention_factor(self.config["convention"], L)
+        conv = self.filter.convention_factor(self.config.convention, L)
         amp = self.amplitude_factor(z_mid, dz, a_z, model=model) if component == "reion" else 1.0
         return conv * clkk(L, model, self.filter, **self._kw()) * amp
 
     def describe(self) -> dict:
         """What the files record beside the config: model, scaling, conventions."""
         return {
-            "pksz_model": self.config["pksz"]["model"],
+            "pksz_model": self.config.pksz.model,
             "scaling": None if self.scaling is None else self.scaling.describe(),
             "dz_convention": self.dz_convention,
-            "convention": self.config["convention"],
-            "limber": self.config["limber"],
+            "convention": self.config.convention,
+            "limber": self.config.limber,
             "fiducial": dict(self.fiducial, dz_convention=self.dz_convention),
         }
 
 
-def provenance(command: str | None, cfg: dict, extra: dict | None = None) -> str:
-    """The JSON provenance string every template file carries."""
+def provenance(command: str | None, cfg, extra: dict | None = None) -> str:
+    """The JSON provenance string every template file carries (``cfg``: the config object
+    or its plain mapping; recorded as the plain mapping)."""
     from .. import __version__
 
     out = {
         "command": command or "ksztri_infer.theory.templates.make_grid",
-        "config": cfg,
+        "config": as_dict(cfg),
         "ksztri_infer_version": __version__,
         "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
     }
@@ -223,9 +225,9 @@ def make_grid(config: dict | None = None, command: str | None = None, model=None
     """
     model = KSZTemplateModel(config) if model is None else model
     cfg = model.config
-    zm = axis_values(cfg["grid"]["z_mid"])
-    dz = axis_values(cfg["grid"]["dz"])
-    az = None if cfg["grid"]["a_z"] is None else axis_values(cfg["grid"]["a_z"])
+    zm = axis_values(cfg.grid.z_mid)
+    dz = axis_values(cfg.grid.dz)
+    az = None if cfg.grid.a_z is None else axis_values(cfg.grid.a_z)
     azs = [1.0] if az is None else list(az)
     nL = model.L_centers.size
     vals = np.empty((zm.size, dz.size, len(azs), nL))
@@ -245,7 +247,7 @@ def make_grid(config: dict | None = None, command: str | None = None, model=None
                 z_end[i, j, k] = m.history.z_end(0.95)
         if progress is not None:
             progress(i + 1, zm.size)
-    zmin = cfg["grid"]["z_end_min"]
+    zmin = cfg.grid.z_end_min
     valid = np.ones(z_end.shape, dtype=bool) if zmin is None else z_end >= zmin
     if az is None:
         vals, d3000, tau, z_end, valid = (x[:, :, 0] for x in (vals, d3000, tau, z_end, valid))
@@ -254,8 +256,8 @@ def make_grid(config: dict | None = None, command: str | None = None, model=None
         clkk_reion=vals, clkk_late=model.clkk_late(), d3000_pksz=d3000, tau=tau,
         z_end=z_end, valid=valid, z_end_min=np.array(np.nan if zmin is None else zmin),
         dz_convention=np.array(model.dz_convention),
-        convention=np.array(cfg["convention"]),
-        pksz_model=np.array(cfg["pksz"]["model"]),
+        convention=np.array(cfg.convention),
+        pksz_model=np.array(cfg.pksz.model),
         provenance=np.array(provenance(command, cfg, {"model": model.describe()})),
         n0_inv=np.array(model.filter.n0_inv),
     )

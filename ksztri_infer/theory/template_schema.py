@@ -2,14 +2,19 @@
 
 Every key has a default, so an empty config gives the shipped default (``docs/theory.md``,
 "Templates"). Durations (``fiducial.dz``, the ``grid.dz`` axis) are in the convention
-``dz_convention`` (default z_05 − z_95, AMBER's Δz_90).
+``dz_convention`` (default z_05 − z_95, AMBER's Δz_90). Multipoles (``filter.lmin/lmax``,
+``L_edges``, ``pksz.L_pivot``) are flat-sky ℓ; D_3000 in μK². The schema validates into a
+frozen config object (:func:`ksztri_infer.config.validate_config`, read by attribute; the
+positive-number and increasing-edges pieces are the shared ones of ``ksztri_infer.config``).
 """
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+
 import numpy as np
 
-from ..config import Field
+from ..config import Field, at_least, increasing_edges, is_increasing_edges, positive
 from ..conventions import CONVENTIONS, DEFAULT_CONVENTION
 from .calibration import DEFAULT_SCALING, SCALING_PRESETS
 from .durations import DEFAULT_DZ_CONVENTION, DURATION_CONVENTIONS
@@ -28,14 +33,9 @@ PKSZ_MODELS = ("amber", "spt", "visibility")
 FIDUCIAL_HISTORY = {"z_mid": 10.0, "dz": 2.1, "dz_convention": "10-90", "a_z": 1.0}
 
 
-def _pos(v):
-    return v > 0
-
-
 def _axis_ok(v):
     if isinstance(v, list):
-        return len(v) >= 2 and all(isinstance(x, (int, float)) and x > 0 for x in v) and all(
-            b > a for a, b in zip(v, v[1:], strict=False))
+        return is_increasing_edges(v)
     if isinstance(v, dict):
         return set(v) <= {"min", "max", "n", "log"} and {"min", "max", "n"} <= set(v)
     return False
@@ -50,16 +50,16 @@ TEMPLATE_SCHEMA = {
         "y_he": Field(float, default=0.2454, check=lambda v: 0 <= v < 1, why="must be in [0, 1)"),
     },
     "filter": {
-        "lmin": Field(int, default=3000, check=_pos, why="must be > 0"),
-        "lmax": Field(int, default=4000, check=_pos, why="must be > 0"),
+        "lmin": positive(int, default=3000),
+        "lmax": positive(int, default=4000),
         "cltot": Field(str, default="default_sky_ilc",
                        doc="'default_sky_ilc' (the shipped C^tot of the default simulated sky's "
                            "source-subtracted MV ILC, templates/cltot_default_sky_ilc.npz), "
                            "'act_dr6_like' (analytic) or a path to an ℓ-indexed text/npy/npz C^tot "
                            "[μK²]"),
-        "noise_uk_arcmin": Field(float, default=10.0, check=lambda v: v >= 0, why="must be ≥ 0"),
-        "beam_fwhm_arcmin": Field(float, default=1.5, check=lambda v: v >= 0, why="must be ≥ 0"),
-        "n0_inv": Field(float, default=None, nullable=True, check=_pos, why="must be > 0"),
+        "noise_uk_arcmin": at_least(0, float, default=10.0),
+        "beam_fwhm_arcmin": at_least(0, float, default=1.5),
+        "n0_inv": positive(float, default=None, nullable=True),
     },
     "pksz": {
         "model": Field(str, default="amber", choices=PKSZ_MODELS,
@@ -72,52 +72,48 @@ TEMPLATE_SCHEMA = {
                           doc="amber: override the preset's Δz exponent"),
         "alpha_zmid": Field(float, default=None, nullable=True,
                             doc="amber: override the preset's z_mid exponent"),
-        "L_pivot": Field(float, default=None, nullable=True, check=_pos, why="must be > 0",
+        "L_pivot": positive(float, default=None, nullable=True,
                          doc="amber: multipole where the amplitude follows the scaling; null: "
                              "the geometric mean of C^KK over the L bins follows it"),
-        "d3000": Field(float, default=None, nullable=True, check=_pos, why="must be > 0"),
-        "bubble_radius": Field(float, default=5.0, check=_pos, why="must be > 0 Mpc"),
+        "d3000": positive(float, default=None, nullable=True, doc="μK²; null: the model's own"),
+        "bubble_radius": positive(float, default=5.0, doc="Mpc"),
         "radius_growth": Field(float, default=0.0),
-        "b": Field(float, default=1.0, check=_pos, why="must be > 0"),
+        "b": positive(float, default=1.0),
     },
     "late": {
         "include": Field(bool, default=True),
-        "d3000": Field(float, default=2.0, check=_pos, why="must be > 0 μK²"),
+        "d3000": positive(float, default=2.0, doc="μK²"),
         "alpha": Field(float, default=0.0),
-        "z_max": Field(float, default=6.0, check=_pos, why="must be > 0"),
+        "z_max": positive(float, default=6.0),
     },
     "fiducial": {
-        "z_mid": Field(float, default=10.0, check=_pos, why="must be > 0"),
-        "dz": Field(float, default=None, nullable=True, check=_pos, why="must be > 0",
+        "z_mid": positive(float, default=10.0),
+        "dz": positive(float, default=None, nullable=True,
                     doc="in dz_convention; null: the A16-like z_10 − z_90 = 2.1"),
-        "a_z": Field(float, default=1.0, check=_pos, why="must be > 0"),
+        "a_z": positive(float, default=1.0),
     },
     "dz_convention": Field(str, default=DEFAULT_DZ_CONVENTION, choices=DURATION_CONVENTIONS,
                            doc="duration convention of fiducial.dz and the grid's dz axis"),
-    "L_edges": Field(list, default=list(DEFAULT_L_EDGES),
-                     check=lambda v: len(v) >= 2 and all(isinstance(x, (int, float)) for x in v)
-                     and all(b > a for a, b in zip(v, v[1:], strict=False)) and v[0] > 0,
-                     why="must be an increasing list of positive multipoles"),
+    "L_edges": increasing_edges(list(DEFAULT_L_EDGES)),
     "grid": {
         "z_mid": Field((list, dict), default={"min": 5.5, "max": 13.0, "n": 16}, **_AXIS),
         "dz": Field((list, dict), default={"min": 0.5, "max": 8.0, "n": 15, "log": True}, **_AXIS),
         "a_z": Field((list, dict), default=None, nullable=True, **_AXIS),
-        "z_end_min": Field(float, default=5.0, nullable=True, check=lambda v: v >= 0,
-                           why="must be ≥ 0",
-                           doc="nodes whose history reaches x_e = 0.95 below this redshift are "
-                               "flagged invalid (npz 'valid'); null: no flag"),
+        "z_end_min": at_least(0, float, default=5.0, nullable=True,
+                              doc="nodes whose history reaches x_e = 0.95 below this redshift are "
+                                  "flagged invalid (npz 'valid'); null: no flag"),
     },
     "convention": Field(str, default=DEFAULT_CONVENTION, choices=CONVENTIONS),
     "limber": Field(bool, default=False, doc="false: flat-sky non-Limber C^KK"),
     "exact_response": Field(bool, default=False),
-    "n_z": Field(int, default=160, check=lambda v: v >= 16, why="must be ≥ 16"),
-    "n_sub": Field(int, default=8, check=lambda v: v >= 1, why="must be ≥ 1"),
+    "n_z": at_least(16, int, default=160),
+    "n_sub": at_least(1, int, default=8),
 }
 
 
 def axis_values(spec) -> np.ndarray:
-    """Node values of one grid axis spec (a list, or {min, max, n[, log]})."""
-    if isinstance(spec, list):
+    """Node values of one grid axis spec (a list or tuple, or a mapping {min, max, n[, log]})."""
+    if not isinstance(spec, Mapping):
         return np.asarray(spec, dtype=float)
     lo, hi, n = float(spec["min"]), float(spec["max"]), int(spec["n"])
     if not (0 < lo < hi and n >= 2):
