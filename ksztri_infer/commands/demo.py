@@ -5,8 +5,9 @@ filter (kSZ grid; foreground-bias ΔC^KK of the sky's own residual foregrounds) 
 (with a foreground amplitude A_fg ~ N(1, 0.5²)) → report. Writes every step's folder
 under --out (a rerun reuses finished steps) and prints the measured bins, the amplitude
 fit (also with the foreground template subtracted), the 95% upper limit and where the
-report is. --fast: a 10°×10° patch and fewer simulations (≈ 3 min on 2
-cores); --injection A: inject a patchy-kSZ C_L^KK of A times the fiducial template.
+report is. --fast: a 10°×10° patch and fewer simulations (the timings of both sizes
+are in the README, "Set up"); --injection A: inject a patchy-kSZ C_L^KK of A times the
+fiducial template; --seed N: the sky's and the simulations' seed.
 """
 
 from __future__ import annotations
