@@ -436,7 +436,7 @@ def test_maps_masked_auto_follows_ilc_json(tmp_path, gauss_dir):
     import json as _json
     import shutil
 
-    from ksztri_infer.measure.pipeline import _maps_masked
+    from ksztri_infer.measure.preparation import _maps_masked
 
     d = tmp_path / "c"
     shutil.copytree(gauss_dir, d)
@@ -457,11 +457,11 @@ def test_transfer_is_one_without_a_mask_and_carries_no_noise_term(gauss_dir, tmp
     (T_L = 1 without a mask, within the τ cosmic variance); the auto-spectrum of one ΔK
     would be biased high by its g-noise × τ term."""
     from ksztri_infer.measure.cache import ResultCache
-    from ksztri_infer.measure.pipeline import _binned_spectrum, _flat_tautau
+    from ksztri_infer.measure.preparation import binned_spectrum, flat_tautau
     from ksztri_infer.measure.terms import TransferInjection
 
     st = prepare(gauss_dir, gauss_dir / "mask.fits", _cfg())
-    cl, _ = _flat_tautau(st)
+    cl, _ = flat_tautau(st)
     ones = np.ones_like(st.data.mask)
     task = TransferInjection(
         st.pair, st.data.geometry, ones, st.cl_pksz, cl, 0, ResultCache(tmp_path, "t", {})
@@ -472,7 +472,7 @@ def test_transfer_is_one_without_a_mask_and_carries_no_noise_term(gauss_dir, tmp
         cross.append(task.cache.load(i)["response"])
         dk, dl = task._delta_k(i, "g")
         auto.append(st.pair.auto(dk, dl))
-    inj = _binned_spectrum(st.pair, cl)
+    inj = binned_spectrum(st.pair, cl)
     t_cross = np.array(cross) / inj
     t_auto = np.array(auto) / inj
     err = t_cross.std(axis=0, ddof=1) / np.sqrt(len(t_cross))
@@ -514,3 +514,129 @@ def test_inhomogeneous_noise_simulations(tmp_path):
     assert got[("isotropic", False)] < 1e-6, got
     assert got[("inhomogeneous", False)] > 0.01, got
     assert got[("isotropic", True)] > 0.01 and got[("inhomogeneous", True)] > 0.01, got
+
+
+def _fake_result(scale=1.0):
+    """A small measurement result (the keys the writer and the plots read)."""
+    v = [scale * x for x in (1.0, -2.0, 3.0)]
+    m = {"L_centers": [100.0, 200.0, 300.0], "clkk": v, "clkk_err": [1.0, 1.0, 1.0], "convention": "unit",
+         "estimator": "K", "legs": ["mv"] * 4, "cross_only": True, "rdn0": [5.0] * 3,
+         "rdn0_semi_analytic": [5.1] * 3, "mcn0": [4.9] * 3, "clkk_raw": [6.0] * 3,
+         "meanfield_correction": [0.1] * 3, "w4": 0.5, "transfer": [1.0] * 3, "n1": None}
+    return {"measurement": m, "arrays": {"cov_sims_debiased": np.ones((4, 3)) * scale}}
+
+
+def test_results_appear_all_at_once_or_not_at_all(tmp_path, monkeypatch):
+    """An exception while writing the results (here: the last file, measurement.json)
+    leaves no result file and no temporary folder; the cache stays. Over a complete
+    earlier result, a failed write leaves that result as it was; a failure between the
+    moves leaves no measurement.json (the folder does not claim to be complete)."""
+    import os
+
+    from ksztri_infer.measure import output
+
+    out = tmp_path / "out"
+    (out / "cache" / "sims-0123").mkdir(parents=True)
+
+    def broken(*a, **k):
+        raise OSError("disk full")
+
+    with monkeypatch.context() as mp:
+        mp.setattr(output, "write_json", broken)
+        with pytest.raises(OSError, match="disk full"):
+            output.write_measurement(out, _fake_result(), plots=True)
+    assert sorted(p.name for p in out.iterdir()) == ["cache"]
+    assert (out / "cache" / "sims-0123").is_dir()
+
+    written = output.write_measurement(out, _fake_result(), plots=True)
+    assert written[-1] == "measurement.json" and len(written) == 6
+    first = {n: (out / n).read_bytes() for n in written}
+    with monkeypatch.context() as mp:
+        mp.setattr(output, "write_json", broken)
+        with pytest.raises(OSError):
+            output.write_measurement(out, _fake_result(2.0), plots=True)
+    assert {n: (out / n).read_bytes() for n in written} == first
+    assert sorted(p.name for p in out.iterdir()) == sorted(["cache", *written])
+
+    real_replace, calls = os.replace, []
+
+    def dying_replace(src, dst):
+        calls.append(dst)
+        if len(calls) == 2:
+            raise KeyboardInterrupt("killed")
+        return real_replace(src, dst)
+
+    with monkeypatch.context() as mp:
+        mp.setattr(output.os, "replace", dying_replace)
+        with pytest.raises(KeyboardInterrupt):
+            output.write_measurement(out, _fake_result(3.0), plots=False)
+    assert not (out / "measurement.json").exists()
+    assert not any(p.name.startswith(".") for p in out.iterdir())
+    # a complete rewrite without plots removes the earlier run's plots
+    output.write_measurement(out, _fake_result(3.0), plots=False)
+    assert sorted(p.name for p in out.iterdir()) == ["cache", "measurement.json", "measurement_sims.npz"]
+    assert json.loads((out / "measurement.json").read_text())["clkk"] == [3.0, -6.0, 9.0]
+
+
+def test_list_and_prune_cache(gauss_dir, tmp_path, capsys, monkeypatch):
+    """--list-cache: one line per entry (term, hash, size, results, whether the config uses
+    it, from the record of the config's last run: no maps read); --prune-cache removes the
+    entries of other configs and keeps the current one's, which then resumes without
+    recomputing; a config never run needs --maps to find its entries."""
+    from ksztri_infer.cli import main
+    from ksztri_infer.measure import terms
+    from ksztri_infer.measure.cache import list_entries
+
+    small = {"n_rdn0": 4, "n_cov": 8, "n_transfer": 0, "n_n1": 0}
+    cfg_a = _cfg(sims=small, L_edges=[150.0, 300.0, 450.0], transfer={"enabled": False})
+    cfg_b = merged_config(cfg_a, sims={**small, "seed": 5})
+    cfg_c = merged_config(cfg_a, sims={**small, "n_cov": 9})  # never run; the same cache keys as a
+    out = tmp_path / "out"
+    m_a = run_measurement(gauss_dir, gauss_dir / "mask.fits", out, cfg_a)["measurement"]
+    run_measurement(gauss_dir, gauss_dir / "mask.fits", out, cfg_b)
+    entries = list_entries(out / "cache")
+    assert sorted(e.term for e in entries) == ["covariance", "covariance", "sims", "sims"]
+
+    def cli(cfg, *flags, maps=False):
+        path = tmp_path / "c.yaml"
+        import yaml
+
+        path.write_text(yaml.safe_dump(cfg))
+        argv = ["measure", "--out", str(out), "--config", str(path), *flags]
+        capsys.readouterr()
+        rc = main(argv + (["--maps", str(gauss_dir)] if maps else []))
+        got = capsys.readouterr()
+        return rc, got.out.strip().splitlines(), got.err.strip().splitlines()
+
+    rc, lines, _ = cli(cfg_a, "--list-cache")
+    assert rc == 0 and len(lines) == 4
+    used = {line.split()[1] for line in lines if line.endswith("in use")}
+    assert len(used) == 2 and sum(line.endswith("unused") for line in lines) == 2
+    assert all(line.split()[0] in ("sims", "covariance") for line in lines)
+    rc, lines, _ = cli(cfg_c, "--list-cache")
+    assert rc == 0 and len(lines) == 4 and all(line.endswith("unknown") for line in lines)
+    rc, _, err = cli(cfg_c, "--prune-cache")  # no record, no maps: refused, nothing removed
+    assert rc == 2 and len(err) == 1 and "--maps" in err[0]
+    assert len(list_entries(out / "cache")) == 4
+    rc, lines, _ = cli(cfg_a, "--prune-cache")
+    assert rc == 0 and len(lines) == 3 and lines[-1].startswith("2 unused cache entries removed")
+    assert {e.hash for e in list_entries(out / "cache")} == used
+    # config c from its cache keys (the maps are read): the same entries as a, nothing to remove
+    rc, lines, _ = cli(cfg_c, "--prune-cache", maps=True)
+    assert rc == 0 and lines == [f"0 unused cache entries removed from {out / 'cache'}"]
+    assert {e.hash for e in list_entries(out / "cache")} == used
+    computed = []
+    orig = terms.SimTerms.__call__
+
+    def counting(self, idx):
+        if not self.cache.has(idx):
+            computed.append(idx)
+        return orig(self, idx)
+
+    monkeypatch.setattr(terms.SimTerms, "__call__", counting)
+    again = run_measurement(gauss_dir, gauss_dir / "mask.fits", out, cfg_a)["measurement"]
+    assert computed == [] and again["clkk"] == m_a["clkk"] and again["cov"] == m_a["cov"]
+    # measuring needs --maps
+    rc = main(["measure", "--out", str(tmp_path / "o2")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1 and "--maps" in err[0] and not (tmp_path / "o2").exists()

@@ -2,6 +2,7 @@
 N0 (semi-analytic or Monte Carlo) instead of the common MCN0 (docs/measurement.md,
 "Bias terms")."""
 
+import dataclasses
 
 import numpy as np
 import pytest
@@ -37,7 +38,7 @@ def test_covariance_n0_config_errors_name_the_key(sky, tmp_path, capsys):
     from ksztri_infer.measure.config import validate_measure_config
 
     cfg = validate_measure_config(None)
-    assert cfg["covariance"]["n0"] == "mcn0" and cfg["sims"]["n_rdn0_cov"] == 8
+    assert cfg.covariance.n0 == "mcn0" and cfg.sims.n_rdn0_cov == 8
     with pytest.raises(ConfigError, match=r"covariance\.n0 must be one of \['mcn0', 'semi_analytic'"):
         validate_measure_config({"covariance": {"n0": "rdn0"}})
     with pytest.raises(ConfigError, match=r"sims\.n_rdn0_cov.*monte_carlo needs ≥ 2"):
@@ -188,7 +189,7 @@ def test_monte_carlo_and_semi_analytic_per_realisation_rdn0_agree(sky):
     }
     st = prepare(sky, sky / "mask.fits", _cfg(cfg, covariance={"n0": "semi_analytic"}))
     sa = covariance_n0_task(st)
-    st.cfg["covariance"]["n0"] = "monte_carlo"
+    st.cfg = dataclasses.replace(st.cfg, covariance=dataclasses.replace(st.cfg.covariance, n0="monte_carlo"))
     mc = covariance_n0_task(st)
     cov = st.sims.with_ksz("cov", None, None)
     sp = st.spectra

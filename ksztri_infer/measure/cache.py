@@ -7,20 +7,36 @@ The folder holds ``manifest.json`` (that key, readable) and one small ``<idx>.np
 simulation (binned spectra, compact K modes), each written atomically: a killed run
 leaves only whole files, a rerun skips them, and a changed input gets another folder.
 Ranks or processes write disjoint indices, so no locking is needed.
+
+Folders of other configs accumulate. Each run records the folders its config uses in
+``ROOT/runs/<identity>.json`` (:func:`record_run`; the identity is :func:`config_identity`,
+the config's hash without ``executor``), so that :func:`list_entries` and
+:func:`prune_entries` (``ksztri measure --list-cache`` / ``--prune-cache``,
+``docs/measurement.md``, "Resuming and parallel runs") can tell the entries in use
+without reading the maps.
 """
 
 from __future__ import annotations
 
 import json
 import os
+import shutil
 import tempfile
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from ..config import config_hash
+from ..config import as_dict, config_hash
+from ..outputs import write_json
 
-__all__ = ["ResultCache"]
+__all__ = [
+    "ResultCache", "CacheEntry", "entry_name", "config_identity", "record_run", "recorded_entries",
+    "list_entries", "prune_entries", "RUNS",
+]
+
+#: the sub-folder of the cache root holding the per-config records of the entries in use
+RUNS = "runs"
 
 
 class ResultCache:
@@ -77,3 +93,94 @@ def _jsonable(obj):
     if isinstance(obj, (np.integer, np.floating)):
         return obj.item()
     return obj if obj is None or isinstance(obj, (bool, int, float, str)) else str(obj)
+
+
+# ------------------------------------------------------------------ entries in use, listing, pruning
+def entry_name(term: str, key: dict) -> str:
+    """The folder name ``<term>-<hash>`` of a term's cache with ``key``."""
+    return f"{term}-{config_hash(key)}"
+
+
+def config_identity(cfg) -> str:
+    """The hash of a measurement config (object or mapping) without ``executor``, which
+    changes no number: the name of its record under ``ROOT/runs/``."""
+    plain = as_dict(cfg)
+    return config_hash({k: v for k, v in plain.items() if k != "executor"})
+
+
+def record_run(root, identity: str, entries: dict) -> None:
+    """Record (atomically) that the config ``identity`` uses the folders ``entries``
+    (``{term: folder name}``) of the cache ``root``."""
+    write_json(Path(root) / RUNS / f"{identity}.json", {"config": identity, "entries": dict(entries)},
+               sort_keys=True)
+
+
+def recorded_entries(root, identity: str) -> dict | None:
+    """``{term: folder name}`` recorded by the last run of config ``identity``, or None."""
+    path = Path(root) / RUNS / f"{identity}.json"
+    if not path.is_file():
+        return None
+    return dict(json.loads(path.read_text())["entries"])
+
+
+@dataclass(frozen=True)
+class CacheEntry:
+    """One cache folder: its term, key hash, path, total size (bytes) and number of
+    per-simulation results."""
+
+    term: str
+    hash: str
+    path: Path
+    size: int
+    n_results: int
+
+    @property
+    def name(self) -> str:
+        return self.path.name
+
+    def describe(self, in_use: bool | None) -> str:
+        """One line: term, key hash, size, results, whether the config uses it."""
+        use = {True: "in use", False: "unused", None: "unknown"}[in_use]
+        return f"{self.term:<10} {self.hash:<16} {_size(self.size):>10} {self.n_results:>6} results  {use}"
+
+
+def list_entries(root) -> list:
+    """The :class:`CacheEntry` of every ``<term>-<hash>`` folder (with a manifest) under
+    ``root``, sorted by name; [] when there is no cache."""
+    root = Path(root)
+    if not root.is_dir():
+        return []
+    out = []
+    for d in sorted(root.iterdir()):
+        if not d.is_dir() or "-" not in d.name or not (d / "manifest.json").is_file():
+            continue
+        term, digest = d.name.rsplit("-", 1)
+        files = [p for p in d.rglob("*") if p.is_file()]
+        n = sum(1 for p in files if p.suffix == ".npz" and not p.name.startswith("."))
+        out.append(CacheEntry(term, digest, d, sum(p.stat().st_size for p in files), n))
+    return out
+
+
+def prune_entries(root, keep, identity: str | None = None) -> list:
+    """Remove every cache folder whose name is not in ``keep`` and the records of other
+    configs than ``identity``; returns the removed :class:`CacheEntry` s."""
+    keep = set(keep)
+    removed = [e for e in list_entries(root) if e.name not in keep]
+    for e in removed:
+        shutil.rmtree(e.path)
+    runs = Path(root) / RUNS
+    if runs.is_dir():
+        for rec in runs.glob("*.json"):
+            if rec.stem != identity:
+                rec.unlink()
+    return removed
+
+
+def _size(n: int) -> str:
+    if n < 1024:
+        return f"{n} B"
+    for unit in ("KiB", "MiB", "GiB"):
+        n /= 1024
+        if n < 1024 or unit == "GiB":
+            break
+    return f"{n:.1f} {unit}"

@@ -1,11 +1,16 @@
 """The measurement's YAML schema (``ksztri measure --config``): every key has a default,
-the paper's baseline (``docs/measurement.md``, "Configuration")."""
+the paper's baseline (``docs/measurement.md``, "Configuration").
+
+:func:`validate_measure_config` returns the frozen, typed ``MeasureConfig`` object
+(``ksztri_infer.config.validate_config``), read by attribute (``cfg.sims.n_rdn0``);
+``ksztri_infer.config.as_dict`` gives the plain mapping recorded in ``measurement.json``.
+"""
 
 from __future__ import annotations
 
 import numpy as np
 
-from ..config import ConfigError, Field, validate
+from ..config import ConfigError, Field, at_least, increasing_edges, positive, validate_config
 from ..conventions import CONVENTIONS
 from ..estimator.build import HARDENING
 from ..parallel import EXECUTORS
@@ -14,21 +19,6 @@ __all__ = ["MEASURE_SCHEMA", "validate_measure_config", "HARDENING", "COV_N0"]
 
 #: the N0 that debiases each covariance simulation (``covariance.n0``)
 COV_N0 = ("mcn0", "semi_analytic", "monte_carlo")
-
-
-
-def _edges_ok(v):
-    return (
-        isinstance(v, list)
-        and len(v) >= 2
-        and all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in v)
-        and all(b > a for a, b in zip(v, v[1:]))
-        and v[0] > 0
-    )
-
-
-def _count(minimum):
-    return dict(check=lambda v, m=minimum: v >= m, why=f"must be ≥ {minimum}")
 
 
 MEASURE_SCHEMA = {
@@ -40,21 +30,16 @@ MEASURE_SCHEMA = {
     ),
     "hardening": Field(str, default="none", choices=tuple(HARDENING)),
     "cross_only": Field(bool, default=True),
-    "lmin": Field(int, default=3000, **_count(2)),
-    "lmax": Field(int, default=4000, **_count(3)),
-    "L_edges": Field(
-        list,
-        default=[float(x) for x in np.linspace(5.0, 300.0, 9)],
-        check=_edges_ok,
-        why="must be an increasing list of positive multipoles",
-    ),
+    "lmin": at_least(2, int, default=3000),
+    "lmax": at_least(3, int, default=4000),
+    "L_edges": increasing_edges([float(x) for x in np.linspace(5.0, 300.0, 9)]),
     "convention": Field(str, default="unit", choices=CONVENTIONS),
     "fourier_mask": {
         "enabled": Field(bool, default=True),
-        "lx": Field(float, default=90.0, **_count(0)),
-        "ly": Field(float, default=50.0, **_count(0)),
+        "lx": at_least(0, float, default=90.0),
+        "ly": at_least(0, float, default=50.0),
     },
-    "band": Field(float, default=500.0, **_count(0), doc="extra Nyquist headroom for the mask's coupling"),
+    "band": at_least(0, float, default=500.0, doc="extra Nyquist headroom for the mask's coupling"),
     "filter": {
         "pksz": Field(
             str, default="fiducial", doc="'fiducial' (theory fiducial C^pkSZ) or 'flat' (D_l const)"
@@ -64,20 +49,15 @@ MEASURE_SCHEMA = {
                              doc="whether the ILC maps carry the mask; auto: from ILC/ilc.json's w2"),
     },
     "sims": {
-        "seed": Field(int, default=0, **_count(0)),
-        "n_rdn0": Field(
-            int, default=64, **_count(2), doc="mean field, MCN0 and RDN0 (s = sim i, s' = sim i + 1)"
+        "seed": at_least(0, int, default=0),
+        "n_rdn0": at_least(2, int, default=64, doc="mean field, MCN0 and RDN0 (s = sim i, s' = sim i + 1)"),
+        "n_cov": at_least(2, int, default=128),
+        "n_rdn0_cov": at_least(
+            1, int, default=8, doc="simulation pairs per covariance simulation for covariance.n0: monte_carlo"
         ),
-        "n_cov": Field(int, default=128, **_count(2)),
-        "n_rdn0_cov": Field(
-            int,
-            default=8,
-            **_count(1),
-            doc="simulation pairs per covariance simulation for covariance.n0: monte_carlo",
-        ),
-        "n_transfer": Field(int, default=16, **_count(0)),
-        "n_n1": Field(int, default=16, **_count(0)),
-        "n_calibration": Field(int, default=2, **_count(0)),
+        "n_transfer": at_least(0, int, default=16),
+        "n_n1": at_least(0, int, default=16),
+        "n_calibration": at_least(0, int, default=2),
         "kind": Field(
             str,
             default="data",
@@ -90,7 +70,7 @@ MEASURE_SCHEMA = {
             nullable=True,
             doc="path template with {sim}, {split}, {variant} of noise-only maps",
         ),
-        "smooth_window": Field(int, default=101, **_count(5)),
+        "smooth_window": at_least(5, int, default=101),
         "noise_model": Field(
             str,
             default="isotropic",
@@ -98,24 +78,16 @@ MEASURE_SCHEMA = {
             doc="drawn noise stationary in the mask, or modulated by the rms map measured "
             "from the split differences",
         ),
-        "noise_fwhm_arcmin": Field(
-            float, default=30.0, check=lambda v: v > 0, why="must be > 0",
-            doc="smoothing of the measured noise-variance map (inhomogeneous noise)",
+        "noise_fwhm_arcmin": positive(
+            float, default=30.0, doc="smoothing of the measured noise-variance map (inhomogeneous noise)"
         ),
     },
     "rdn0": {
         "use": Field(str, default="mc", choices=("mc", "semi_analytic", "mcn0")),
-        "smooth_2d_pixels": Field(float, default=2.0, **_count(0)),
+        "smooth_2d_pixels": at_least(0, float, default=2.0),
     },
     "transfer": {
         "enabled": Field(bool, default=True),
-        "snr": Field(
-            float,
-            default=5.0,
-            check=lambda v: v > 0,
-            why="must be > 0",
-            doc="injected flat C^tautau in units of the mean MCN0/w4",
-        ),
         "max_tau_rms": Field(float, default=0.2, check=lambda v: 0 < v < 1, why="must be in (0, 1)"),
     },
     "covariance": {
@@ -130,36 +102,33 @@ MEASURE_SCHEMA = {
     },
     "executor": {
         "kind": Field(str, default="serial", choices=EXECUTORS),
-        "processes": Field(int, default=2, **_count(1)),
+        "processes": at_least(1, int, default=2),
     },
 }
 
 
-def validate_measure_config(cfg: dict | None) -> dict:
-    """Validated config with defaults; ConfigError naming the key on bad input."""
-    out = validate(cfg, MEASURE_SCHEMA)
-    if out["lmin"] >= out["lmax"]:
-        raise ConfigError(f"config key lmin ({out['lmin']}) must be < lmax ({out['lmax']})")
-    if out["filter"]["pksz"] not in ("fiducial", "flat"):
-        raise ConfigError(
-            f"config key filter.pksz must be 'fiducial' or 'flat', got {out['filter']['pksz']!r}"
-        )
-    nb = len(out["L_edges"]) - 1
-    if out["sims"]["n_cov"] <= nb + 2:
+def validate_measure_config(cfg):
+    """The validated ``MeasureConfig`` (frozen, defaults filled in) of a raw mapping, None
+    (the defaults) or a ``MeasureConfig``; ConfigError naming the key on bad input."""
+    out = validate_config(cfg, MEASURE_SCHEMA, "MeasureConfig")
+    if out.lmin >= out.lmax:
+        raise ConfigError(f"config key lmin ({out.lmin}) must be < lmax ({out.lmax})")
+    if out.filter.pksz not in ("fiducial", "flat"):
+        raise ConfigError(f"config key filter.pksz must be 'fiducial' or 'flat', got {out.filter.pksz!r}")
+    nb = len(out.L_edges) - 1
+    if out.sims.n_cov <= nb + 2:
         raise ConfigError(
             f"config key sims.n_cov: the covariance of {nb} bins needs more than {nb + 2} "
-            f"simulations, got {out['sims']['n_cov']}"
+            f"simulations, got {out.sims.n_cov}"
         )
-    if out["sims"]["noise_model"] == "inhomogeneous" and out["sims"]["noise_files"]:
+    if out.sims.noise_model == "inhomogeneous" and out.sims.noise_files:
         raise ConfigError(
             "config key sims.noise_model: noise files carry their own inhomogeneity; "
             "use noise_model: isotropic with sims.noise_files"
         )
-    if out["covariance"]["n0"] == "monte_carlo" and out["sims"]["n_rdn0_cov"] < 2:
+    if out.covariance.n0 == "monte_carlo" and out.sims.n_rdn0_cov < 2:
         raise ConfigError(
             "config key sims.n_rdn0_cov: covariance.n0 monte_carlo needs ≥ 2 simulation pairs "
-            f"per covariance simulation, got {out['sims']['n_rdn0_cov']}"
+            f"per covariance simulation, got {out.sims.n_rdn0_cov}"
         )
-    if out["hardening"] != "none" and out["L_edges"][0] <= 0:
-        raise ConfigError("config key L_edges must start above 0")
     return out

@@ -1,38 +1,76 @@
-"""Writing a measurement: ``measurement.json``, ``measurement_sims.npz`` and plots, atomically.
+"""Writing a measurement: ``measurement.json``, ``measurement_sims.npz`` and plots, all at once.
 
 ``measurement.json`` holds the keys of ``docs/measurement.md`` ("Output"); the NPZ holds
 the per-simulation spectra. Plots: C_L^KK with errors (negative points as open
 symbols), RDN0 against MCN0 (and the semi-analytic RDN0), the mean-field correction and
 the bias budget per L bin.
+
+The results appear together or not at all (``docs/measurement.md``, "Output"): they are
+written into a hidden temporary folder inside OUT (``OUT/.measurement.<random>.part``);
+only when every file is complete are they moved in — the previous run's
+``measurement.json`` removed first, ``measurement.json`` moved last (each move a rename
+on the same file system) — so that a folder holding ``measurement.json`` holds the
+whole, matching result. A failure or interruption while writing leaves OUT as it was
+(the temporary folder is deleted); one between the moves leaves no ``measurement.json``.
 """
 
 from __future__ import annotations
 
-import json
+import os
+import shutil
+import tempfile
 from pathlib import Path
 
 import numpy as np
 
-from ..flatsky.io import atomic_path
+from ..outputs import pyplot, save_figure, signed_errorbar, write_json
 
-__all__ = ["write_measurement", "plot_measurement"]
+__all__ = ["write_measurement", "plot_measurement", "RESULT_FILES", "COMPLETE"]
+
+#: the file whose presence means "the results in this folder are complete"
+COMPLETE = "measurement.json"
+#: every result file a measurement may write (the plots unless ``--no-plots``)
+RESULT_FILES = ("measurement_sims.npz", "clkk.png", "rdn0_mcn0.png", "meanfield.png", "bias_budget.png",
+                COMPLETE)
 
 
 def write_measurement(out_dir, result: dict, plots: bool = True) -> list:
-    """Write the products of :func:`~.pipeline.run_measurement` under ``out_dir``."""
+    """Write the products of :func:`~.pipeline.run_measurement` under ``out_dir``, all at
+    once (module doc); returns the names written."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    written = []
-    with atomic_path(out_dir / "measurement_sims.npz") as tmp:
-        with open(tmp, "wb") as f:
-            np.savez(f, **result["arrays"])
-    written.append("measurement_sims.npz")
-    if plots:
-        written += plot_measurement(out_dir, result["measurement"])
-    with atomic_path(out_dir / "measurement.json") as tmp:
-        tmp.write_text(json.dumps(result["measurement"], indent=1))
-    written.append("measurement.json")
+    stage = Path(tempfile.mkdtemp(prefix=".measurement.", suffix=".part", dir=out_dir))
+    try:
+        written = _write_results(stage, result, plots)
+        _move_in(stage, out_dir, written)
+    finally:
+        shutil.rmtree(stage, ignore_errors=True)
     return written
+
+
+def _write_results(folder: Path, result: dict, plots: bool) -> list:
+    with open(folder / "measurement_sims.npz", "wb") as f:
+        np.savez(f, **result["arrays"])
+    written = ["measurement_sims.npz"]
+    if plots:
+        written += plot_measurement(folder, result["measurement"])
+    write_json(folder / COMPLETE, result["measurement"])
+    written.append(COMPLETE)
+    return written
+
+
+def _move_in(stage: Path, out_dir: Path, written: list) -> None:
+    """Replace the results in ``out_dir`` by those in ``stage``: the old measurement.json
+    (then any old result file this run does not write) removed, the new files moved in,
+    measurement.json last."""
+    (out_dir / COMPLETE).unlink(missing_ok=True)
+    for name in RESULT_FILES:
+        if name not in written:
+            (out_dir / name).unlink(missing_ok=True)
+    for name in written:
+        if name != COMPLETE:
+            os.replace(stage / name, out_dir / name)
+    os.replace(stage / COMPLETE, out_dir / COMPLETE)
 
 
 def _arr(x):
@@ -40,19 +78,21 @@ def _arr(x):
 
 
 def plot_measurement(out_dir, m: dict) -> list:
-    import matplotlib
+    """The four plots of measurement ``m`` (measurement.json's content) in ``out_dir``;
+    returns their names."""
+    out_dir = Path(out_dir)
+    return [
+        _plot_clkk(out_dir / "clkk.png", m),
+        _plot_n0(out_dir / "rdn0_mcn0.png", m),
+        _plot_meanfield(out_dir / "meanfield.png", m),
+        _plot_bias_budget(out_dir / "bias_budget.png", m),
+    ]
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
 
-    L = _arr(m["L_centers"])
-    c, e = _arr(m["clkk"]), _arr(m["clkk_err"])
-    files = []
-
-    fig, ax = plt.subplots(figsize=(6, 4))
-    pos = c >= 0
-    ax.errorbar(L[pos], c[pos], e[pos], fmt="o", color="C0", label="C_L^KK")
-    ax.errorbar(L[~pos], -c[~pos], e[~pos], fmt="o", mfc="none", color="C0", label="−C_L^KK (negative)")
+def _plot_clkk(path: Path, m: dict) -> str:
+    fig, ax = pyplot().subplots(figsize=(6, 4))
+    signed_errorbar(ax, _arr(m["L_centers"]), _arr(m["clkk"]), _arr(m["clkk_err"]), color="C0",
+                    label="C_L^KK", negative_label="−C_L^KK (negative)")
     ax.set_yscale("log")
     ax.set_xlabel("L")
     ax.set_ylabel(f"C_L^KK ({m['convention']})")
@@ -60,25 +100,33 @@ def plot_measurement(out_dir, m: dict) -> list:
         f"{m['estimator']} legs {'/'.join(m['legs'])}, {'cross-split' if m['cross_only'] else 'coadd'}"
     )
     ax.legend()
-    files.append(_save(fig, out_dir, "clkk.png"))
+    return save_figure(fig, path, bbox_inches="tight").name
 
-    fig, ax = plt.subplots(figsize=(6, 4))
+
+def _plot_n0(path: Path, m: dict) -> str:
+    L = _arr(m["L_centers"])
+    fig, ax = pyplot().subplots(figsize=(6, 4))
     for key, lab in (("rdn0", "RDN0 (MC)"), ("rdn0_semi_analytic", "RDN0 (semi-analytic)"), ("mcn0", "MCN0")):
         ax.plot(L, _arr(m[key]), "o-", label=lab)
     ax.plot(L, _arr(m["clkk_raw"]), "k.", label="raw C[K̂,K̂]")
     ax.set_xlabel("L")
     ax.set_ylabel("power (masked maps)")
     ax.legend()
-    files.append(_save(fig, out_dir, "rdn0_mcn0.png"))
+    return save_figure(fig, path, bbox_inches="tight").name
 
-    fig, ax = plt.subplots(figsize=(6, 4))
-    ax.plot(L, _arr(m["meanfield_correction"]), "o-")
+
+def _plot_meanfield(path: Path, m: dict) -> str:
+    fig, ax = pyplot().subplots(figsize=(6, 4))
+    ax.plot(_arr(m["L_centers"]), _arr(m["meanfield_correction"]), "o-")
     ax.axhline(0, color="k", lw=0.5)
     ax.set_xlabel("L")
     ax.set_ylabel("mean-field correction to C[K̂,K̂]")
-    files.append(_save(fig, out_dir, "meanfield.png"))
+    return save_figure(fig, path, bbox_inches="tight").name
 
-    fig, ax = plt.subplots(figsize=(6, 4))
+
+def _plot_bias_budget(path: Path, m: dict) -> str:
+    L, e = _arr(m["L_centers"]), _arr(m["clkk_err"])
+    fig, ax = pyplot().subplots(figsize=(6, 4))
     norm = m["w4"] * _arr(m["transfer"])
     terms = {"RDN0": _arr(m["rdn0"]) / norm, "mean field": _arr(m["meanfield_correction"]) / norm}
     if m.get("n1") is not None:
@@ -89,14 +137,4 @@ def plot_measurement(out_dir, m: dict) -> list:
     ax.set_xlabel("L")
     ax.set_ylabel("|bias term| / σ(C_L^KK)")
     ax.legend()
-    files.append(_save(fig, out_dir, "bias_budget.png"))
-    return files
-
-
-def _save(fig, out_dir, name) -> str:
-    import matplotlib.pyplot as plt
-
-    with atomic_path(Path(out_dir) / name) as tmp:
-        fig.savefig(tmp, format="png", dpi=110, bbox_inches="tight")
-    plt.close(fig)
-    return name
+    return save_figure(fig, path, bbox_inches="tight").name

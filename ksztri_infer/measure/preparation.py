@@ -1,0 +1,212 @@
+"""What a measurement needs before its simulation loops (``docs/measurement.md``): the
+validated config, the data on the analysis grid, the estimator pair and the data-tuned
+Gaussian simulations (:func:`prepare` → :class:`Setup`), and the spectra the bias terms
+derive from them (the injected flat C^ττ of the transfer, the fiducial C^KK of the
+covariance simulations, the simulations' model spectra of the semi-analytic RDN0).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..estimator import EstimatorSpec, build_estimator_pair
+from ..flatsky.masks import fourier_mask as make_fourier_mask
+from ..flatsky.spectra import spectrum_to_grid
+from ..theory.filters import filter_pksz
+from .config import HARDENING, validate_measure_config
+from .inputs import LegData, read_leg_data
+from .kspectra import KPair
+from .noise_library import NoiseLibrary
+from .noise_modulation import estimate_noise_modulation
+from .simsets import GaussianSimSet, measure_split_spectra, theory_split_spectra
+from .terms import MonteCarloN0, SemiAnalyticN0
+
+__all__ = [
+    "Setup", "prepare", "sim_model_spectra", "covariance_n0_task", "fiducial_clkk", "flat_tautau",
+    "binned_spectrum",
+]
+
+
+@dataclass
+class Setup:
+    """Everything the simulation loops need, built once by :func:`prepare`.
+
+    ``cfg``: the validated ``MeasureConfig``; ``data``: the data on the analysis grid;
+    ``pair``: the two estimators and the binning; ``sims``: the data-tuned Gaussian
+    simulations; ``cl_pksz``: the filter's C^pkSZ (μK², ℓ-indexed); ``fmask``: the Fourier
+    mask (or None); ``w2``, ``w4``: the mask's w_n; ``spectra``: the simulations' target
+    split spectra. The loops' tasks take the parts they need (they are what is sent to
+    worker processes).
+    """
+
+    cfg: object
+    data: LegData
+    pair: KPair
+    sims: GaussianSimSet
+    cl_pksz: np.ndarray
+    fmask: np.ndarray | None
+    w2: float
+    w4: float
+    spectra: object
+
+
+def prepare(maps_dir, mask_path, config=None) -> Setup:
+    """Validate the config (a raw mapping, None for the defaults, or a ``MeasureConfig``)
+    and the inputs, read the data, build the estimators and the simulations."""
+    cfg = validate_measure_config(config)
+    legs = tuple(cfg.legs)
+    data = read_leg_data(
+        maps_dir,
+        list(legs),
+        mask_path,
+        cfg.lmax,
+        float(cfg.L_edges[-1]),
+        cfg.band,
+        n_splits=4 if cfg.cross_only else 1,
+    )
+    geom = data.geometry
+    fm = cfg.fourier_mask
+    fmask = make_fourier_mask(geom, fm.lx, fm.ly) if fm.enabled else None
+    lmax_grid = int(np.ceil(geom.lmap.max())) + 1
+    cl_pksz = filter_pksz(cfg.filter.pksz, lmax_grid)
+    pair = _estimator_pair(cfg, data, cl_pksz, fmask)
+    w2, w4 = data.w(2), data.w(4)
+    if not _maps_masked(cfg.filter.maps_masked, Path(maps_dir), w2):
+        g = data.geometry
+        data.splits = {
+            v: [g.map2harm(g.harm2map(h) * data.mask) for h in hs] for v, hs in data.splits.items()
+        }
+    spectra, sims = _simulations(cfg, data, Path(maps_dir), fmask, w2)
+    return Setup(cfg, data, pair, sims, cl_pksz, fmask, w2, w4, spectra)
+
+
+def _estimator_pair(cfg, data: LegData, cl_pksz, fmask) -> KPair:
+    """The K_AB, K_CD pair of the config's legs and hardening, filtered with each leg's
+    C^tot (which must reach ℓ = lmax)."""
+    cl_grad = None
+    if "lensing" in HARDENING[cfg.hardening]:
+        from ..sky.cmb import cmb_spectra
+
+        cl_grad = np.array(cmb_spectra().tt_grad)
+    cl_tot = {}
+    for v, cl in data.cl_tot.items():
+        if cl.size < cfg.lmax + 1:
+            raise ValueError(f"cl_tot_{v} covers ℓ ≤ {cl.size - 1}, the filter needs ℓ ≤ {cfg.lmax}")
+        cl_tot[v] = cl
+    legs = tuple(cfg.legs)
+    spec = EstimatorSpec(cfg.lmin, cfg.lmax, cfg.L_edges[-1], cfg.hardening, crop=False)
+    est_ab, est_cd = build_estimator_pair(data.geometry, spec, legs, cl_tot, cl_pksz, fmask, cl_grad)
+    return KPair(est_ab, est_cd, legs, cfg.L_edges, mode_mask=None)
+
+
+def _simulations(cfg, data: LegData, maps_dir: Path, fmask, w2: float):
+    """(target split spectra, the Gaussian simulation set "gauss") of ``sims.*``."""
+    geom = data.geometry
+    sc = cfg.sims
+    if sc.kind == "theory":
+        spectra = theory_split_spectra(
+            maps_dir / "ilc_spectra.npz", data.variants, data.n_splits, int(np.ceil(geom.lmap.max()))
+        )
+    else:
+        spectra = measure_split_spectra(geom, data.splits, w2, sc.smooth_window, mode_mask=fmask)
+    noise_rms = None
+    if sc.noise_model == "inhomogeneous":
+        noise_rms = estimate_noise_modulation(geom, data.splits, data.mask, sc.noise_fwhm_arcmin)
+    sims = GaussianSimSet(
+        "gauss", geom, data.mask, spectra, sc.seed, sc.n_calibration, sc.smooth_window, fmask,
+        noise_rms=noise_rms,
+    )
+    if sc.noise_files:
+        lib = NoiseLibrary(sc.noise_files, data.native, geom, data.variants, data.n_splits)
+        # files 0 … n_rdn0 for the mean-field/RDN0 loop (index i and its MCN0 partner i + 1),
+        # then n_cov for the covariance
+        lib.check(sc.n_rdn0 + 1 + sc.n_cov)
+        sims = sims.with_noise_files("gauss", lib, 0, 1)
+    return spectra, sims
+
+
+def _maps_masked(setting, maps_dir: Path, w2_mask: float) -> bool:
+    """Whether the ILC maps already carry the mask: the setting, or (``auto``) what
+    ``ILC/ilc.json`` says — its w2 is the mask's (masked) or 1 (no mask was applied);
+    without ilc.json the maps are taken as masked."""
+    if setting != "auto":
+        return bool(setting)
+    info = maps_dir / "ilc.json"
+    if not info.is_file():
+        return True
+    w2_ilc = float(json.loads(info.read_text()).get("w2", 1.0))
+    if abs(w2_ilc - w2_mask) < 2e-3 * w2_mask:
+        return True
+    if abs(w2_ilc - 1.0) < 1e-9:
+        return False
+    raise ValueError(f"the ILC maps in {maps_dir} were masked with another mask (w2 {w2_ilc:.4f}, "
+                     f"the given mask has w2 {w2_mask:.4f}); set filter.maps_masked to override")
+
+
+def flat_tautau(setup: Setup) -> tuple[np.ndarray, float]:
+    """Flat injected C^ττ band-limited to 1.5 L_max at the level where rms τ equals
+    ``transfer.max_tau_rms``; returns (ℓ-indexed C^ττ, its level)."""
+    geom = setup.data.geometry
+    lcut = 1.5 * setup.cfg.L_edges[-1]
+    n_modes = float(np.sum(geom.multiplicity[(geom.lmap <= lcut) & (geom.lmap > 0)]))
+    level = setup.cfg.transfer.max_tau_rms ** 2 * geom.area / n_modes
+    cl = np.zeros(int(np.ceil(geom.lmap.max())) + 2)
+    cl[1 : int(lcut) + 1] = level
+    return cl, level
+
+
+def fiducial_clkk(n: int, l_top: int | None = None) -> np.ndarray:
+    """The fiducial C_L^KK template (unit convention) on integer L = 0 … n−1, zero below
+    L = 2 and above ``l_top`` (default: the template's last L), clipped at ≥ 0 — the C^ττ
+    of a patchy-kSZ field whose C^KK is the fiducial one."""
+    from ..theory.templates import fiducial_template
+
+    t = fiducial_template()
+    top = min(n - 1, int(np.max(t.L)) if l_top is None else int(l_top))
+    ell = np.arange(n, dtype=float)
+    cl = np.zeros(n)
+    cl[2 : top + 1] = np.clip(t.at(ell[2 : top + 1]), 0.0, None)
+    return cl
+
+
+def binned_spectrum(pair: KPair, cl) -> np.ndarray:
+    """An ℓ-indexed spectrum put on the 2D grid and averaged in the pair's L bins."""
+    return pair.binner.bin(spectrum_to_grid(cl, pair.work.lmap))
+
+
+def sim_model_spectra(setup: Setup) -> dict:
+    """The simulations' model spectra ``{(a, b): ℓ-indexed}`` of the leg variants that the
+    semi-analytic RDN0 pairs with the measured 2D powers: the signal (cross-split
+    estimator) or the coadd's total power, signal plus the mean noise over m²."""
+    model = {}
+    vs = setup.pair.variants
+    sp = setup.spectra
+    for a, va in enumerate(sp.variants):
+        for b, vb in enumerate(sp.variants):
+            if va in vs and vb in vs:
+                sig = sp.signal[a, b]
+                if setup.cfg.cross_only:
+                    model[(va, vb)] = sig
+                else:
+                    m = len(sp.noise)
+                    model[(va, vb)] = sig + sum(n[a, b] for n in sp.noise) / m**2
+    return model
+
+
+def covariance_n0_task(setup: Setup, model: dict | None = None):
+    """The per-realisation N0 of the covariance simulations (``covariance.n0``):
+    :class:`~.terms.SemiAnalyticN0`, :class:`~.terms.MonteCarloN0` (pairs from a set
+    "cov_rdn0" of Gaussian simulations with the data's model, independent of the
+    covariance simulations and of the mean-field/RDN0 ones), or None for the common MCN0."""
+    cfg = setup.cfg
+    kind = cfg.covariance.n0
+    if kind == "semi_analytic":
+        model = sim_model_spectra(setup) if model is None else model
+        return SemiAnalyticN0(model, setup.w2, setup.w4, cfg.cross_only, cfg.rdn0.smooth_2d_pixels)
+    if kind == "monte_carlo":
+        return MonteCarloN0(setup.sims.with_gaussian_noise("cov_rdn0"), cfg.sims.n_rdn0_cov)
+    return None
