@@ -8,11 +8,10 @@ the paper's baseline (``docs/measurement.md``, "Configuration").
 
 from __future__ import annotations
 
-import numpy as np
-
-from ..config import ConfigError, Field, at_least, increasing_edges, positive, validate_config
+from ..config import ConfigError, Field, at_least, positive, validate_config
 from ..conventions import CONVENTIONS
 from ..estimator.build import HARDENING
+from ..filter_schema import check_estimator_filter, estimator_filter_schema
 from ..parallel import EXECUTORS
 
 __all__ = ["MEASURE_SCHEMA", "validate_measure_config", "HARDENING", "COV_N0"]
@@ -30,24 +29,12 @@ MEASURE_SCHEMA = {
     ),
     "hardening": Field(str, default="none", choices=tuple(HARDENING)),
     "cross_only": Field(bool, default=True),
-    "lmin": at_least(2, int, default=3000),
-    "lmax": at_least(3, int, default=4000),
-    "L_edges": increasing_edges([float(x) for x in np.linspace(5.0, 300.0, 9)]),
-    "convention": Field(str, default="unit", choices=CONVENTIONS),
-    "fourier_mask": {
-        "enabled": Field(bool, default=True),
-        "lx": at_least(0, float, default=90.0),
-        "ly": at_least(0, float, default=50.0),
-    },
-    "band": at_least(0, float, default=500.0, doc="extra Nyquist headroom for the mask's coupling"),
-    "filter": {
-        "pksz": Field(
-            str, default="fiducial", doc="'fiducial' (theory fiducial C^pkSZ) or 'flat' (D_l const)"
-        ),
+    **estimator_filter_schema({
         "maps_masked": Field((bool, str), default="auto", check=lambda v: v in (True, False, "auto"),
                              why="must be true, false or auto",
                              doc="whether the ILC maps carry the mask; auto: from ILC/ilc.json's w2"),
-    },
+    }),
+    "convention": Field(str, default="unit", choices=CONVENTIONS),
     "sims": {
         "seed": at_least(0, int, default=0),
         "n_rdn0": at_least(2, int, default=64, doc="mean field, MCN0 and RDN0 (s = sim i, s' = sim i + 1)"),
@@ -111,10 +98,7 @@ def validate_measure_config(cfg):
     """The validated ``MeasureConfig`` (frozen, defaults filled in) of a raw mapping, None
     (the defaults) or a ``MeasureConfig``; ConfigError naming the key on bad input."""
     out = validate_config(cfg, MEASURE_SCHEMA, "MeasureConfig")
-    if out.lmin >= out.lmax:
-        raise ConfigError(f"config key lmin ({out.lmin}) must be < lmax ({out.lmax})")
-    if out.filter.pksz not in ("fiducial", "flat"):
-        raise ConfigError(f"config key filter.pksz must be 'fiducial' or 'flat', got {out.filter.pksz!r}")
+    check_estimator_filter(out)
     nb = len(out.L_edges) - 1
     if out.sims.n_cov <= nb + 2:
         raise ConfigError(
