@@ -7,7 +7,7 @@ import ksztri_infer
 
 ROOT = Path(ksztri_infer.__file__).parent
 #: top-level modules that any layer may import (they import only flatsky and each other)
-NEUTRAL = {"__init__", "config", "conventions", "seeding", "seds", "instruments", "profiles"}
+NEUTRAL = {"__init__", "config", "conventions", "seeding", "seds", "instruments", "profiles", "harmonic"}
 #: the physics layers: each may import flatsky, the neutral modules and itself only
 PHYSICS = {"sky", "preprocess", "estimator", "theory"}
 

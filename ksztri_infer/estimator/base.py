@@ -5,12 +5,15 @@ A quadratic estimator of a field x from legs A and B (harmonic maps T^A, T^B) is
     x̂_L = N^x_L ∫ d²l/(2π)² g^x(l, L−l) T^A_l T^B_{L−l},     (N^x_L)^{-1} = ∫ g^x f^x,
 
 with ``g`` its weight kernel and ``f`` the mode coupling of x, ⟨T_l T_{L−l}⟩ = f x_L, so that
-x̂ has unit response to x. Both kernels are separable (see :mod:`.kernels`), so every
-normalisation, response and N0 is an exact FFT convolution on the working grid.
+x̂ has unit response to x. Both kernels are separable (see :mod:`.kernels`); every
+normalisation, response and N0 is the geometry's ``kernel_integral`` of a kernel (on the
+flat grid an exact FFT convolution on the working grid). The estimators use the geometry
+only through the harmonic-backend protocol (``docs/harmonic_backend.md``).
 
-The working grid is the input patch on the smallest FFT-friendly grid that holds
-|l| ≤ lmax and leaves the output L ≤ Lmax free of aliasing (Nyquist ≥ lmax + Lmax/2);
-outputs are returned on the input grid, zero beyond Lmax.
+The working grid (``geometry.estimator_grid``) is, on the flat sky, the input patch on
+the smallest FFT-friendly grid that holds |l| ≤ lmax and leaves the output L ≤ Lmax free
+of aliasing (Nyquist ≥ lmax + Lmax/2); outputs are returned on the input grid, zero
+beyond Lmax.
 """
 
 from __future__ import annotations
@@ -21,8 +24,8 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-from ..flatsky.geometry import FlatSkyGeometry
-from ..flatsky.spectra import check_spectrum, spectrum_to_grid
+from ..flatsky.spectra import check_spectrum
+from ..harmonic import HarmonicBackend, is_backend
 from . import kernels as kn
 
 __all__ = ["QuadraticEstimator", "Legs", "Estimator"]
@@ -50,10 +53,10 @@ class Estimator(Protocol):
     kind: str
 
     @property
-    def geometry(self) -> FlatSkyGeometry: ...
+    def geometry(self) -> HarmonicBackend: ...
 
     @property
-    def work(self) -> FlatSkyGeometry: ...
+    def work(self) -> HarmonicBackend: ...
 
     @property
     def norm_work(self) -> np.ndarray: ...
@@ -73,9 +76,9 @@ class Estimator(Protocol):
     def fingerprint(self) -> str: ...
 
 
-def grid_token(geometry: FlatSkyGeometry) -> str:
-    """Shape and pixel size of a grid, for fingerprints."""
-    return f"{geometry.shape[0]}x{geometry.shape[1]}@{geometry.res_yx[0]:.12g},{geometry.res_yx[1]:.12g}"
+def grid_token(geometry: HarmonicBackend) -> str:
+    """Shape and pixel size of a grid, for fingerprints (``geometry.grid_token``)."""
+    return geometry.grid_token
 
 
 def kernel_token(kernel) -> str:
@@ -91,10 +94,11 @@ class Legs:
     Parameters are validated here, once, for every estimator.
     """
 
-    def __init__(self, geometry: FlatSkyGeometry, cl_tot, lmin, lmax, cl_tot_b=None, Lmax=None,
+    def __init__(self, geometry: HarmonicBackend, cl_tot, lmin, lmax, cl_tot_b=None, Lmax=None,
                  fourier_mask=None, crop=True):
-        if not isinstance(geometry, FlatSkyGeometry):
-            raise ValueError(f"geometry must be a FlatSkyGeometry, got {type(geometry).__name__}")
+        if not is_backend(geometry):
+            raise ValueError("geometry must be a harmonic backend such as FlatSkyGeometry, "
+                             f"got {type(geometry).__name__}")
         for nm, v in (("lmin", lmin), ("lmax", lmax)):
             if not np.isfinite(v) or v < 0:
                 raise ValueError(f"{nm} must be a finite multipole ≥ 0, got {v!r}")
@@ -117,11 +121,7 @@ class Legs:
             if cl_tot_b is None
             else check_spectrum(cl_tot_b, "cl_tot_b", lmax, positive_range=(lmin, lmax))
         )
-        need = lmax + 0.5 * Lmax
-        if crop:
-            self.work = geometry.resampled(need)
-        else:
-            self.work = geometry if geometry.nyquist >= need else geometry.resampled(need)
+        self.work = geometry.estimator_grid(lmax, Lmax, crop)
         if fourier_mask is None:
             fm = np.ones(self.work.hshape, dtype=bool)
             fm_token = "none"
@@ -148,7 +148,7 @@ class Legs:
         cl, tok = (self.cl_tot_a, self.tok_a) if leg == "a" else (self.cl_tot_b, self.tok_b)
         vals = np.zeros(self.work.hshape)
         sel = self.in_range
-        vals[sel] = 1.0 / spectrum_to_grid(cl, self.work.lmap[sel])
+        vals[sel] = 1.0 / self.work.spectrum_on_grid(cl)[sel]
         return kn.Factor(f"1/C[{tok}]", vals)
 
     def spectrum(self, cl, name: str, lmax: float | None = None) -> kn.Factor:
@@ -162,7 +162,7 @@ class Legs:
             vals = self.geometry.transfer_harm(arr, self.work)
         else:
             arr = check_spectrum(arr, name, self.lmax if lmax is None else lmax)
-            vals = spectrum_to_grid(arr, self.work.lmap)
+            vals = self.work.spectrum_on_grid(arr)
         # named by content only, so equal spectra given under different roles share maps
         return kn.Factor(f"C[{_token(arr)}]", vals)
 
@@ -181,7 +181,7 @@ def _fill_leg_maps(est, factors, t_harm, name, cache=None) -> dict:
     cache = {} if cache is None else cache
     missing = [f for f in factors if f.key not in cache]
     if missing:
-        kn.leg_maps(est.work, missing, est.legs.to_work(t_harm, name), cache=cache)
+        est.work.leg_maps(missing, est.legs.to_work(t_harm, name), cache=cache)
     return cache
 
 
@@ -197,11 +197,11 @@ class QuadraticEstimator:
 
     # ------------------------------------------------------------ structure
     @property
-    def geometry(self) -> FlatSkyGeometry:
+    def geometry(self) -> HarmonicBackend:
         return self.legs.geometry
 
     @property
-    def work(self) -> FlatSkyGeometry:
+    def work(self) -> HarmonicBackend:
         """The working grid (same patch, fewer or more pixels)."""
         return self.legs.work
 
@@ -235,7 +235,7 @@ class QuadraticEstimator:
     @cached_property
     def norm_work(self) -> np.ndarray:
         """N^x_L = 1/∫ g^x f^x on the working grid (0 where undefined or L > Lmax)."""
-        return self._unit(kn.integrate(self.work, kn.product(self.weight_kernel, self.coupling_kernel)))
+        return self._unit(self.work.kernel_integral(kn.product(self.weight_kernel, self.coupling_kernel)))
 
     @property
     def norm(self) -> np.ndarray:
@@ -245,7 +245,7 @@ class QuadraticEstimator:
     def response_work(self, coupling) -> np.ndarray:
         """Response of the unit-normalised estimator to a field with mode coupling ``coupling``:
         N^x ∫ g^x f^y, on the working grid."""
-        return self.norm_work * kn.integrate(self.work, kn.product(self.weight_kernel, coupling))
+        return self.norm_work * self.work.kernel_integral(kn.product(self.weight_kernel, coupling))
 
     def response(self, other) -> np.ndarray:
         """Response to another estimator's field (its coupling kernel), on the input grid."""
@@ -254,7 +254,7 @@ class QuadraticEstimator:
 
     def _check_compatible(self, other):
         a, b = self.geometry, other.geometry
-        if (a.shape, a.res_arcmin, self.work.shape) != (b.shape, b.res_arcmin, other.work.shape):
+        if (a.grid_key, self.work.shape) != (b.grid_key, other.work.shape):
             raise ValueError(
                 "estimators must share the input geometry and working grid (same lmax, Lmax)"
             )
@@ -275,10 +275,9 @@ class QuadraticEstimator:
 
     def combine(self, maps_a: dict, maps_b: dict, modes=None) -> np.ndarray:
         """Unit-response estimate on the working grid from filtered leg maps (0 beyond Lmax:
-        the normalisation vanishes there); with ``modes`` (a
-        :class:`~ksztri_infer.flatsky.compact.CompactModes` of the working grid) only those
-        modes, as a compact vector, by pruned transforms."""
-        out = kn.combine(self.work, self.weight_kernel, maps_a, maps_b, modes)
+        the normalisation vanishes there); with ``modes`` (``work.compact_modes(l_cut)``)
+        only those modes, as a compact vector (flat: by pruned transforms)."""
+        out = self.work.combine_legs(self.weight_kernel, maps_a, maps_b, modes)
         out *= self.norm_work if modes is None else modes.take(self.norm_work)
         return out
 
@@ -306,7 +305,7 @@ class QuadraticEstimator:
         s = {k: lg.spectrum(v, f"C{k.upper()}") for k, v in spectra.items()}
         direct = kn.product(self.weight_kernel, kn.scaled(other.weight_kernel, s["ac"], s["bd"]))
         cross = kn.product(self.weight_kernel, kn.scaled(kn.swapped(other.weight_kernel), s["ad"], s["bc"]))
-        return kn.integrate(self.work, direct + cross)
+        return self.work.kernel_integral(direct + cross)
 
     def fingerprint(self) -> str:
         """Hash of everything that defines the estimate (see :class:`Estimator`)."""

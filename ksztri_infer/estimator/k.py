@@ -19,7 +19,7 @@ import numpy as np
 from scipy.integrate import trapezoid
 
 from ..conventions import CONVENTIONS, check_convention
-from ..flatsky.spectra import check_spectrum, spectrum_to_grid
+from ..flatsky.spectra import check_spectrum
 from . import kernels as kn
 from .base import QuadraticEstimator, _token
 
@@ -31,8 +31,8 @@ class KEstimator(QuadraticEstimator):
 
     Parameters
     ----------
-    geometry : FlatSkyGeometry
-        Grid of the input harmonic maps.
+    geometry : HarmonicBackend
+        Grid of the input harmonic maps (e.g. a FlatSkyGeometry; ``docs/harmonic_backend.md``).
     cl_pksz : array
         Assumed reionization-kSZ spectrum C^pkSZ_ℓ (μK², ℓ-indexed), u = sqrt(C^pkSZ).
     cl_tot : array
@@ -44,7 +44,7 @@ class KEstimator(QuadraticEstimator):
     Lmax : float, optional
         Largest output multipole (default lmax); sets the alias-free working grid.
     fourier_mask : bool array (input half plane), optional
-        Modes to keep (e.g. :func:`~ksztri_infer.flatsky.fourier_mask`).
+        Modes to keep (e.g. ``geometry.fourier_mask()``).
     crop : bool
         Work on the smallest alias-free grid (default True).
     """
@@ -62,7 +62,7 @@ class KEstimator(QuadraticEstimator):
             raise ValueError(f"cl_pksz is zero everywhere in [{lmin}, {lmax}]")
         self.cl_pksz = cl_pksz
         lg = self.legs
-        u = np.sqrt(spectrum_to_grid(cl_pksz, lg.work.lmap))
+        u = np.sqrt(lg.work.spectrum_on_grid(cl_pksz))
         tok = _token(cl_pksz[: int(np.ceil(lmax)) + 1])
         self._u = kn.Factor(f"u[{tok}]", u)
         inv_a, inv_b = lg.inv_tot("a"), lg.inv_tot("b")
@@ -104,7 +104,7 @@ class KEstimator(QuadraticEstimator):
         if convention == "unit":
             return np.where(norm != 0, 1.0, 0.0)
         if convention == "filter":
-            f = kn.integrate(self.work, self.weight_kernel)
+            f = self.work.kernel_integral(self.weight_kernel)
             f = self.legs.to_input(f).real
             denom = norm * f
         else:

@@ -24,8 +24,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..flatsky.spectra import Binner
-
 __all__ = ["MIN_SPLITS", "filter_splits", "SplitKSet", "cross_split_power", "cross_split_spectrum"]
 
 MIN_SPLITS = 4
@@ -149,11 +147,12 @@ def cross_split_power(x: SplitKSet, y: SplitKSet | None = None) -> np.ndarray:
 
 
 def cross_split_spectrum(x: SplitKSet, y: SplitKSet | None = None, edges=None, binner=None):
-    """Binned cross-only spectrum; give ``edges`` or a :class:`Binner` of the working grid."""
+    """Binned cross-only spectrum; give ``edges`` or a binner of the working grid
+    (``est.work.binner(edges)``)."""
     if binner is None:
         if edges is None:
             raise ValueError("give bin edges or a binner")
-        binner = Binner(x.est.work, edges)
+        binner = x.est.work.binner(edges)
     if binner.geometry.shape != x.est.work.shape:
         raise ValueError("the binner must be built on the estimator's working grid (est.work)")
     return binner.bin(cross_split_power(x, y))

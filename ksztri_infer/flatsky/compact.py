@@ -11,10 +11,14 @@ disc), about half the cost of a full 2D transform. Conventions: ``docs/conventio
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 
 from . import fft
-from .geometry import FlatSkyGeometry
+
+if TYPE_CHECKING:
+    from .geometry import FlatSkyGeometry
 
 __all__ = ["CompactModes"]
 

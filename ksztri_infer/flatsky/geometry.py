@@ -9,6 +9,10 @@ Convention (fixed here, used everywhere):
 
 Harmonic arrays live on the real-FFT half plane, shape ``(ny, nx//2 + 1)``. Maps are
 ``(ny, nx)`` arrays, y (declination-like) first. Angles are in arcmin at the interface.
+
+:class:`FlatSkyGeometry` is the flat-sky implementation of the harmonic-backend protocol
+:class:`ksztri_infer.harmonic.HarmonicBackend` (``docs/harmonic_backend.md``): the grids and
+transforms are here, the rest of the protocol in :mod:`.backend`.
 """
 
 from __future__ import annotations
@@ -18,8 +22,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import fft
-
-ARCMIN = np.pi / (180.0 * 60.0)  # radians per arcmin
+from .backend import FlatHarmonicMethods
+from .units import ARCMIN
 
 __all__ = ["FlatSkyGeometry", "ARCMIN"]
 
@@ -39,7 +43,7 @@ def _fft_friendly(n: int) -> int:
 
 
 @dataclass(frozen=True, eq=False)
-class FlatSkyGeometry:
+class FlatSkyGeometry(FlatHarmonicMethods):
     """A rectangular flat-sky patch of ``shape = (ny, nx)`` pixels.
 
     Parameters

@@ -2,10 +2,15 @@
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 from scipy.ndimage import distance_transform_edt
 
-from .geometry import ARCMIN, FlatSkyGeometry
+from .units import ARCMIN
+
+if TYPE_CHECKING:
+    from .geometry import FlatSkyGeometry
 
 __all__ = ["apodize", "patch_mask", "wn", "fourier_mask"]
 

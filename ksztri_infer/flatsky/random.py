@@ -2,10 +2,14 @@
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 
-from .geometry import FlatSkyGeometry
 from .spectra import spectrum_to_grid
+
+if TYPE_CHECKING:
+    from .geometry import FlatSkyGeometry
 
 __all__ = ["white_harm", "gaussian_harm", "correlated_gaussian_harm", "CorrelatedFieldFactor"]
 

@@ -6,16 +6,21 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 from scipy.signal import savgol_filter
 
-from .geometry import ARCMIN, FlatSkyGeometry
+from .units import ARCMIN
+
+if TYPE_CHECKING:
+    from .geometry import FlatSkyGeometry
 
 __all__ = [
     "check_spectrum",
     "spectrum_to_grid",
     "Binner",
+    "CompactBinner",
     "binned_spectrum",
     "smooth_spectrum",
     "smooth_binned",
@@ -50,10 +55,10 @@ def check_spectrum(cl, name: str, lmax: float | None = None, positive_range=None
     return cl
 
 
-def spectrum_to_grid(cl: np.ndarray, lgrid: np.ndarray, fill: float = 0.0) -> np.ndarray:
+def spectrum_to_grid(cl: np.ndarray, lgrid: np.ndarray, fill: float | None = 0.0) -> np.ndarray:
     """Linear interpolation of an ℓ-indexed spectrum at the |l| values of ``lgrid``.
 
-    Beyond the last multipole of ``cl`` the value is ``fill``.
+    Beyond the last multipole of ``cl`` the value is ``fill`` (None: the last value).
     """
     cl = np.asarray(cl, dtype=float)
     ell = np.arange(cl.size, dtype=float)
@@ -118,15 +123,48 @@ class Binner:
         """Binned (cross-)power Re[a b*]/A of two harmonic fields of this geometry."""
         return self.bin(self.geometry.power(ha, hb))
 
+    def on_modes(self, modes) -> CompactBinner:
+        """This binning for compact vectors of ``modes`` (a
+        :class:`~ksztri_infer.flatsky.compact.CompactModes` of the same geometry): the
+        modes outside ``modes`` are outside every bin (bins beyond its disc stay NaN)."""
+        hshape = self.geometry.hshape
+        in_bins = np.zeros(hshape, dtype=bool)
+        in_bins[self._sel] = True
+        idx_full = np.full(hshape, -1)
+        idx_full[self._sel] = self._idx
+        w_full = np.zeros(hshape)
+        w_full[self._sel] = self._w
+        sel = modes.take(in_bins)
+        return CompactBinner(sel, modes.take(idx_full)[sel], modes.take(w_full)[sel], self.counts)
 
-def binned_spectrum(geometry: FlatSkyGeometry, ha, hb=None, edges=None):
-    """Binned power of harmonic field(s): returns ``(centers, cl, counts)``."""
+
+@dataclass(frozen=True, eq=False)
+class CompactBinner:
+    """:meth:`Binner.bin` for compact vectors (:meth:`Binner.on_modes`): ``sel`` picks the
+    compact modes inside a bin, ``idx``/``w`` their bin and multiplicity, ``counts`` the
+    full binner's mode counts (the normalisation of every bin)."""
+
+    sel: np.ndarray
+    idx: np.ndarray
+    w: np.ndarray
+    counts: np.ndarray
+
+    def bin(self, values: np.ndarray) -> np.ndarray:
+        """Mode-weighted mean of a real compact field in each bin (NaN for empty bins)."""
+        s = np.bincount(self.idx, weights=self.w * values[self.sel], minlength=self.counts.size)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return s / self.counts
+
+
+def binned_spectrum(geometry: FlatSkyGeometry, ha, hb=None, edges=None, mode_mask=None):
+    """Binned power of harmonic field(s): returns ``(centers, cl, counts)`` (``mode_mask``
+    as :class:`Binner`)."""
     if edges is None:
         raise ValueError("edges must be given")
     geometry.check_harm(ha, "ha")
     if hb is not None:
         geometry.check_harm(hb, "hb")
-    b = Binner(geometry, edges)
+    b = Binner(geometry, edges, mode_mask)
     return b.centers, b.spectrum(ha, hb), b.counts
 
 

@@ -7,7 +7,9 @@ of the coadded ILC map, used as the K filter's C^tot). The maps are read once, c
 **analysis grid**: the same patch on the smallest FFT-friendly grid whose Nyquist
 multipole is at least ``lmax + Lmax/2 + band`` (``band`` leaves room for the mask's
 mode coupling, see ``docs/measurement.md``, "Analysis grid"). Everything after this —
-simulations, masking, filtering, K products — happens on that grid.
+simulations, masking, filtering, K products — happens on that grid, through the
+harmonic-backend protocol (``docs/harmonic_backend.md``; the FITS reader gives the
+backend: :class:`~ksztri_infer.flatsky.geometry.FlatSkyGeometry` for flat maps).
 """
 
 from __future__ import annotations
@@ -18,9 +20,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..flatsky.geometry import FlatSkyGeometry
 from ..flatsky.io import read_map
-from ..flatsky.masks import wn
+from ..harmonic import HarmonicBackend
 
 __all__ = ["LegData", "read_leg_data", "analysis_grid", "file_checksum"]
 
@@ -34,7 +35,7 @@ def file_checksum(path) -> str:
     return h.hexdigest()[:16]
 
 
-def analysis_grid(geometry: FlatSkyGeometry, lmax: float, Lmax: float, band: float) -> FlatSkyGeometry:
+def analysis_grid(geometry: HarmonicBackend, lmax: float, Lmax: float, band: float) -> HarmonicBackend:
     """The patch on the smallest grid with Nyquist ≥ lmax + Lmax/2 + band (never larger
     than the input grid: the input's Nyquist must reach lmax + Lmax/2)."""
     need = lmax + 0.5 * Lmax
@@ -54,8 +55,8 @@ class LegData:
     filter power (μK², ℓ-indexed); ``checksum``: hash of every input file.
     """
 
-    geometry: FlatSkyGeometry
-    native: FlatSkyGeometry
+    geometry: HarmonicBackend
+    native: HarmonicBackend
     splits: dict
     mask: np.ndarray
     cl_tot: dict
@@ -71,7 +72,7 @@ class LegData:
 
     def w(self, n: int) -> float:
         """w_n of the mask (docs/conventions.md)."""
-        return wn(self.mask, n)
+        return self.geometry.wn(self.mask, n)
 
 
 def _check_finite(arr, path):
@@ -139,7 +140,7 @@ def read_leg_data(
         splits[v] = []
         for p in files[v]:
             g, data = read_map(p)
-            if g.shape != native.shape or not np.allclose(g.res_yx, native.res_yx, rtol=1e-6):
+            if not g.same_grid(native, rtol=1e-6):
                 raise ValueError(
                     f"{p} has geometry {g.shape} at {g.res_arcmin}′, the mask has "
                     f"{native.shape} at {native.res_arcmin}′"

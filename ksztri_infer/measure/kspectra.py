@@ -8,11 +8,12 @@ estimator); every K(x, y) of the bias terms is then built from filtered maps onl
 
 * cross-split spectra C^×[X, Y] over sets X_ij = K(x_i, y_j), i ≠ j
   (:func:`~ksztri_infer.estimator.cross_split_power` on *compact* K's: only the modes
-  |L| ≤ L_edges[-1], computed by a pruned forward transform of each product,
-  :class:`~ksztri_infer.flatsky.compact.CompactModes`);
+  |L| ≤ L_edges[-1], ``work.compact_modes``; on the flat grid a pruned forward transform
+  of each product);
 * "auto" spectra of K from split-averaged (coadded) maps, C[K(x̄, ȳ), K(x̄, ȳ)].
 
-Spectra are binned 2D powers Re[K K'*]/A of the working grid (``docs/measurement.md``).
+Spectra are binned 2D powers Re[K K'*]/A of the working grid (``docs/measurement.md``);
+the grid is used through the harmonic-backend protocol (``docs/harmonic_backend.md``).
 """
 
 from __future__ import annotations
@@ -22,8 +23,6 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..estimator import SplitKSet, cross_split_power
-from ..flatsky.compact import CompactModes
-from ..flatsky.spectra import Binner
 
 __all__ = ["KPair", "Filtered"]
 
@@ -67,21 +66,12 @@ class KPair:
             ("cd", "a"): legs[2],
             ("cd", "b"): legs[3],
         }
-        self.binner = Binner(est_ab.work, np.asarray(L_edges, float), mode_mask)
+        self.binner = est_ab.work.binner(np.asarray(L_edges, float), mode_mask)
         self.same_cd = est_cd is est_ab and legs[:2] == legs[2:]
         self.work = est_ab.work
-        self.modes = CompactModes(self.work, float(np.asarray(L_edges)[-1]))
-        # the binner's modes among the compact ones
-        b = self.binner
-        in_bins = np.zeros(self.work.hshape, dtype=bool)
-        in_bins[b._sel] = True
-        idx_full = np.full(self.work.hshape, -1)
-        idx_full[b._sel] = b._idx
-        w_full = np.zeros(self.work.hshape)
-        w_full[b._sel] = b._w
-        self._csel = self.modes.take(in_bins)
-        self._cidx = self.modes.take(idx_full)[self._csel]
-        self._cw = self.modes.take(w_full)[self._csel]
+        self.modes = self.work.compact_modes(float(np.asarray(L_edges)[-1]))
+        # the binner's bins for compact vectors of those modes
+        self._compact_binner = self.binner.on_modes(self.modes)
 
     @property
     def variants(self) -> list:
@@ -167,9 +157,7 @@ class KPair:
     # ------------------------------------------------------------------ spectra
     def _bin(self, compact_power: np.ndarray) -> np.ndarray:
         """Binner.bin of a compact real field (the modes outside are outside every bin)."""
-        s = np.bincount(self._cidx, weights=self._cw * compact_power[self._csel], minlength=self.binner.nbins)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            return s / self.binner.counts
+        return self._compact_binner.bin(compact_power)
 
     def cross(self, X: SplitKSet, Y: SplitKSet) -> np.ndarray:
         """Binned C^×[X, Y] of compact sets."""
@@ -177,7 +165,7 @@ class KPair:
 
     def auto(self, kx: np.ndarray, ky: np.ndarray) -> np.ndarray:
         """Binned Re[K_x K_y*]/A of compact K's."""
-        return self._bin((kx * np.conj(ky)).real / self.work.area)
+        return self._bin(self.work.power(kx, ky))
 
     def expand(self, compact: np.ndarray) -> np.ndarray:
         """A compact K on the full working grid (zero elsewhere)."""

@@ -19,18 +19,20 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..flatsky.geometry import ARCMIN, FlatSkyGeometry
+from ..flatsky.geometry import ARCMIN
+from ..harmonic import HarmonicBackend
 
 __all__ = ["estimate_noise_modulation"]
 
 
-def _smooth(geom: FlatSkyGeometry, m: np.ndarray, fwhm_arcmin: float) -> np.ndarray:
+def _smooth(geom: HarmonicBackend, m: np.ndarray, fwhm_arcmin: float) -> np.ndarray:
+    """``m`` smoothed by a Gaussian beam of FWHM ``fwhm_arcmin`` (exp(−ℓ²σ²/2))."""
     sigma = fwhm_arcmin * ARCMIN / np.sqrt(8 * np.log(2))
-    return geom.harm2map(geom.map2harm(m) * np.exp(-0.5 * geom.lmap**2 * sigma**2))
+    return geom.harm2map(geom.filter_harm(geom.map2harm(m), lambda ell: np.exp(-0.5 * ell**2 * sigma**2)))
 
 
 def estimate_noise_modulation(
-    geom: FlatSkyGeometry, splits: dict, mask: np.ndarray, fwhm_arcmin: float = 30.0, floor: float = 0.1
+    geom: HarmonicBackend, splits: dict, mask: np.ndarray, fwhm_arcmin: float = 30.0, floor: float = 0.1
 ) -> dict:
     """``{variant: array (m, ny, nx)}`` of the rms modulations r_i(x) (module doc).
 

@@ -16,9 +16,7 @@ three N0 evaluations, no simulations.
 from __future__ import annotations
 
 import numpy as np
-from scipy.ndimage import gaussian_filter
 
-from ..flatsky.spectra import spectrum_to_grid
 from .simsets import split_powers
 
 __all__ = ["data_power_2d", "semi_analytic_rdn0"]
@@ -27,7 +25,8 @@ __all__ = ["data_power_2d", "semi_analytic_rdn0"]
 def data_power_2d(
     geom, splits: dict, a: str, b: str, w2: float, cross_only: bool, sigma_pix: float = 2.0, model=None
 ) -> np.ndarray:
-    """Smoothed 2D (cross-split or coadd) power of variants a, b on the half plane.
+    """Smoothed 2D (cross-split or coadd) power of variants a, b on the harmonic grid of
+    ``geom`` (a harmonic backend, ``docs/harmonic_backend.md``: ``smooth_power``).
 
     With ``model`` (ℓ-indexed, the simulations' spectrum) the *ratio* of the power to the
     model is smoothed and multiplied back: smoothing the steep damping-tail power itself
@@ -35,15 +34,14 @@ def data_power_2d(
     """
     cross, coadd, _ = split_powers(geom, splits[a], splits[b], w2)
     p = cross if cross_only else coadd
-    # wrap along ly (periodic rows), nearest at the kx = 0 and Nyquist columns
-    mode = ("wrap", "nearest")
+    # the backend's smoothing over sigma_pix grid modes (flat: a 2D Gaussian, periodic in l_y)
     if model is None:
-        return gaussian_filter(p, sigma_pix, mode=mode)
-    grid = spectrum_to_grid(np.asarray(model, float), geom.lmap)
+        return geom.smooth_power(p, sigma_pix)
+    grid = geom.spectrum_on_grid(np.asarray(model, float))
     ok = grid > 0
     ratio = np.ones_like(p)
     ratio[ok] = p[ok] / grid[ok]
-    return grid * gaussian_filter(ratio, sigma_pix, mode=mode)
+    return grid * geom.smooth_power(ratio, sigma_pix)
 
 
 def semi_analytic_rdn0(

@@ -25,9 +25,8 @@ from functools import cached_property
 import numpy as np
 
 from ..config import config_hash
-from ..flatsky.geometry import FlatSkyGeometry
-from ..flatsky.random import CorrelatedFieldFactor, gaussian_harm
-from ..flatsky.spectra import Binner, smooth_binned
+from ..flatsky.spectra import smooth_binned
+from ..harmonic import HarmonicBackend, LBinner
 from ..seeding import stream
 from ..sky.ksz import modulate
 
@@ -47,11 +46,11 @@ def _digest(*items) -> str:
     return config_hash(list(items))
 
 
-def power_binner(geom: FlatSkyGeometry, mode_mask=None) -> Binner:
+def power_binner(geom: HarmonicBackend, mode_mask=None) -> LBinner:
     """Bins one fundamental mode wide up to the grid's corner, for spectra to smooth."""
     dl = min(geom.fundamental)
     edges = np.arange(0.5 * dl, geom.lmap.max() + dl, dl)
-    return Binner(geom, edges, mode_mask)
+    return geom.binner(edges, mode_mask)
 
 
 @dataclass
@@ -85,7 +84,7 @@ def _psd(c: np.ndarray) -> np.ndarray:
     return np.moveaxis(np.einsum("lij,lj,lkj->lik", v, w, v), 0, -1)
 
 
-def split_powers(geom: FlatSkyGeometry, xa: list, xb: list, w2: float = 1.0):
+def split_powers(geom: HarmonicBackend, xa: list, xb: list, w2: float = 1.0):
     """2D half-plane powers of two variants' split maps, divided by w2: the split-average
     cross (signal) power (Σ_{i≠j} a_i b_j* = coadd·coadd* − Σ_i a_i b_i*, over m(m−1)), the
     coadd's power and each split's own power."""
@@ -163,7 +162,7 @@ class GaussianSimSet:
     """
 
     name: str
-    geometry: FlatSkyGeometry
+    geometry: HarmonicBackend
     mask: np.ndarray
     spectra: SplitSpectra
     seed: int
@@ -197,8 +196,8 @@ class GaussianSimSet:
         return self._factors(self._gauss_signal, self._draw_spectra.noise)
 
     def _factors(self, signal, noise) -> list:
-        return [CorrelatedFieldFactor(self.geometry, signal)] + [
-            CorrelatedFieldFactor(self.geometry, n) for n in noise
+        return [self.geometry.correlated_field_factor(signal)] + [
+            self.geometry.correlated_field_factor(n) for n in noise
         ]
 
     @property
@@ -255,8 +254,7 @@ class GaussianSimSet:
         parts = [
             self.name,
             self.seed,
-            self.geometry.shape,
-            self.geometry.res_yx,
+            *self.geometry.grid_key,
             self.mask,
             self.spectra.signal,
             *self.spectra.noise,
@@ -281,9 +279,9 @@ class GaussianSimSet:
         sig = factors[0].draw(stream(self.seed, *rng_key, "signal"))
         extra = None
         if self.cl_pksz is not None:
-            gk = g.harm2map(gaussian_harm(g, self.cl_pksz, stream(self.seed, *rng_key, "pksz_g"), "cl_pksz"))
+            gk = g.harm2map(g.gaussian_harm(self.cl_pksz, stream(self.seed, *rng_key, "pksz_g"), "cl_pksz"))
             tau = g.harm2map(
-                gaussian_harm(g, self.cl_tautau, stream(self.seed, *rng_key, "tau"), "cl_tautau")
+                g.gaussian_harm(self.cl_tautau, stream(self.seed, *rng_key, "tau"), "cl_tautau")
             )
             extra = modulate(gk, tau)
         out = {v: [] for v in self.variants}
@@ -330,12 +328,10 @@ class GaussianSimSet:
         draws at the target power — the mask's effect on the power beyond w2, free of the
         draws' cosmic variance (a ratio to the target spectrum would imprint the draws'
         per-ℓ scatter, a few per cent, on every simulation)."""
-        from ..flatsky.masks import wn
-
         nv = len(self.spectra.variants)
         if self.n_cal <= 0:
             return np.ones((nv, self.spectra.lmax + 1))
-        w2 = wn(self.mask, 2)
+        w2 = self.geometry.wn(self.mask, 2)
         ones = np.ones_like(self.mask)
 
         def total(got):
@@ -380,7 +376,7 @@ class LensingPairSet:
     """
 
     name: str
-    geometry: FlatSkyGeometry
+    geometry: HarmonicBackend
     mask: np.ndarray
     cl_unlensed: np.ndarray
     cl_phi: np.ndarray
@@ -394,8 +390,7 @@ class LensingPairSet:
         return _digest(
             self.name,
             self.seed,
-            self.geometry.shape,
-            self.geometry.res_yx,
+            *self.geometry.grid_key,
             self.mask,
             self.cl_unlensed,
             self.cl_phi,
@@ -417,7 +412,7 @@ class LensingPairSet:
         key = (self.name, int(idx))
         cmb = "cmb1" if part == "1" else "cmb2"
         phi = "phi2" if part == "2'" else "phi"
-        t = gaussian_harm(g, self.cl_unlensed, stream(self.seed, *key, cmb), "cl_unlensed")
-        p = gaussian_harm(g, self.cl_phi, stream(self.seed, *key, phi), "cl_phi")
+        t = g.gaussian_harm(self.cl_unlensed, stream(self.seed, *key, cmb), "cl_unlensed")
+        p = g.gaussian_harm(self.cl_phi, stream(self.seed, *key, phi), "cl_phi")
         h = self._lensed(t, p)
         return {v: [h] for v in self.variants}
