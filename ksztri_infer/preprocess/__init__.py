@@ -2,6 +2,7 @@
 and cluster finding, model subtraction and inpainting."""
 
 from .clusters import cluster_model_harm, cluster_table, cluster_templates, find_clusters
+from .field_eval import FieldEvaluator
 from .ilc import (
     VARIANTS,
     HarmonicILC,
@@ -14,7 +15,9 @@ from .ilc import (
 )
 from .ilc_maps import ILC_SCHEMA, ILCResult, compute_ilc, load_ilc_config, run_ilc
 from .inpaint import ConstrainedInpainter, hole_weight, inpaint_map, inpaint_splits
-from .matched_filter import FieldEvaluator, MatchedFilter, delta_harm, find_peaks, measure_noise_power
+from .matched_filter import MatchedFilter, delta_harm
+from .noise_power import measure_noise_power
+from .peaks import find_peaks
 from .source_pipeline import (
     SourceResult,
     find_sources,

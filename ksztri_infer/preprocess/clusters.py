@@ -22,15 +22,10 @@ import numpy as np
 from ..flatsky import ARCMIN, FlatSkyGeometry
 from ..profiles import gnfw_fourier_profile
 from ..seds import T_CMB, tsz_sed
-from .matched_filter import (
-    FieldEvaluator,
-    MatchedFilter,
-    delta_harm,
-    disc_footprint,
-    find_peaks,
-    inverse_noise,
-)
-from .matched_filter import measure_noise_power as _noise
+from .field_eval import FieldEvaluator
+from .matched_filter import MatchedFilter, delta_harm, inverse_noise
+from .noise_power import measure_noise_power as _noise
+from .peaks import disc_footprint, find_peaks
 from .sources import (
     Detections,
     FilterSettings,

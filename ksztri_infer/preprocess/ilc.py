@@ -14,7 +14,9 @@ divided by a vanishing beam. The covariance is diagonally loaded by ``regulariza
 condition number still exceeds 1e12, or fewer active channels than constraints at some
 ℓ, is an error naming that ℓ.
 
-Variants: ``mv``, ``tsz_nulled``, ``cib_nulled``, ``tsz_cib_nulled``.
+Variants: ``mv``, ``tsz_nulled``, ``cib_nulled``, ``tsz_cib_nulled``. Harmonic maps and
+spectra go through the geometry's harmonic-backend protocol (``docs/harmonic_backend.md``):
+``spectrum_on_grid``, ``binner``, ``fundamental``.
 """
 
 from __future__ import annotations
@@ -23,8 +25,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..flatsky.geometry import FlatSkyGeometry
-from ..flatsky.spectra import Binner, smooth_binned, spectrum_to_grid
+from ..flatsky.spectra import smooth_binned
+from ..harmonic import HarmonicBackend
 from ..seds import cib_sed_cmb, tsz_sed
 
 __all__ = [
@@ -129,23 +131,23 @@ def constrained_weights(cov: np.ndarray, seds: np.ndarray, active: np.ndarray | 
     return w
 
 
-def deconvolve(geometry: FlatSkyGeometry, harm: np.ndarray, beam: np.ndarray, beam_floor: float,
+def deconvolve(geometry: HarmonicBackend, harm: np.ndarray, beam: np.ndarray, beam_floor: float,
                lmax: float) -> np.ndarray:
     """harm / B_ℓ where B_ℓ ≥ ``beam_floor`` and |l| ≤ lmax, 0 elsewhere."""
-    b = spectrum_to_grid(beam, geometry.lmap)
+    b = geometry.spectrum_on_grid(beam)
     ok = (b >= beam_floor) & (geometry.lmap <= lmax)
     out = np.zeros_like(harm)
     out[ok] = harm[ok] / b[ok]
     return out
 
 
-def _bin_edges(geometry: FlatSkyGeometry, lmax: float) -> np.ndarray:
+def _bin_edges(geometry: HarmonicBackend, lmax: float) -> np.ndarray:
     """Annuli one fundamental mode wide, starting above the L = 0 (mean) mode."""
     width = max(1.0, float(max(geometry.fundamental)))
     return np.arange(0.5 * width, lmax + 2 * width, width)
 
 
-def measure_cross_spectra(geometry: FlatSkyGeometry, harms_a, harms_b=None, lmax: float = 8000,
+def measure_cross_spectra(geometry: HarmonicBackend, harms_a, harms_b=None, lmax: float = 8000,
                           w2: float = 1.0, mode_mask=None, window: int = 301, order: int = 2):
     """Smoothed ℓ-indexed cross-spectra C[a_i, b_j] / w2 of lists of harmonic maps.
 
@@ -159,7 +161,7 @@ def measure_cross_spectra(geometry: FlatSkyGeometry, harms_a, harms_b=None, lmax
     harms_b = harms_a if harms_b is None else harms_b
     if w2 <= 0:
         raise ValueError(f"w2 must be > 0, got {w2}")
-    binner = Binner(geometry, _bin_edges(geometry, lmax), mode_mask=mode_mask)
+    binner = geometry.binner(_bin_edges(geometry, lmax), mode_mask=mode_mask)
     filled = binner.counts > 0
     centers = binner.mode_centers[filled]
     out = np.zeros((len(harms_a), len(harms_b), int(lmax) + 1))
@@ -252,7 +254,7 @@ class HarmonicILC:
         c = self.cov if cov is None else np.asarray(cov, dtype=float)[:, :, : self.ell.size]
         return np.einsum("il,ijl,jl->l", w, c, w)
 
-    def combine_deconvolved(self, geometry: FlatSkyGeometry, harms, variant: str = "mv") -> np.ndarray:
+    def combine_deconvolved(self, geometry: HarmonicBackend, harms, variant: str = "mv") -> np.ndarray:
         """Σ_i w_i(ℓ) D_i(l) for beam-deconvolved harmonic channel maps D_i (see :func:`deconvolve`)."""
         harms = list(harms)
         if len(harms) != len(self.channels):
@@ -260,10 +262,10 @@ class HarmonicILC:
         w = self.weights(variant)
         out = np.zeros(geometry.hshape, dtype=complex)
         for i, (ch, h) in enumerate(zip(self.channels, harms)):
-            out += spectrum_to_grid(w[i], geometry.lmap) * geometry.check_harm(h, f"map of {ch.name}")
+            out += geometry.spectrum_on_grid(w[i]) * geometry.check_harm(h, f"map of {ch.name}")
         return out
 
-    def apply(self, geometry: FlatSkyGeometry, harms, variant: str = "mv") -> np.ndarray:
+    def apply(self, geometry: HarmonicBackend, harms, variant: str = "mv") -> np.ndarray:
         """ILC of beam-convolved harmonic channel maps: Σ_i w_i(ℓ) T_i(l) / B_i(ℓ).
 
         Returns the beam-deconvolved ILC map (harmonic), band-limited to lmax.

@@ -29,7 +29,7 @@ import numpy as np
 from scipy import linalg, ndimage
 
 from ..flatsky import ARCMIN, FlatSkyGeometry, apodize
-from .matched_filter import binned_power, smooth_power_grid
+from .noise_power import binned_power, smooth_power_grid
 
 __all__ = ["hole_weight", "ConstrainedInpainter", "inpaint_map", "inpaint_splits"]
 

@@ -20,17 +20,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..flatsky import ARCMIN, FlatSkyGeometry, fourier_mask, gaussian_beam, spectrum_to_grid
-from .matched_filter import (
-    FieldEvaluator,
-    MatchedFilter,
-    delta_harm,
-    disc_footprint,
-    find_peaks,
-    fit_amplitudes,
-    local_rms,
-    measure_noise_power,
-)
+from ..flatsky import ARCMIN, FlatSkyGeometry, gaussian_beam
+from ..harmonic import HarmonicBackend
+from .field_eval import FieldEvaluator
+from .matched_filter import MatchedFilter, delta_harm
+from .noise_power import measure_noise_power
+from .peaks import disc_footprint, find_peaks, fit_amplitudes, local_rms
 
 __all__ = [
     "FilterSettings",
@@ -68,19 +63,21 @@ class FilterSettings:
     passes: int = 2
 
 
-def beam_grid(geometry: FlatSkyGeometry, fwhm_arcmin: float) -> np.ndarray:
-    """Gaussian beam B_ℓ on the half plane."""
+def beam_grid(geometry: HarmonicBackend, fwhm_arcmin: float) -> np.ndarray:
+    """Gaussian beam B_ℓ on the harmonic grid (the half plane)."""
     lmax = int(np.ceil(geometry.lmap.max())) + 2
-    return spectrum_to_grid(gaussian_beam(fwhm_arcmin, lmax), geometry.lmap)
+    return geometry.spectrum_on_grid(gaussian_beam(fwhm_arcmin, lmax))
 
 
-def kept_modes(geometry: FlatSkyGeometry, s: FilterSettings) -> np.ndarray:
+def kept_modes(geometry: HarmonicBackend, s: FilterSettings) -> np.ndarray:
+    """Boolean harmonic array of the modes the filter uses: lmin ≤ ℓ ≤ lmax (None: the
+    grid's Nyquist) and, with ``s.fourier_mask``, outside the Fourier-mask stripes."""
     lmax = geometry.nyquist if s.lmax is None else s.lmax
     if not (0 <= s.lmin < lmax):
         raise ValueError(f"filter lmin ({s.lmin}) must be ≥ 0 and below lmax ({lmax})")
     kept = (geometry.lmap >= s.lmin) & (geometry.lmap <= lmax)
     if s.fourier_mask is not None:
-        kept &= fourier_mask(geometry, *s.fourier_mask)
+        kept &= geometry.fourier_mask(*s.fourier_mask)
     return kept
 
 
@@ -230,6 +227,7 @@ def find_point_sources(geometry: FlatSkyGeometry, harm: np.ndarray, fwhm_arcmin:
     beam = beam_grid(geometry, fwhm_arcmin)
     kept = kept_modes(geometry, s)
     template = (beam * uk_per_jy_sr)[None]
+    search = _Search(geometry, harm, beam, uk_per_jy_sr, threshold, deblend, s, valid, 3 * fwhm_arcmin)
     current = harm
     det = snr = mf = None
     n_pass = max(1, s.passes)
@@ -237,9 +235,8 @@ def find_point_sources(geometry: FlatSkyGeometry, harm: np.ndarray, fwhm_arcmin:
         noise = measure_noise_power(geometry, [current], s.smooth_window, s.bin_width, w2)
         mf = MatchedFilter(geometry, template, noise, kept)
         det, snr, ev = _detect(geometry, mf, [harm], threshold, deblend, s, valid,
-                               joint_radius_arcmin=3 * fwhm_arcmin)
-        det, snr = _clean_sidelobes(geometry, mf, harm, det, snr, beam, uk_per_jy_sr, threshold,
-                                    deblend, s, valid, 3 * fwhm_arcmin, ev)
+                               joint_radius_arcmin=search.joint)
+        det, snr = _clean_sidelobes(search, mf, det, snr, ev)
         if k + 1 < n_pass:  # the map minus this pass's models feeds the next noise estimate
             current = harm - point_source_model_harm(geometry, det, beam, uk_per_jy_sr)
     return det, snr, mf
@@ -256,8 +253,25 @@ def sidelobe_level(geometry: FlatSkyGeometry, mf: MatchedFilter, radius_arcmin: 
     return float(np.max(np.abs(k[far])) / k[0, 0])
 
 
-def _clean_sidelobes(geometry, mf, harm, det, snr, beam, u, threshold, deblend, s, valid, joint,
-                     evaluator=None):
+@dataclass(frozen=True, eq=False)
+class _Search:
+    """What one channel's point-source search keeps fixed across its passes: the map
+    ``harm`` (μK_CMB·sr), the beam B_ℓ on the half plane, ``u`` (μK_CMB per Jy/sr), the S/N
+    ``threshold``, the deblending radius and the joint-amplitude radius (arcmin), the
+    filter settings and the region ``valid`` for detections (None: everywhere)."""
+
+    geometry: FlatSkyGeometry
+    harm: np.ndarray
+    beam: np.ndarray
+    u: float
+    threshold: float
+    deblend: float
+    settings: FilterSettings
+    valid: np.ndarray | None
+    joint: float
+
+
+def _clean_sidelobes(search: _Search, mf, det, snr, evaluator=None):
     """Remove peaks that are filter sidelobes of bright sources (a one-step CLEAN).
 
     Sources bright enough for their filtered sidelobes (level ``ε``) to pass half the
@@ -266,6 +280,9 @@ def _clean_sidelobes(geometry, mf, harm, det, snr, beam, u, threshold, deblend, 
     one) gets joint amplitudes from the original map (``evaluator``: the
     :class:`FieldEvaluator` of its filtered field, when the caller has it).
     """
+    geometry, harm, beam, u = search.geometry, search.harm, search.beam, search.u
+    threshold, deblend, s, valid, joint = (search.threshold, search.deblend, search.settings,
+                                           search.valid, search.joint)
     eps = sidelobe_level(geometry, mf, deblend)
     bright = det.snr > threshold / max(2 * eps, 1e-12)
     if not np.any(bright):

@@ -135,7 +135,7 @@ class ArraySplitMaps:
 
 def _same_geometry(a: FlatSkyGeometry, b: FlatSkyGeometry) -> bool:
     """Same shape, pixel size and (when both have one) sky position of the corner pixels."""
-    if a.shape != b.shape or not np.allclose(a.res_yx, b.res_yx, rtol=1e-6):
+    if not a.same_grid(b, rtol=1e-6):
         return False
     if a.wcs is None or b.wcs is None:
         return True
