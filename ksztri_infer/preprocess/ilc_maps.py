@@ -16,10 +16,15 @@ Each variant's ILC of split k is Σ_i w_i(ℓ) T_i^k(l)/B_i(ℓ): a beam-deconvo
 map band-limited to ``lmax``. Its total power for the K filter is wᵀ C w with C the
 coadd covariance (``cl_tot``; the power of the coadded ILC map) or the per-split one
 (``cl_tot_split``). Splits are streamed: at most one split of every channel is in memory.
+
+The config (:data:`ILC_SCHEMA`) is validated into a frozen object read by attribute
+(:func:`load_ilc_config`; ``docs/conventions.md``, "Configuration objects"); the maps'
+geometry is used through the harmonic-backend protocol (``docs/harmonic_backend.md``).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import shutil
 from dataclasses import dataclass, field
@@ -28,10 +33,9 @@ from pathlib import Path
 import numpy as np
 
 from .. import __version__
-from ..config import Field, validate
+from ..config import ConfigError, Field, as_dict, at_least, positive, validate_config
 from ..flatsky.io import atomic_dir, write_map
-from ..flatsky.masks import fourier_mask, wn
-from ..flatsky.spectra import gaussian_beam, spectrum_to_grid
+from ..flatsky.spectra import gaussian_beam
 from ..instruments import get_instrument
 from .ilc import (
     VARIANTS,
@@ -46,19 +50,15 @@ from .splitmaps import find_split_maps
 __all__ = ["ILC_SCHEMA", "ILCResult", "load_ilc_config", "compute_ilc", "run_ilc", "load_ilc"]
 
 
-def _pos(v):
-    return v > 0
-
-
 ILC_SCHEMA = {
     "channels": Field(list, default=None, nullable=True, doc="channels to combine (default: all)"),
     "instrument": Field(str, default="act_dr6_like",
                         doc="preset for band centres/beams missing from the FITS headers"),
     "band_centers_ghz": Field(dict, default={}, doc="per-channel band-centre overrides (GHz)"),
     "beams_fwhm_arcmin": Field(dict, default={}, doc="per-channel Gaussian beam overrides"),
-    "lmax": Field(float, default=6000.0, check=_pos, why="must be > 0"),
+    "lmax": positive(float, default=6000.0),
     "beam_floor": Field(float, default=1e-3, check=lambda v: 0 < v < 1, why="must be in (0, 1)"),
-    "regularization": Field(float, default=1e-9, check=lambda v: v >= 0, why="must be ≥ 0"),
+    "regularization": at_least(0, float, default=1e-9),
     "weights_from": Field(str, default="coadd", choices=("coadd", "split")),
     "variants": Field(list, default=list(VARIANTS)),
     "smoothing": {
@@ -68,37 +68,37 @@ ILC_SCHEMA = {
     },
     "cib": {
         "beta": Field(float, default=1.2),
-        "t_k": Field(float, default=24.0, check=_pos, why="must be > 0"),
-        "ref_ghz": Field(float, default=353.0, check=_pos, why="must be > 0"),
+        "t_k": positive(float, default=24.0),
+        "ref_ghz": positive(float, default=353.0),
     },
     "fourier_mask": {
         "enabled": Field(bool, default=True),
-        "lx_cut": Field(float, default=90.0, check=lambda v: v >= 0, why="must be ≥ 0"),
-        "ly_cut": Field(float, default=50.0, check=lambda v: v >= 0, why="must be ≥ 0"),
+        "lx_cut": at_least(0, float, default=90.0),
+        "ly_cut": at_least(0, float, default=50.0),
     },
 }
 
 
 def _channel_meta(cfg, split_set):
     try:
-        preset = {c.name: c for c in get_instrument(cfg["instrument"]).channels}
+        preset = {c.name: c for c in get_instrument(cfg.instrument).channels}
     except (KeyError, ValueError) as exc:
-        raise ValueError(f"config key instrument: unknown preset {cfg['instrument']!r}") from exc
+        raise ValueError(f"config key instrument: unknown preset {cfg.instrument!r}") from exc
     for key in ("band_centers_ghz", "beams_fwhm_arcmin"):
-        unknown = sorted(set(cfg[key]) - set(split_set.channels))
+        unknown = sorted(set(getattr(cfg, key)) - set(split_set.channels))
         if unknown:
             raise ValueError(f"config key {key} names channel(s) {unknown} not among the maps")
-    nell = int(cfg["lmax"]) + 2
+    nell = int(cfg.lmax) + 2
     channels = []
     for name in split_set.channels:
         header = split_set.headers[name]
         pre = preset.get(name)
-        freq = cfg["band_centers_ghz"].get(name, header.get("FREQ", getattr(pre, "freq_ghz", None)))
-        fwhm = cfg["beams_fwhm_arcmin"].get(name, header.get("FWHM", getattr(pre, "fwhm_arcmin", None)))
+        freq = cfg.band_centers_ghz.get(name, header.get("FREQ", getattr(pre, "freq_ghz", None)))
+        fwhm = cfg.beams_fwhm_arcmin.get(name, header.get("FWHM", getattr(pre, "fwhm_arcmin", None)))
         if freq is None or fwhm is None:
             raise ValueError(
                 f"channel {name}: no band centre/beam in its FITS header, the preset "
-                f"{cfg['instrument']!r} or config keys band_centers_ghz / beams_fwhm_arcmin"
+                f"{cfg.instrument!r} or config keys band_centers_ghz / beams_fwhm_arcmin"
             )
         freq, fwhm = float(freq), float(fwhm)
         if not (np.isfinite(freq) and freq > 0):
@@ -122,10 +122,11 @@ class ILCResult:
     ``ilc_spectra.npz`` holds (``ell``, ``channels``, ``cov_coadd``, ``cov_split``,
     ``noise_split`` and per variant ``cl_tot_*``, ``cl_tot_split_*``, ``noise_split_*``);
     ``maps``: ``{variant: [ILC map of split k]}`` (real, μK_CMB; empty when the maps were
-    not kept); ``w2``: the mask's w2; ``mask``: the mask the splits were multiplied by.
+    not kept); ``w2``: the mask's w2; ``mask``: the mask the splits were multiplied by;
+    ``cfg``: the validated config object (:func:`load_ilc_config`).
     """
 
-    cfg: dict
+    cfg: object
     geometry: object
     channels: list
     n_splits: int
@@ -139,11 +140,11 @@ class ILCResult:
     def split_maps(self, split_set, k: int) -> dict:
         """``{variant: ILC map}`` of split ``k`` (beam-deconvolved, masked, band-limited)."""
         g, cfg = self.geometry, self.cfg
-        harms = [deconvolve(g, h, c.beam, cfg["beam_floor"], cfg["lmax"])
+        harms = [deconvolve(g, h, c.beam, cfg.beam_floor, cfg.lmax)
                  for c, h in zip(self.channels, _split_harms(split_set, self.channels, k,
                                                               self.mask, g))]
         return {v: g.harm2map(self.ilc.combine_deconvolved(g, harms, v))
-                for v in cfg["variants"]}
+                for v in cfg.variants}
 
     def channel_filters(self, variant: str) -> list:
         """Per channel the 2D filter F_i(l) = w_i(ℓ)/B_i(ℓ) (0 where B_i < ``beam_floor`` or
@@ -155,10 +156,10 @@ class ILCResult:
             w = self.ilc.weights(variant)
             out = []
             for i, c in enumerate(self.channels):
-                b = spectrum_to_grid(c.beam, g.lmap)
-                ok = (b >= cfg["beam_floor"]) & (g.lmap <= cfg["lmax"])
+                b = g.spectrum_on_grid(c.beam)
+                ok = (b >= cfg.beam_floor) & (g.lmap <= cfg.lmax)
                 f = np.zeros(g.hshape)
-                f[ok] = spectrum_to_grid(w[i], g.lmap)[ok] / b[ok]
+                f[ok] = g.spectrum_on_grid(w[i])[ok] / b[ok]
                 out.append(f)
             cache[variant] = out
         return cache[variant]
@@ -169,7 +170,7 @@ class ILCResult:
         the per-channel filters of :meth:`channel_filters` (cheaper when applied to many map
         sets, e.g. the foreground components of one sky)."""
         g = self.geometry
-        variants = self.cfg["variants"] if variants is None else list(variants)
+        variants = self.cfg.variants if variants is None else list(variants)
         harms = [g.map2harm(maps[c.name] * self.mask) for c in self.channels]
         out = {}
         for v in variants:
@@ -180,12 +181,14 @@ class ILCResult:
         return out
 
 
-def load_ilc_config(config: dict | None = None) -> dict:
-    """Validate an ILC config (mapping or ``None`` = defaults) against :data:`ILC_SCHEMA`."""
-    cfg = validate(config, ILC_SCHEMA)
-    unknown = [v for v in cfg["variants"] if v not in VARIANTS]
-    if unknown or not cfg["variants"]:
-        raise ValueError(f"config key variants: unknown {unknown}; choose from {list(VARIANTS)}")
+def load_ilc_config(config=None):
+    """Validate an ILC config (mapping, config object or ``None`` = defaults) against
+    :data:`ILC_SCHEMA`: a frozen object read by attribute (``cfg.smoothing.window``;
+    :func:`~ksztri_infer.config.as_dict` gives the mapping back)."""
+    cfg = validate_config(config, ILC_SCHEMA, "ILCConfig")
+    unknown = [v for v in cfg.variants if v not in VARIANTS]
+    if unknown or not cfg.variants:
+        raise ConfigError(f"config key variants: unknown {unknown}; choose from {list(VARIANTS)}")
     return cfg
 
 
@@ -196,25 +199,25 @@ def compute_ilc(split_set, config: dict | None = None, keep_maps: bool = True,
     ``keep_maps``, every variant's ILC map of every split. Nothing is written.
     """
     cfg = load_ilc_config(config)
-    if cfg["channels"] is not None:
-        missing = [c for c in cfg["channels"] if c not in split_set.channels]
+    if cfg.channels is not None:
+        missing = [c for c in cfg.channels if c not in split_set.channels]
         if missing:
             raise ValueError(f"channel(s) {missing} not found; found {sorted(split_set.channels)}")
         if hasattr(split_set, "select"):
-            split_set = split_set.select(cfg["channels"])
+            split_set = split_set.select(cfg.channels)
     geometry = split_set.geometry
-    if cfg["lmax"] > geometry.nyquist:
-        raise ValueError(f"config key lmax = {cfg['lmax']} exceeds the maps' Nyquist {geometry.nyquist:.0f}")
+    if cfg.lmax > geometry.nyquist:
+        raise ValueError(f"config key lmax = {cfg.lmax} exceeds the maps' Nyquist {geometry.nyquist:.0f}")
     channels = _channel_meta(cfg, split_set)
     mask = split_set.mask()
-    w2 = wn(mask, 2)
+    w2 = geometry.wn(mask, 2)
     if w2 <= 0:
         raise ValueError("the mask is zero everywhere")
-    fm = cfg["fourier_mask"]
-    mode_mask = fourier_mask(geometry, fm["lx_cut"], fm["ly_cut"]) if fm["enabled"] else None
+    fm = cfg.fourier_mask
+    mode_mask = geometry.fourier_mask(fm.lx_cut, fm.ly_cut) if fm.enabled else None
     m = split_set.n_splits
-    sm = cfg["smoothing"]
-    spec = dict(lmax=cfg["lmax"], w2=w2, mode_mask=mode_mask, window=sm["window"], order=sm["order"])
+    sm = cfg.smoothing
+    spec = dict(lmax=cfg.lmax, w2=w2, mode_mask=mode_mask, window=sm.window, order=sm.order)
 
     from tqdm import tqdm
 
@@ -233,30 +236,26 @@ def compute_ilc(split_set, config: dict | None = None, keep_maps: bool = True,
         cov_coadd = measure_cross_spectra(geometry, coadd, **spec)
         del coadd
         beams = [c.beam for c in channels]
-        cov_split = deconvolve_spectra(cov_split, beams, cfg["beam_floor"])
-        cov_coadd = deconvolve_spectra(cov_coadd, beams, cfg["beam_floor"])
+        cov_split = deconvolve_spectra(cov_split, beams, cfg.beam_floor)
+        cov_coadd = deconvolve_spectra(cov_coadd, beams, cfg.beam_floor)
         if m > 1:
             cov_cross = (m * cov_coadd - cov_split) / (m - 1)
             noise_split = cov_split - cov_cross
         else:
             noise_split = np.zeros_like(cov_split)
 
-        ilc = HarmonicILC(
-            channels, cov_coadd if cfg["weights_from"] == "coadd" else cov_split, cfg["lmax"],
-            cfg["beam_floor"], cfg["cib"]["beta"], cfg["cib"]["t_k"], cfg["cib"]["ref_ghz"],
-            cfg["regularization"],
-        )
-        weights = {v: ilc.weights(v) for v in cfg["variants"]}  # errors (singular C) here
+        ilc = _harmonic_ilc(cfg, channels, cov_coadd if cfg.weights_from == "coadd" else cov_split)
+        weights = {v: ilc.weights(v) for v in cfg.variants}  # errors (singular C) here
         spectra = {"ell": ilc.ell, "channels": np.array([c.name for c in channels]),
                    "cov_coadd": cov_coadd, "cov_split": cov_split, "noise_split": noise_split}
-        for v in cfg["variants"]:
+        for v in cfg.variants:
             spectra[f"cl_tot_{v}"] = ilc.combine_spectra(v, cov_coadd)
             spectra[f"cl_tot_split_{v}"] = ilc.combine_spectra(v, cov_split)
             spectra[f"noise_split_{v}"] = ilc.combine_spectra(v, noise_split)
         result = ILCResult(cfg, geometry, channels, m, w2, mask, ilc, weights, spectra)
         if keep_maps:
             # pass 2: ILC maps per split
-            result.maps.update({v: [] for v in cfg["variants"]})
+            result.maps.update({v: [] for v in cfg.variants})
             for k in range(m):
                 for v, mp in result.split_maps(split_set, k).items():
                     result.maps[v].append(mp)
@@ -282,11 +281,11 @@ def load_ilc(ilc_dir, maps_dir=None, variants=None) -> ILCResult:
     info = json.loads(path.read_text())
     cfg = load_ilc_config(info["config"])
     if variants is not None:
-        missing = [v for v in variants if v not in cfg["variants"]]
+        missing = [v for v in variants if v not in cfg.variants]
         if missing:
-            raise ValueError(f"{ilc_dir} has no ILC variant(s) {missing}; it has {cfg['variants']}")
-        cfg["variants"] = list(variants)
-    split_set = find_split_maps(maps_dir if maps_dir is not None else info["maps_dir"], cfg["channels"])
+            raise ValueError(f"{ilc_dir} has no ILC variant(s) {missing}; it has {list(cfg.variants)}")
+        cfg = dataclasses.replace(cfg, variants=tuple(variants))
+    split_set = find_split_maps(maps_dir if maps_dir is not None else info["maps_dir"], cfg.channels)
     channels = _channel_meta(cfg, split_set)
     names = [c.name for c in channels]
     with np.load(ilc_dir / "ilc_spectra.npz", allow_pickle=False) as z:
@@ -294,10 +293,8 @@ def load_ilc(ilc_dir, maps_dir=None, variants=None) -> ILCResult:
     if [str(c) for c in spectra["channels"]] != names:
         raise ValueError(f"{ilc_dir}: its channels {list(spectra['channels'])} are not those of the "
                          f"maps {names}")
-    ilc = HarmonicILC(channels, spectra["cov_coadd" if cfg["weights_from"] == "coadd" else "cov_split"],
-                      cfg["lmax"], cfg["beam_floor"], cfg["cib"]["beta"], cfg["cib"]["t_k"],
-                      cfg["cib"]["ref_ghz"], cfg["regularization"])
-    weights = {v: ilc.weights(v) for v in cfg["variants"]}
+    ilc = _harmonic_ilc(cfg, channels, spectra["cov_coadd" if cfg.weights_from == "coadd" else "cov_split"])
+    weights = {v: ilc.weights(v) for v in cfg.variants}
     with np.load(ilc_dir / "ilc_weights.npz", allow_pickle=False) as z:
         for v, w in weights.items():
             stored = z[f"weights_{v}"]
@@ -305,8 +302,14 @@ def load_ilc(ilc_dir, maps_dir=None, variants=None) -> ILCResult:
                 raise ValueError(f"{ilc_dir}: the weights rebuilt from ilc_spectra.npz differ from "
                                  f"ilc_weights.npz ({v})")
     mask = split_set.mask()
-    return ILCResult(cfg, split_set.geometry, channels, split_set.n_splits, wn(mask, 2), mask, ilc,
-                     weights, spectra)
+    return ILCResult(cfg, split_set.geometry, channels, split_set.n_splits, split_set.geometry.wn(mask, 2),
+                     mask, ilc, weights, spectra)
+
+
+def _harmonic_ilc(cfg, channels, cov) -> HarmonicILC:
+    """The :class:`~.ilc.HarmonicILC` of validated config ``cfg`` with covariance ``cov``."""
+    return HarmonicILC(channels, cov, cfg.lmax, cfg.beam_floor, cfg.cib.beta, cfg.cib.t_k,
+                       cfg.cib.ref_ghz, cfg.regularization)
 
 
 def run_ilc(maps_dir, out_dir, config: dict | None = None, plots: bool = False,
@@ -321,7 +324,7 @@ def run_ilc(maps_dir, out_dir, config: dict | None = None, plots: bool = False,
     passes through the splits.
     """
     cfg = load_ilc_config(config)
-    split_set = find_split_maps(maps_dir, cfg["channels"])
+    split_set = find_split_maps(maps_dir, cfg.channels)
     res = compute_ilc(split_set, cfg, keep_maps=False, progress=progress)
     weights, spectra, ilc, channels, m = res.weights, res.spectra, res.ilc, res.channels, res.n_splits
     geometry = res.geometry
@@ -335,7 +338,7 @@ def run_ilc(maps_dir, out_dir, config: dict | None = None, plots: bool = False,
             for v, mp in res.split_maps(split_set, k).items():
                 rel = f"{v}/ilc_split{k}.fits"
                 write_map(tmp / rel, mp, geometry,
-                          header_cards={"ILCVAR": v, "SPLIT": k, "LMAX": cfg["lmax"]})
+                          header_cards={"ILCVAR": v, "SPLIT": k, "LMAX": cfg.lmax})
                 files.append(rel)
             bar.update(1)
         np.savez(tmp / "ilc_weights.npz", ell=ilc.ell, channels=np.array([c.name for c in channels]),
@@ -345,12 +348,12 @@ def run_ilc(maps_dir, out_dir, config: dict | None = None, plots: bool = False,
             shutil.copyfile(split_set.root / "mask.fits", tmp / "mask.fits")
         summary = {
             "version": __version__,
-            "config": cfg,
+            "config": as_dict(cfg),
             "maps_dir": str(Path(maps_dir)),
             "channels": [{"name": c.name, "freq_ghz": c.freq_ghz} for c in channels],
             "n_splits": m,
             "w2": res.w2,
-            "variants": cfg["variants"],
+            "variants": list(cfg.variants),
             "maps": files,
             "products": ["ilc_weights.npz", "ilc_spectra.npz"],
         }

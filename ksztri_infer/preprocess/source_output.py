@@ -30,7 +30,7 @@ def write_sources(result, split_set, out_dir: Path, plots: bool, t0: float) -> N
     gets its ``elapsed_s`` (seconds since ``t0``).
     """
     geom, cfg = result.geometry, result.cfg
-    h = cfg["holes"]
+    h = cfg.holes
     with atomic_dir(out_dir) as tmp:
         (tmp / "maps").mkdir()
         # subtraction (and inpainting), one channel's splits at a time
@@ -42,7 +42,7 @@ def write_sources(result, split_set, out_dir: Path, plots: bool, t0: float) -> N
                 write_map(tmp / "maps" / f"{c}_split{k}.fits", m, geom,
                           header_cards={"CHANNEL": c, "SPLIT": k, "FREQ": spec["freq_ghz"],
                                         "FWHM": spec["fwhm_arcmin"], "SRCSUB": True,
-                                        "INPAINT": bool(h["enabled"])})
+                                        "INPAINT": bool(h.enabled)})
             del out
         cl_det = result.clusters
         _write_table(tmp / "point_sources.fits", result.tables, geom, "point")
@@ -175,7 +175,7 @@ def _plot(path, geom, snr_maps, src_dets, cl_det, cfg):
         if det is not None and len(det):
             ax.scatter((np.mod(det.ix, geom.shape[1]) + 0.5) * rx, (np.mod(det.iy, geom.shape[0]) + 0.5) * ry,
                        s=30, facecolors="none", edgecolors="k", linewidths=0.8)
-        thr = cfg["clusters" if name == "clusters" else "sources"]["snr_min"]
+        thr = (cfg.clusters if name == "clusters" else cfg.sources).snr_min
         ax.set_title(f"{name}: S/N, {0 if det is None else len(det)} detections > {thr:g}")
         ax.set_xlabel("x [arcmin]")
         ax.set_ylabel("y [arcmin]")

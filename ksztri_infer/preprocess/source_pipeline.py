@@ -26,17 +26,21 @@ into place only when all of it succeeded): ``maps/{channel}_split{k}.fits`` (sam
 ``point_sources.fits`` and ``clusters.fits`` (astropy tables with units), ``holes.fits``
 (apodized hole weight, when holes are on), ``sources_summary.json`` and with ``plots``
 ``sources_snr.png``.
+
+The config (:data:`SCHEMA`) is validated into a frozen object read by attribute
+(:func:`load_sources_config`; ``docs/conventions.md``, "Configuration objects").
 """
 
 from __future__ import annotations
 
 import time
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from ..config import ConfigError, Field, load_yaml, validate
+from ..config import ConfigError, Field, as_dict, at_least, load_yaml, positive, validate_config
 from ..flatsky import ARCMIN, read_map
 from ..instruments import get_instrument
 from ..seds import tsz_sed, uk_per_jy_sr
@@ -57,15 +61,13 @@ __all__ = ["SCHEMA", "SourceResult", "load_sources_config", "find_sources", "sub
            "run_sources"]
 
 
-def _pos(v):
-    return v > 0
-
-
 def _F(kind=float, default=None, **kw):
     return Field(kind, default=default, **kw)
 
 
-POS = dict(check=_pos, why="must be > 0")
+def _pos(default, **kw) -> Field:
+    return positive(float, default=default, **kw)
+
 
 SCHEMA = {
     "instrument": _F(str, None, nullable=True,
@@ -73,17 +75,17 @@ SCHEMA = {
     "channels": _F(dict, {}, doc="{name: {freq_ghz, fwhm_arcmin}} overrides"),
     "use_channels": _F(list, None, nullable=True, doc="subset of the channels found; null = all"),
     "filter": {
-        "lmin": _F(float, 100.0, check=lambda v: v >= 0, why="must be ≥ 0"),
-        "lmax": _F(float, None, nullable=True, **POS),
+        "lmin": at_least(0, float, default=100.0),
+        "lmax": _pos(None, nullable=True),
         "fourier_mask": _F(list, None, nullable=True,
                            check=lambda v: len(v) == 2 and all(isinstance(x, (int, float)) and x >= 0
                                                                for x in v),
                            why="must be [lx_cut, ly_cut] ≥ 0"),
-        "smooth_window": _F(int, 301, check=lambda v: v >= 5, why="must be ≥ 5"),
-        "bin_width": _F(float, None, nullable=True, **POS),
-        "local_noise_arcmin": _F(float, 30.0, nullable=True, **POS),
+        "smooth_window": at_least(5, int, default=301),
+        "bin_width": _pos(None, nullable=True),
+        "local_noise_arcmin": _pos(30.0, nullable=True),
         "periodic": _F(bool, True),
-        "edge_arcmin": _F(float, 0.0, check=lambda v: v >= 0, why="must be ≥ 0"),
+        "edge_arcmin": at_least(0, float, default=0.0),
         "passes": _F(int, 2, check=lambda v: 1 <= v <= 5, why="must be 1 … 5"),
         "mask_file": _F(str, None, nullable=True,
                         doc="window FITS (relative to --maps): detections only where it is ≥ mask_min"),
@@ -91,42 +93,43 @@ SCHEMA = {
     },
     "sources": {
         "enabled": _F(bool, True),
-        "snr_min": _F(float, 4.0, **POS),
-        "deblend_arcmin": _F(float, None, nullable=True, **POS),
+        "snr_min": _pos(4.0),
+        "deblend_arcmin": _pos(None, nullable=True),
         "channels": _F(list, None, nullable=True),
     },
     "clusters": {
         "enabled": _F(bool, True),
-        "snr_min": _F(float, 5.0, **POS),
+        "snr_min": _pos(5.0),
         "theta500_arcmin": _F(list, [0.5, 1.0, 2.0, 3.0, 4.0, 6.0, 8.0],
                               check=lambda v: len(v) > 0 and all(isinstance(x, (int, float))
                                                                  and x > 0 for x in v),
                               why="must be a non-empty list of sizes > 0"),
-        "deblend_arcmin": _F(float, 3.0, **POS),
+        "deblend_arcmin": _pos(3.0),
         "channels": _F(list, None, nullable=True, doc="null = every channel below 200 GHz"),
     },
     "holes": {
         "enabled": _F(bool, False),
-        "flux_mjy": _F(float, 50.0, nullable=True, **POS),
-        "cluster_snr": _F(float, None, nullable=True, **POS),
-        "radius_arcmin": _F(float, 3.0, **POS),
-        "context_arcmin": _F(float, 4.0, **POS),
-        "apod_arcmin": _F(float, 1.0, check=lambda v: v >= 0, why="must be ≥ 0"),
-        "seed": _F(int, 0, check=lambda v: v >= 0, why="must be ≥ 0"),
+        "flux_mjy": _pos(50.0, nullable=True),
+        "cluster_snr": _pos(None, nullable=True),
+        "radius_arcmin": _pos(3.0),
+        "context_arcmin": _pos(4.0),
+        "apod_arcmin": at_least(0, float, default=1.0),
+        "seed": at_least(0, int, default=0),
     },
 }
 
 
-
-def load_sources_config(cfg=None) -> dict:
-    """Validate a config (path, mapping or None = defaults) against :data:`SCHEMA`."""
+def load_sources_config(cfg=None):
+    """Validate a config (path, mapping, config object or None = defaults) against
+    :data:`SCHEMA`: a frozen object read by attribute (``cfg.holes.radius_arcmin``;
+    :func:`~ksztri_infer.config.as_dict` gives the mapping back)."""
     if cfg is None:
         cfg = {}
-    elif not isinstance(cfg, dict):
+    elif not isinstance(cfg, Mapping) and not hasattr(cfg, "__dataclass_fields__"):
         cfg = load_yaml(cfg)
-    cfg = validate(cfg, SCHEMA)
-    for name, spec in cfg["channels"].items():
-        if not isinstance(spec, dict) or set(spec) - {"freq_ghz", "fwhm_arcmin"}:
+    cfg = validate_config(dict(cfg) if isinstance(cfg, Mapping) else cfg, SCHEMA, "SourcesConfig")
+    for name, spec in cfg.channels.items():
+        if not isinstance(spec, Mapping) or set(spec) - {"freq_ghz", "fwhm_arcmin"}:
             raise ConfigError(f"config key channels.{name} must be a mapping with freq_ghz/fwhm_arcmin")
         for k, v in spec.items():
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not v > 0:
@@ -136,9 +139,9 @@ def load_sources_config(cfg=None) -> dict:
 
 def _channel_specs(cfg, names, cards):
     preset = None
-    if cfg["instrument"] is not None:
-        preset = get_instrument(cfg["instrument"])
-    unknown = set(cfg["channels"]) - set(names)
+    if cfg.instrument is not None:
+        preset = get_instrument(cfg.instrument)
+    unknown = set(cfg.channels) - set(names)
     if unknown:
         raise ValueError(f"config channels {sorted(unknown)} have no maps (found {names})")
     specs = {}
@@ -148,7 +151,7 @@ def _channel_specs(cfg, names, cards):
             c = preset.channel(ch)
             spec.setdefault("freq_ghz", c.freq_ghz)
             spec.setdefault("fwhm_arcmin", c.fwhm_arcmin)
-        spec.update(cfg["channels"].get(ch, {}))
+        spec.update(cfg.channels.get(ch, {}))
         for key in ("freq_ghz", "fwhm_arcmin"):
             if key not in spec or not np.isfinite(spec[key]) or spec[key] <= 0:
                 raise ValueError(f"channel {ch}: no valid {key} (give channels.{ch}.{key} in the "
@@ -178,12 +181,13 @@ class SourceResult:
     per channel; ``snr_maps``: S/N maps per channel (and ``clusters``); ``sigma_mjy``: the
     point-source flux noise per channel; ``holes``: the hole centres (pixels, y and x);
     ``hole_weight``: the apodized hole weight (``None`` without holes); ``summary``: what
-    ``sources_summary.json`` holds (less ``elapsed_s``).
+    ``sources_summary.json`` holds (less ``elapsed_s``); ``cfg``: the validated config
+    object (:func:`load_sources_config`).
     """
 
     geometry: object
     n_splits: int
-    cfg: dict
+    cfg: object
     channels: list
     specs: dict
     models: dict
@@ -202,60 +206,69 @@ class SourceResult:
         The inpainting of a channel draws from ``stream(holes.seed, "inpaint", channel)``:
         the same numbers whatever the other channels are, and in whatever order.
         """
-        g, h = self.geometry, self.cfg["holes"]
+        g, h = self.geometry, self.cfg.holes
         mod = g.harm2map(self.models[channel])
         out = [split_set.read(channel, k) - mod for k in range(self.n_splits)]
         del mod
-        if h["enabled"]:
+        if h.enabled:
             hy, hx = self.holes
-            out = inpaint_splits(g, out, hy, hx, h["radius_arcmin"], h["context_arcmin"],
-                                 stream(h["seed"], "inpaint", channel),
-                                 self.cfg["filter"]["smooth_window"])
+            out = inpaint_splits(g, out, hy, hx, h.radius_arcmin, h.context_arcmin,
+                                 stream(h.seed, "inpaint", channel), self.cfg.filter.smooth_window)
         return out
 
 
-def _plan(cfg, split_set):
+@dataclass(frozen=True)
+class _Plan:
+    """The channels of a run checked against the maps: ``names`` processed, their
+    ``specs``, the filter ``settings``, the point-source and the cluster channels."""
+
+    names: list
+    specs: dict
+    settings: FilterSettings
+    src_names: list
+    cl_names: list
+
+
+def _plan(cfg, split_set) -> _Plan:
     """Validate the config against the maps: channels, their specs, the filter settings."""
     cards = {ch: {k: float(h[c]) for k, c in (("freq_ghz", "FREQ"), ("fwhm_arcmin", "FWHM"))
                   if c in h}
              for ch, h in split_set.headers.items()}
-    names = _select(sorted(split_set.channels), cfg["use_channels"], "use_channels")
+    names = _select(sorted(split_set.channels), cfg.use_channels, "use_channels")
     specs = _channel_specs(cfg, names, cards)
-    f = cfg["filter"]
-    settings = FilterSettings(lmin=f["lmin"], lmax=f["lmax"],
-                              fourier_mask=None if f["fourier_mask"] is None else tuple(f["fourier_mask"]),
-                              smooth_window=f["smooth_window"], bin_width=f["bin_width"],
-                              local_noise_arcmin=f["local_noise_arcmin"], periodic=f["periodic"],
-                              edge_arcmin=f["edge_arcmin"], passes=f["passes"])
-    src_names = _select(names, cfg["sources"]["channels"], "sources.channels")
-    cl_names = cfg["clusters"]["channels"]
+    f = cfg.filter
+    settings = FilterSettings(lmin=f.lmin, lmax=f.lmax,
+                              fourier_mask=None if f.fourier_mask is None else tuple(f.fourier_mask),
+                              smooth_window=f.smooth_window, bin_width=f.bin_width,
+                              local_noise_arcmin=f.local_noise_arcmin, periodic=f.periodic,
+                              edge_arcmin=f.edge_arcmin, passes=f.passes)
+    src_names = _select(names, cfg.sources.channels, "sources.channels")
+    cl_names = cfg.clusters.channels
     if cl_names is None:
         cl_names = [c for c in names if specs[c]["freq_ghz"] < 200.0]
     cl_names = _select(names, cl_names, "clusters.channels")
     for c in cl_names:
         if abs(float(tsz_sed(specs[c]["freq_ghz"]))) < 1e-3:
             raise ValueError(f"clusters.channels: {c} at {specs[c]['freq_ghz']} GHz sits at the tSZ null")
-    return names, specs, settings, src_names, cl_names
+    return _Plan(names, specs, settings, src_names, cl_names)
 
 
-def find_sources(split_set, cfg=None, window: np.ndarray | None = None) -> SourceResult:
-    """Find point sources and clusters in ``split_set`` and build their models (no file).
+@dataclass
+class _Found:
+    """Detections of one run so far: per channel the summed ``models`` (harmonic), the
+    point-source ``dets``, ``tables``, S/N maps and flux noise (mJy); ``clusters``."""
 
-    ``split_set``: a :class:`~.splitmaps.SplitMapSet` or :class:`~.splitmaps.ArraySplitMaps`;
-    ``cfg``: a config (path, mapping or ``None`` = defaults); ``window``: the apodized
-    window whose pixels ≥ ``filter.mask_min`` may hold detections (default: everywhere).
-    """
-    cfg = load_sources_config(cfg)
+    models: dict
+    dets: dict = field(default_factory=dict)
+    tables: list = field(default_factory=list)
+    snr_maps: dict = field(default_factory=dict)
+    sigmas: dict = field(default_factory=dict)
+    clusters: object = None
+
+
+def _coadds(split_set, names) -> dict:
+    """Per channel the harmonic split coadd (splits streamed: one map in memory at a time)."""
     geom, n_splits = split_set.geometry, split_set.n_splits
-    names, specs, settings, src_names, cl_names = _plan(cfg, split_set)
-    valid, w2 = None, 1.0
-    if window is not None:
-        window = np.asarray(window)
-        if window.shape != geom.shape:
-            raise ValueError(f"filter.mask_file has shape {window.shape}, maps have {geom.shape}")
-        valid = window >= cfg["filter"]["mask_min"]
-
-    # detection works on the split coadds; splits are streamed (one map in memory at a time)
     coadd_h = {}
     for c in names:
         acc = split_set.read(c, 0)
@@ -263,67 +276,105 @@ def find_sources(split_set, cfg=None, window: np.ndarray | None = None) -> Sourc
             acc += split_set.read(c, k)
         coadd_h[c] = geom.map2harm(acc / n_splits)
         del acc
-    models = {c: np.zeros(geom.hshape, complex) for c in names}
-    src_tables, src_dets, snr_maps, sigmas = [], {}, {}, {}
-    if cfg["sources"]["enabled"]:
-        for c in src_names:
-            u = float(uk_per_jy_sr(specs[c]["freq_ghz"]))
-            det, snr, mf = find_point_sources(geom, coadd_h[c], specs[c]["fwhm_arcmin"], u, settings,
-                                              cfg["sources"]["snr_min"], cfg["sources"]["deblend_arcmin"],
-                                              valid, w2)
-            models[c] += point_source_model_harm(geom, det, beam_grid(geom, specs[c]["fwhm_arcmin"]), u)
-            src_tables.append(source_table(geom, det, c, specs[c]["freq_ghz"]))
-            src_dets[c] = det
-            snr_maps[c] = snr
-            sigmas[c] = mf.sigma * 1e3
-    cl_det = None
-    if cfg["clusters"]["enabled"] and cl_names:
-        cc = cfg["clusters"]
-        harms = [coadd_h[c] - models[c] for c in cl_names]
-        cl_det, snr, _ = find_clusters(geom, harms, [specs[c]["freq_ghz"] for c in cl_names],
-                                       [specs[c]["fwhm_arcmin"] for c in cl_names],
-                                       cc["theta500_arcmin"], settings, cc["snr_min"],
-                                       cc["deblend_arcmin"], valid, w2)
-        snr_maps["clusters"] = snr
-        cmods = cluster_model_harm(geom, cl_det, [specs[c]["freq_ghz"] for c in names],
-                                   [specs[c]["fwhm_arcmin"] for c in names])
-        for c, m in zip(names, cmods):
-            models[c] += m
-    del coadd_h
+    return coadd_h
 
-    # ------------------------------------------------------------ hole list
+
+def _find_point_sources(cfg, geom, plan: _Plan, coadd_h, found: _Found, valid, w2) -> None:
+    """Point sources of every point-source channel, their models added to ``found``."""
+    specs, src = plan.specs, cfg.sources
+    for c in plan.src_names:
+        u = float(uk_per_jy_sr(specs[c]["freq_ghz"]))
+        det, snr, mf = find_point_sources(geom, coadd_h[c], specs[c]["fwhm_arcmin"], u, plan.settings,
+                                          src.snr_min, src.deblend_arcmin, valid, w2)
+        found.models[c] += point_source_model_harm(geom, det, beam_grid(geom, specs[c]["fwhm_arcmin"]), u)
+        found.tables.append(source_table(geom, det, c, specs[c]["freq_ghz"]))
+        found.dets[c] = det
+        found.snr_maps[c] = snr
+        found.sigmas[c] = mf.sigma * 1e3
+
+
+def _find_clusters(cfg, geom, plan: _Plan, coadd_h, found: _Found, valid, w2) -> None:
+    """tSZ clusters in the cluster channels (point-source models subtracted), their models
+    added to every channel of ``found``."""
+    cc, specs, names = cfg.clusters, plan.specs, plan.names
+    harms = [coadd_h[c] - found.models[c] for c in plan.cl_names]
+    cl_det, snr, _ = find_clusters(geom, harms, [specs[c]["freq_ghz"] for c in plan.cl_names],
+                                   [specs[c]["fwhm_arcmin"] for c in plan.cl_names],
+                                   cc.theta500_arcmin, plan.settings, cc.snr_min,
+                                   cc.deblend_arcmin, valid, w2)
+    found.snr_maps["clusters"] = snr
+    cmods = cluster_model_harm(geom, cl_det, [specs[c]["freq_ghz"] for c in names],
+                               [specs[c]["fwhm_arcmin"] for c in names])
+    for c, m in zip(names, cmods):
+        found.models[c] += m
+    found.clusters = cl_det
+
+
+def _holes(h, geom, found: _Found):
+    """Hole centres (pixels) of the bright sources and clusters, and their weight (None
+    without holes)."""
     hy, hx = np.zeros(0), np.zeros(0)
-    weight = None
-    h = cfg["holes"]
-    if h["enabled"]:
-        ys, xs = [], []
-        if h["flux_mjy"] is not None:
-            for c in sorted(src_dets):  # channel order must not move a hole
-                det = src_dets[c]
-                sel = det.amp * 1e3 > h["flux_mjy"]
-                ys.append(det.iy[sel])
-                xs.append(det.ix[sel])
-        if h["cluster_snr"] is not None and cl_det is not None:
-            sel = cl_det.snr > h["cluster_snr"]
-            ys.append(cl_det.iy[sel])
-            xs.append(cl_det.ix[sel])
-        if ys:
-            hy, hx = _unique_positions(np.concatenate(ys), np.concatenate(xs),
-                                       h["radius_arcmin"] * ARCMIN / min(geom.res_yx))
-        weight = hole_weight(geom, hy, hx, h["radius_arcmin"], h["apod_arcmin"])
+    if not h.enabled:
+        return hy, hx, None
+    ys, xs = [], []
+    if h.flux_mjy is not None:
+        for c in sorted(found.dets):  # channel order must not move a hole
+            det = found.dets[c]
+            sel = det.amp * 1e3 > h.flux_mjy
+            ys.append(det.iy[sel])
+            xs.append(det.ix[sel])
+    cl_det = found.clusters
+    if h.cluster_snr is not None and cl_det is not None:
+        sel = cl_det.snr > h.cluster_snr
+        ys.append(cl_det.iy[sel])
+        xs.append(cl_det.ix[sel])
+    if ys:
+        hy, hx = _unique_positions(np.concatenate(ys), np.concatenate(xs),
+                                   h.radius_arcmin * ARCMIN / min(geom.res_yx))
+    return hy, hx, hole_weight(geom, hy, hx, h.radius_arcmin, h.apod_arcmin)
+
+
+def find_sources(split_set, cfg=None, window: np.ndarray | None = None) -> SourceResult:
+    """Find point sources and clusters in ``split_set`` and build their models (no file).
+
+    ``split_set``: a :class:`~.splitmaps.SplitMapSet` or :class:`~.splitmaps.ArraySplitMaps`;
+    ``cfg``: a config (path, mapping, config object or ``None`` = defaults); ``window``: the
+    apodized window whose pixels ≥ ``filter.mask_min`` may hold detections (default:
+    everywhere).
+    """
+    cfg = load_sources_config(cfg)
+    geom, n_splits = split_set.geometry, split_set.n_splits
+    plan = _plan(cfg, split_set)
+    valid, w2 = None, 1.0
+    if window is not None:
+        window = np.asarray(window)
+        if window.shape != geom.shape:
+            raise ValueError(f"filter.mask_file has shape {window.shape}, maps have {geom.shape}")
+        valid = window >= cfg.filter.mask_min
+
+    # detection works on the split coadds
+    coadd_h = _coadds(split_set, plan.names)
+    found = _Found({c: np.zeros(geom.hshape, complex) for c in plan.names})
+    if cfg.sources.enabled:
+        _find_point_sources(cfg, geom, plan, coadd_h, found, valid, w2)
+    if cfg.clusters.enabled and plan.cl_names:
+        _find_clusters(cfg, geom, plan, coadd_h, found, valid, w2)
+    del coadd_h
+    hy, hx, weight = _holes(cfg.holes, geom, found)
     summary = {
-        "channels": {c: specs[c] for c in names},
+        "channels": {c: plan.specs[c] for c in plan.names},
         "n_splits": n_splits,
-        "n_point_sources": {c: len(d) for c, d in src_dets.items()},
-        "point_source_sigma_mjy": sigmas,
-        "n_clusters": 0 if cl_det is None else len(cl_det),
-        "cluster_channels": cl_names if cfg["clusters"]["enabled"] else [],
+        "n_point_sources": {c: len(d) for c, d in found.dets.items()},
+        "point_source_sigma_mjy": found.sigmas,
+        "n_clusters": 0 if found.clusters is None else len(found.clusters),
+        "cluster_channels": plan.cl_names if cfg.clusters.enabled else [],
         "n_holes": int(hy.size),
-        "config": cfg,
+        "config": as_dict(cfg),
         "elapsed_s": None,
     }
-    return SourceResult(geom, n_splits, cfg, names, specs, models, src_dets, cl_det, src_tables,
-                        snr_maps, sigmas, (hy, hx), weight, summary)
+    return SourceResult(geom, n_splits, cfg, plan.names, plan.specs, found.models, found.dets,
+                        found.clusters, found.tables, found.snr_maps, found.sigmas, (hy, hx), weight,
+                        summary)
 
 
 def subtract_sources(split_set, cfg=None, window: np.ndarray | None = None):
@@ -346,9 +397,9 @@ def run_sources(cfg, maps_dir, out_dir, plots: bool = False) -> dict:
     cfg = load_sources_config(cfg)
     split_set = find_split_maps(maps_dir)
     window = None
-    f = cfg["filter"]
-    if f["mask_file"] is not None:
-        mp = Path(f["mask_file"])
+    f = cfg.filter
+    if f.mask_file is not None:
+        mp = Path(f.mask_file)
         mp = mp if mp.is_absolute() else Path(maps_dir) / mp
         mg, window = read_map(mp)
         if mg.shape != split_set.geometry.shape:
