@@ -187,7 +187,7 @@ def test_no_unit_imports_another_units_private_names():
 def test_the_scan_sees_the_known_imports():
     """Guards the scanner itself: a relative, an absolute and a function-level import."""
     edges = {(a, b) for a, _, b in _edges()}
-    assert ("ksztri_infer.measure.pipeline", "ksztri_infer.estimator") in edges
+    assert ("ksztri_infer.measure.preparation", "ksztri_infer.estimator") in edges
     assert ("ksztri_infer.cli", "ksztri_infer") in edges
     assert ("ksztri_infer.benchmarks.core", "ksztri_infer.estimator") in edges
     assert any(a == "ksztri_infer.forecast.fisher" and b.startswith("ksztri_infer.sky.") for a, b in edges)

@@ -177,7 +177,7 @@ class ResidualBuilder:
         info["n_point_sources"] = dict(res.summary["n_point_sources"])
         info["n_clusters_found"] = int(res.summary["n_clusters"])
         info["sigma_mjy"] = {c: float(v) for c, v in res.sigma_mjy.items()}
-        info["snr_min"] = float(res.cfg["sources"]["snr_min"])
+        info["snr_min"] = float(res.cfg.sources.snr_min)
         return cleaned, SubtractedModels(specs, dets, models_cl)
 
 
