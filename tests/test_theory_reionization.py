@@ -48,6 +48,17 @@ def test_bad_histories():
         TanhHistory(8.0, 2.0).duration("75-25")
 
 
+def test_unvalidated_history_is_vectorised_and_allows_long_durations():
+    """validate=False (the inference's built-ins): arrays of (z_mid, dz) give each history's
+    quantile, and a history not 90 % ionized today still has an x_e and a τ."""
+    z, dz = np.array([6.0, 8.0, 10.0]), np.array([1.0, 3.0, 5.5])
+    zq = TanhHistory(z_mid=z, dz=dz, validate=False).z_at(0.99)
+    np.testing.assert_array_equal(zq, [TanhHistory(z_mid=a, dz=b).z_at(0.99) for a, b in zip(z, dz)])
+    h = TanhHistory(z_mid=3.0, dz=8.0, validate=False)
+    assert 0.5 < float(h.xe(0.0)) < 0.9 and 0 < optical_depth(h) < 1
+    assert h == TanhHistory(z_mid=3.0, dz=8.0, validate=False) and "validate" not in repr(h)
+
+
 def test_optical_depth_matches_camb():
     """CAMB solves z_re for τ = 0.06 with its tanh-in-(1+z)^{3/2} history and helium model;
     our τ integral of that history (with helium) must return 0.06."""

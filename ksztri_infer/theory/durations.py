@@ -45,9 +45,11 @@ __all__ = [
 
 #: the named conventions (any "p-q" with 0 < p < q < 100 is also accepted by the functions)
 DURATION_CONVENTIONS = ("05-95", "10-90", "25-75")
-#: convention of the shipped grids' ``dz`` axis and of the template config's durations
+#: the package's one default duration convention: the shipped grids' ``dz`` axis, the
+#: template config's durations and a likelihood's ``dz`` when no grid says otherwise (AMBER's
+#: Δz_90, the convention of the AMBER power law; ``docs/inference.md``, "Templates")
 DEFAULT_DZ_CONVENTION = "05-95"
-#: convention assumed for files written before grids recorded one
+#: convention assumed for grid files written before grids recorded one
 LEGACY_DZ_CONVENTION = "10-90"
 
 #: Δz_50 = slope · Δz_90 + offset, fitted to AMBER histories (as used by Raghunathan et al.

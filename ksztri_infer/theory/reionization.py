@@ -35,7 +35,7 @@ f_He = n_He/n_H from Y_p (see :class:`~ksztri_infer.theory.cosmology.Cosmology`)
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -59,13 +59,22 @@ class TanhHistory:
     """x_e(z) with midpoint ``z_mid``, duration ``dz`` = z_10 − z_90 and asymmetry ``a_z``.
 
     ``a_z`` = (z_10 − z_mid)/(z_mid − z_90) (1 = symmetric tanh; > 1 a long high-z tail).
+
+    ``validate=False`` skips the checks (finite positive values, z_90 > 0). The inference's
+    built-in derived parameters use it (``docs/inference.md``, "Parameters"): τ over a
+    whole prior box, where a long history need not be 90 % ionized by today, and the
+    quantiles :meth:`z_at` of a symmetric history evaluated for arrays ``z_mid`` and ``dz``
+    at once (one history per element, e.g. a chain's samples).
     """
 
     z_mid: float
     dz: float
     a_z: float = 1.0
+    validate: bool = field(default=True, compare=False, repr=False)
 
     def __post_init__(self):
+        if not self.validate:
+            return
         _check_pos("z_mid", self.z_mid)
         _check_pos("dz", self.dz)
         _check_pos("a_z", self.a_z)
