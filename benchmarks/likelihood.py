@@ -17,10 +17,11 @@ __all__ = ["time_likelihood_call", "bench_likelihood"]
 
 def bench_likelihood(n_bins: int = 8):
     """The benchmark's :class:`~ksztri_infer.inference.likelihood.Likelihood`."""
+    from ksztri_infer.inference.components import GridComponent, TableComponent
     from ksztri_infer.inference.likelihood import Likelihood
     from ksztri_infer.inference.measurement import Measurement
     from ksztri_infer.inference.params import ParamSpace
-    from ksztri_infer.inference.templates import Component, load_grid
+    from ksztri_infer.inference.templates import load_grid
     from ksztri_infer.theory.templates import GRID_FILE, default_template_path
 
     path = default_template_path(GRID_FILE)
@@ -33,8 +34,8 @@ def bench_likelihood(n_bins: int = 8):
     sd = 0.3 * (fid + late)
     R = 0.2 ** np.abs(np.subtract.outer(np.arange(n_bins), np.arange(n_bins)))
     meas = Measurement(L, fid + late, R * np.outer(sd, sd), L_edges=edges, n_sims=400)
-    comps = [Component("ksz", "grid", meas, amplitude="A_kSZ", grid=grid, dz_convention=dzc),
-             Component("late", "table", meas, amplitude="A_late", values=late)]
+    comps = [GridComponent("ksz", meas, grid, amplitude="A_kSZ", dz_convention=dzc),
+             TableComponent("late", meas, late, amplitude="A_late")]
     space = ParamSpace({"A_kSZ": {"uniform": [0, 50]}, "A_late": {"uniform": [0, 5]},
                         "z_mid": {"uniform": [6, 12]}, "dz": {"uniform": [0.6, 7]}})
     return Likelihood(meas, comps, space, correction="hartlap")

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+from dataclasses import replace
 from pathlib import Path
 
 import h5py
@@ -14,11 +15,13 @@ from inference_helpers import EDGES8, L8, corr_cov, synthetic_grid, write_measur
 
 from ksztri_infer.cli import main
 from ksztri_infer.inference.analysis import load_analysis
-from ksztri_infer.inference.sampler import run_emcee
+from ksztri_infer.inference.sampler import SamplerSettings, run_emcee
+from ksztri_infer.theory.durations import DEFAULT_DZ_CONVENTION, duration_ratio
 
 ROOT = Path(__file__).resolve().parents[1]
 
-# the likelihood file of the issue, verbatim (a public contract)
+# the likelihood file of the issue (a public contract), with the derived duration named by its
+# definition (AMBER's fitted z_25 − z_75; architecture issue, item 2)
 ISSUE_YAML = """\
 measurement: bandpowers.json          # paths relative to this file
 covariance: {correction: hartlap}     # hartlap | sellentin_heavens | none
@@ -34,9 +37,9 @@ params:
   z_mid: {gauss: [7.69, 0.75]}
   dz: {uniform: [0.1, 40.0]}
 derived:
-  dz_50: {linear: {dz: 0.387}, offset: 0.009}
+  dz_amber_25_75: {linear: {dz: 0.387}, offset: 0.009}
 constraints:
-  - {linear: {z_mid: 1.0, dz_50: -0.5}, min: 5.5}
+  - {linear: {z_mid: 1.0, dz_amber_25_75: -0.5}, min: 5.5}
 sampler: {walkers: 32, max_steps: 20000, seed: 1}
 """
 
@@ -61,7 +64,7 @@ def test_issue_yaml_example_runs_as_written(tmp_path, capsys):
               "clkk_fit.png", "report.md"):
         assert (out / f).is_file() and (out / f).stat().st_size > 0, f
     s = json.loads((out / "summary.json").read_text())
-    assert set(s["params"]) >= {"A_fg", "z_mid", "dz", "dz_50", "tau", "dz_25_75", "z_end"}
+    assert set(s["params"]) >= {"A_fg", "z_mid", "dz", "dz_amber_25_75", "tau", "dz_tanh_25_75", "z_end"}
     for n in ("A_fg", "z_mid", "dz"):
         assert {"mean", "std", "limits_68", "limits_95"} <= set(s["params"][n])
     assert "upper_95" in s["params"]["A_fg"] and "upper_95" in s["params"]["dz"]
@@ -75,7 +78,12 @@ def test_issue_yaml_example_runs_as_written(tmp_path, capsys):
     ch = np.loadtxt(out / "chain.txt")
     z, dz = ch[:, 2 + names.index("z_mid")], ch[:, 2 + names.index("dz")]
     assert np.all(z - 0.5 * (0.387 * dz + 0.009) >= 5.5)
-    np.testing.assert_allclose(ch[:, 2 + names.index("dz_50")], 0.387 * dz + 0.009, rtol=1e-8)
+    np.testing.assert_allclose(ch[:, 2 + names.index("dz_amber_25_75")], 0.387 * dz + 0.009, rtol=1e-8)
+    # without a grid, dz is in the default convention 05-95 (AMBER's Δz_90), and the tanh
+    # history's own z_25 − z_75 is reported under its own name, next to AMBER's fitted one
+    assert s["dz_convention"] == "05-95"
+    np.testing.assert_allclose(ch[:, 2 + names.index("dz_tanh_25_75")],
+                               duration_ratio("25-75", "05-95") * dz, rtol=1e-8)
     text = (out / "report.md").read_text()
     assert "at 95%" in text and "probability to exceed" in text and "autocorrelation" in text
     assert main(["report", "--chains", str(out), "--out", str(tmp_path / "rep.md"), "--quiet"]) == 0
@@ -85,6 +93,7 @@ def test_issue_yaml_example_runs_as_written(tmp_path, capsys):
     assert ISSUE_YAML in shipped
     a = load_analysis(ROOT / "likelihoods" / "example_power_law.yaml")
     assert a.likelihood.free == ["A_fg", "z_mid", "dz"]
+    assert a.dz_convention == DEFAULT_DZ_CONVENTION == "05-95"
     assert load_analysis("example_power_law").fingerprint == a.fingerprint  # found by name
 
 
@@ -146,17 +155,17 @@ def test_interrupted_run_resumes_identically(tmp_path):
             raise KeyboardInterrupt
         return real(x)
 
-    kw = dict(walkers=12, max_steps=300, seed=7, check_every=20, tau_factor=1000,
-              fingerprint=an.fingerprint)
+    st = SamplerSettings(walkers=12, max_steps=300, seed=7, check_every=20, tau_factor=1000, progress=False)
+    kw = dict(fingerprint=an.fingerprint)
     lik.logpost = flaky
     with pytest.raises(KeyboardInterrupt):
-        run_emcee(lik, tmp_path / "x", **kw)
+        run_emcee(lik, tmp_path / "x", st, **kw)
     del lik.logpost
     part = _chain(tmp_path / "x")
     assert 0 < part.shape[0] < 300
-    r = run_emcee(lik, tmp_path / "x", **kw)
+    r = run_emcee(lik, tmp_path / "x", st, **kw)
     assert r.resumed and r.n_steps == 300
-    run_emcee(lik, tmp_path / "y", **kw)
+    run_emcee(lik, tmp_path / "y", st, **kw)
     np.testing.assert_array_equal(_chain(tmp_path / "x"), _chain(tmp_path / "y"))
 
 
@@ -187,9 +196,9 @@ def test_ctrl_c_in_ksztri_sample_then_rerun(tmp_path, monkeypatch, capsys):
 
 def test_process_pool_gives_the_same_chain(tmp_path):
     an = load_analysis(_small_problem(tmp_path))
-    kw = dict(walkers=12, max_steps=40, seed=7, check_every=20, tau_factor=1000, fingerprint=an.fingerprint)
-    run_emcee(an.likelihood, tmp_path / "serial", **kw)
-    run_emcee(an.likelihood, tmp_path / "pool", pool=2, **kw)
+    st = SamplerSettings(walkers=12, max_steps=40, seed=7, check_every=20, tau_factor=1000, progress=False)
+    run_emcee(an.likelihood, tmp_path / "serial", st, fingerprint=an.fingerprint)
+    run_emcee(an.likelihood, tmp_path / "pool", replace(st, pool=2), fingerprint=an.fingerprint)
     np.testing.assert_array_equal(_chain(tmp_path / "serial"), _chain(tmp_path / "pool"))
 
 

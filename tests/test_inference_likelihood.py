@@ -179,12 +179,12 @@ def test_tanh_builtins_against_theory():
     for z, dz in ((7.0, 1.0), (8.3, 2.7), (10.5, 5.5), (12.5, 1.0)):  # last one off the table
         h = TanhHistory(z_mid=z, dz=dz)
         assert b.tau(z, dz)[0] == pytest.approx(optical_depth(h), rel=2e-4)
-        assert b.dz_25_75(z, dz) == pytest.approx(h.duration("25-75"), rel=1e-10)
+        assert b.dz_tanh_25_75(z, dz) == pytest.approx(h.duration("25-75"), rel=1e-10)
         assert b.z_end(z, dz) == pytest.approx(float(h.z_at(0.99)), rel=1e-10)
     b95 = TanhBuiltins("05-95", z_range=(6, 11), dz_range=(0.5, 8))
     h = TanhHistory.from_duration(8.0, 3.0, "05-95")
     assert b95.tau(8.0, 3.0)[0] == pytest.approx(optical_depth(h), rel=2e-4)
-    assert b95.dz_25_75(8.0, 3.0) == pytest.approx(h.duration("25-75"), rel=1e-10)
+    assert b95.dz_tanh_25_75(8.0, 3.0) == pytest.approx(h.duration("25-75"), rel=1e-10)
 
 
 def test_external_tau_and_d3000_terms(tmp_path):

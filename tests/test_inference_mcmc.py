@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 from inference_helpers import (
@@ -25,12 +27,8 @@ from ksztri_infer.inference.sampler import chain_samples, run_emcee
 
 def _run(lik_path, out, **kw):
     a = load_analysis(lik_path)
-    s = a.sampler
-    opts = dict(walkers=s["walkers"], max_steps=s["max_steps"], seed=s["seed"],
-                check_every=s["check_every"], tau_factor=s["tau_factor"], ball=s["ball"],
-                fingerprint=a.fingerprint)
-    opts.update(kw)
-    r = run_emcee(a.likelihood, out, **opts)
+    settings = replace(a.sampler, pool=1, progress=False, **kw)
+    r = run_emcee(a.likelihood, out, settings, fingerprint=a.fingerprint)
     x, lp, dis, th = chain_samples(r.path, r.autocorr_time)
     summary, _, _ = build_summary(a, r, x, lp, dis, th)
     return a, r, summary
@@ -118,8 +116,9 @@ def test_zmid_dz_posterior_from_grid_matches_brute_force(tmp_path):
         lo, hi = hpd_limits(x, p)
         np.testing.assert_allclose(s["params"][name]["limits_95"], [lo, hi], rtol=0.03)
         assert s["params"][name]["mean"] == pytest.approx(np.sum(x * p) / p.sum(), rel=0.02)
-    # built-in derived parameters of the history are reported (grid's default convention 10-90)
-    assert {"tau", "dz_25_75", "z_end"} <= set(s["params"])
+    # built-in derived parameters of the history are reported; a grid file that records no
+    # dz_convention is a file written before grids did: read as LEGACY_DZ_CONVENTION (10-90)
+    assert {"tau", "dz_tanh_25_75", "z_end"} <= set(s["params"])
     assert s["dz_convention"] == "10-90"
 
 

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import sys
 import time
+from dataclasses import replace
 
 
 def add_arguments(p):
@@ -39,17 +40,15 @@ def run(args) -> int:
         overrides.setdefault("sampler", {})["max_steps"] = args.max_steps
     analysis = load_analysis(args.likelihood, measurement=args.measurement, overrides=overrides)
     s = analysis.sampler
-    progress = s["progress"] and not args.quiet and sys.stderr.isatty()
+    settings = replace(s, progress=s.progress and not args.quiet and sys.stderr.isatty())
     try:
-        result = run_emcee(analysis.likelihood, args.out, walkers=s["walkers"], max_steps=s["max_steps"],
-                           seed=s["seed"], check_every=s["check_every"], tau_factor=s["tau_factor"],
-                           pool=s["pool"], ball=s["ball"], progress=progress,
-                           fingerprint=analysis.fingerprint, analysis=analysis)
+        result = run_emcee(analysis.likelihood, args.out, settings, fingerprint=analysis.fingerprint,
+                           analysis=analysis)
     except KeyboardInterrupt:
         print(f"ksztri sample: interrupted; the chain so far is in {args.out}/chain.h5 — rerun the "
               "same command to continue it", file=sys.stderr)
         return 130
-    summary = write_outputs(analysis, result, args.out, seed=s["seed"])
+    summary = write_outputs(analysis, result, args.out, seed=s.seed)
     if not args.quiet:
         print(f"{result.n_steps} steps × {result.n_walkers} walkers"
               f"{' (resumed)' if result.resumed else ''}, converged: {summary['converged']}, "

@@ -2,8 +2,16 @@
 
 (docs/inference.md, "The likelihood file"; likelihoods/README.md.) Paths in the file are
 relative to the file. Loaded with ``yaml.safe_load`` (:func:`ksztri_infer.config.load_yaml`)
-and validated with the package's :class:`~ksztri_infer.config.Field` schema: every
-problem is one :class:`~ksztri_infer.config.ConfigError` naming the key.
+and validated with :func:`ksztri_infer.config.validate_config` into frozen, typed objects
+(:data:`ANALYSIS_SCHEMA` → ``AnalysisConfig``; each component → ``ComponentConfig`` and
+``TemplateConfig``; ``sampler`` → :class:`~ksztri_infer.inference.sampler.SamplerSettings`):
+every problem is one :class:`~ksztri_infer.config.ConfigError` naming the key. The free-form
+sections ``params``, ``derived`` and ``constraints`` are validated by
+:class:`~ksztri_infer.inference.params.ParamSpace`.
+
+:func:`build_analysis` is a composition of named steps: the measurement, the components
+(one class per template kind), the parameter space, the history and its duration
+convention, the external terms, the support box and the covariance correction.
 """
 
 from __future__ import annotations
@@ -15,28 +23,17 @@ from pathlib import Path
 
 import numpy as np
 
-from ..config import ConfigError, Field, load_yaml, validate
-from .likelihood import CORRECTIONS, Likelihood
+from ..config import ConfigError, Field, as_dict, load_yaml, positive, validate_config
+from ..theory.durations import DEFAULT_DZ_CONVENTION, parse_dz_convention
+from ..theory.templates import TemplateGrid
+from .components import Component, GridComponent, PowerLawComponent, TableComponent
+from .likelihood import CORRECTIONS, D3000Term, History, Likelihood, TauTerm
 from .measurement import Measurement, load_measurement
 from .params import ParamSpace
-from .templates import (
-    DEFAULT_DZ_CONVENTION,
-    Component,
-    header_convention,
-    load_grid,
-    match_table,
-    read_table,
-)
+from .sampler import SAMPLER_SCHEMA, SamplerSettings
+from .templates import header_convention, load_grid, match_table, read_table
 
 __all__ = ["ANALYSIS_SCHEMA", "Analysis", "load_analysis", "build_analysis", "shipped_likelihood"]
-
-
-def _pos(v):
-    return v > 0
-
-
-def _is_int_or_mpi(v):
-    return (isinstance(v, int) and not isinstance(v, bool) and v >= 1) or v == "mpi"
 
 
 ANALYSIS_SCHEMA = {
@@ -47,8 +44,7 @@ ANALYSIS_SCHEMA = {
     "covariance": {
         "correction": Field(str, default="auto", choices=("auto",) + CORRECTIONS,
                             doc="auto: hartlap when n_sims is known, else none"),
-        "n_sims": Field(int, default=None, nullable=True, check=_pos, why="must be > 0",
-                        doc="overrides the measurement's n_sims"),
+        "n_sims": positive(int, default=None, nullable=True, doc="overrides the measurement's n_sims"),
     },
     "components": Field(list, check=lambda v: len(v) >= 1, why="must list at least one component"),
     "params": Field(dict, check=lambda v: len(v) >= 1, why="must declare at least one parameter"),
@@ -59,7 +55,7 @@ ANALYSIS_SCHEMA = {
         "dz": Field(str, default="dz"),
         "dz_convention": Field(str, default=None, nullable=True,
                                doc="convention of the duration parameter; default: the grid's, "
-                                   "else '10-90'"),
+                                   f"else DEFAULT_DZ_CONVENTION ({DEFAULT_DZ_CONVENTION!r})"),
     },
     "external": {
         "tau": Field(dict, default=None, nullable=True, doc="{value, sigma}"),
@@ -67,19 +63,7 @@ ANALYSIS_SCHEMA = {
                        doc="{value, sigma, late: number|param, grid: FILE (default: the first "
                            "grid component)}"),
     },
-    "sampler": {
-        "walkers": Field(int, default=32, check=lambda v: v >= 4, why="must be ≥ 4"),
-        "max_steps": Field(int, default=20000, check=_pos, why="must be > 0"),
-        "seed": Field(int, default=1),
-        "check_every": Field(int, default=200, check=_pos, why="must be > 0"),
-        "tau_factor": Field(float, default=50.0, check=_pos, why="must be > 0",
-                            doc="converged when the chain is longer than tau_factor × τ_int"),
-        "pool": Field((int, str), default=1, check=_is_int_or_mpi,
-                      why="must be a number of processes ≥ 1 or 'mpi'"),
-        "ball": Field(float, default=1e-3, check=_pos, why="must be > 0",
-                      doc="walker ball radius around the MAP, in units of each prior's width"),
-        "progress": Field(bool, default=True),
-    },
+    "sampler": SAMPLER_SCHEMA,
 }
 
 _COMPONENT_SCHEMA = {
@@ -98,8 +82,8 @@ _TEMPLATE_SCHEMA = {
 }
 
 _EXT_SCHEMA = {
-    "tau": {"value": Field(float), "sigma": Field(float, check=_pos, why="must be > 0")},
-    "d3000": {"value": Field(float), "sigma": Field(float, check=_pos, why="must be > 0"),
+    "tau": {"value": Field(float), "sigma": positive(float)},
+    "d3000": {"value": Field(float), "sigma": positive(float),
               "late": Field((float, str), default=0.0), "grid": Field(str, default=None, nullable=True)},
 }
 
@@ -109,7 +93,7 @@ class Analysis:
     """A validated likelihood file: config, measurement, likelihood and a fingerprint."""
 
     path: Path | None
-    config: dict
+    config: object  # the frozen AnalysisConfig (validate_config of ANALYSIS_SCHEMA)
     measurement: Measurement
     likelihood: Likelihood
     fingerprint: str
@@ -117,8 +101,9 @@ class Analysis:
     convention: str | None
 
     @property
-    def sampler(self) -> dict:
-        return self.config["sampler"]
+    def sampler(self) -> SamplerSettings:
+        """The ``sampler`` section as a frozen :class:`SamplerSettings`."""
+        return SamplerSettings(**as_dict(self.config.sampler))
 
 
 def _resolve(base: Path | None, p: str) -> Path:
@@ -165,113 +150,168 @@ def load_analysis(path, measurement=None, overrides: dict | None = None) -> Anal
 def build_analysis(raw: dict, base: Path | None = None, measurement=None,
                    path: Path | None = None) -> Analysis:
     """Build an :class:`Analysis` from a likelihood-file mapping (see module doc)."""
-    cfg = validate(raw, ANALYSIS_SCHEMA)
-    # the fingerprint covers what defines the posterior (not the sampler's run settings, so
-    # a rerun with a larger step cap continues the chain), plus every input file's bytes
-    ident = {k: v for k, v in cfg.items() if k != "sampler"}
-    h = hashlib.sha256(json.dumps(ident, sort_keys=True, default=str).encode())
+    cfg = validate_config(raw, ANALYSIS_SCHEMA, "AnalysisConfig")
+    digest = _config_digest(cfg)
+    meas = _measurement(cfg, base, measurement, digest)
+    comps, grids = _components(cfg.components, base, meas, digest)
+    space = ParamSpace(cfg.params, cfg.derived or {}, cfg.constraints or [])
+    history, dz_conv = _history(cfg.history, space, [dzc for _, dzc, _ in grids])
+    external = _external(cfg, base, grids, digest, history)
+    lo_box, hi_box = _support_box(space, comps)
+    correction, n_sims = _correction(cfg.covariance, meas)
+    lik = Likelihood(meas, comps, space, correction=correction, n_sims=n_sims, external=external,
+                     history=history)
+    lik.feasible_point = space.check_feasible(lo_box, hi_box)
+    lik.support_box = (lo_box, hi_box)
+    return Analysis(path=path, config=cfg, measurement=meas, likelihood=lik,
+                    fingerprint=digest.hexdigest()[:16],
+                    dz_convention=history.dz_convention if history else dz_conv,
+                    convention=meas.convention or next((c.convention for c in comps if c.convention), None))
+
+
+def _config_digest(cfg):
+    """sha256 of what defines the posterior: the config without the sampler's run settings (so a
+    rerun with a larger step cap continues the chain); every input file is added as it is read."""
+    ident = {k: v for k, v in as_dict(cfg).items() if k != "sampler"}
+    return hashlib.sha256(json.dumps(ident, sort_keys=True, default=str).encode())
+
+
+def _measurement(cfg, base, measurement, digest) -> Measurement:
+    """The measurement (``--measurement`` replaces the file's), L cut applied."""
     if measurement is not None:
         mpath = Path(measurement)
-    elif cfg["measurement"] is not None:
-        mpath = _resolve(base, cfg["measurement"])
+    elif cfg.measurement is not None:
+        mpath = _resolve(base, cfg.measurement)
     else:
         raise ConfigError("missing required config key measurement (or give --measurement)")
-    meas = load_measurement(mpath, cfg["L_min"], cfg["L_max"])
-    _file_digest(h, mpath)
-    comps, dz_convs, grid_extra = [], [], None
-    names = set()
-    for i, craw in enumerate(cfg["components"]):
-        c = validate(craw, _COMPONENT_SCHEMA, prefix=f"components[{i}].")
-        if c["name"] in names:
-            raise ConfigError(f"components[{i}].name {c['name']!r} is used twice")
-        names.add(c["name"])
-        t = validate(c["template"], _TEMPLATE_SCHEMA, prefix=f"components[{i}].template.")
-        what = f"components[{i}] ({c['name']})"
-        if (t["grid"] is None) == (t["table"] is None):
+    meas = load_measurement(mpath, cfg.L_min, cfg.L_max)
+    _file_digest(digest, mpath)
+    return meas
+
+
+def _components(raws, base, meas, digest) -> tuple[list[Component], list[tuple]]:
+    """The model components, and ``(grid, dz_convention, extra)`` of every grid file read."""
+    comps, grids, names = [], [], set()
+    for i, craw in enumerate(raws):
+        c = validate_config(as_dict(craw), _COMPONENT_SCHEMA, "ComponentConfig", prefix=f"components[{i}].")
+        if c.name in names:
+            raise ConfigError(f"components[{i}].name {c.name!r} is used twice")
+        names.add(c.name)
+        t = validate_config(as_dict(c.template), _TEMPLATE_SCHEMA, "TemplateConfig",
+                            prefix=f"components[{i}].template.")
+        what = f"components[{i}] ({c.name})"
+        if (t.grid is None) == (t.table is None):
             raise ConfigError(f"{what}.template needs exactly one of grid, table")
-        if t["grid"] is not None:
-            if t["scaling"] is not None:
-                raise ConfigError(f"{what}.template: scaling applies to tables, not grids")
-            gpath = _resolve(base, t["grid"])
-            grid, dzc, extra = load_grid(gpath, component=t["component"])
-            _file_digest(h, gpath)
-            comp = Component(c["name"], "grid", meas, amplitude=c["amplitude"], grid=grid,
-                             convention=t["convention"] or grid.convention, dz_convention=dzc,
-                             source=str(gpath), grid_extra=extra)
-            dz_convs.append(dzc)
-            if grid_extra is None and "d3000_pksz" in extra:
-                grid_extra = (grid, extra)
+        if t.grid is not None:
+            comp, grid_file = _grid_component(c, t, what, base, meas, digest)
+            grids.append(grid_file)
         else:
-            tpath = _resolve(base, t["table"])
-            L, vals, header = read_table(tpath, column=t["column"])
-            _file_digest(h, tpath)
-            values = match_table(L, vals, meas, f"{what} table {tpath}")
-            conv = t["convention"] or header_convention(header)
-            if t["scaling"] is None:
-                comp = Component(c["name"], "table", meas, amplitude=c["amplitude"], values=values,
-                                 convention=conv, source=str(tpath))
-            else:
-                sc = t["scaling"]
-                if set(sc) != {"power_law"} or not isinstance(sc["power_law"], dict):
-                    raise ConfigError(f"{what}.template.scaling must be {{power_law: {{pivot: ..., "
-                                      f"index: ...}}}}, got {sc!r}")
-                pl = sc["power_law"]
-                unknown = sorted(set(pl) - {"pivot", "index"})
-                if unknown or not isinstance(pl.get("pivot"), dict) or not isinstance(pl.get("index"), dict):
-                    raise ConfigError(f"{what}.template.scaling.power_law needs mappings pivot and index")
-                comp = Component(c["name"], "power_law", meas, amplitude=c["amplitude"], values=values,
-                                 pivot=pl["pivot"], index=pl["index"], convention=conv,
-                                 source=str(tpath))
+            comp = _table_component(c, t, what, base, meas, digest)
         if meas.convention is not None and comp.convention is not None and comp.convention != meas.convention:
             raise ValueError(f"{what}: template normalisation convention {comp.convention!r} differs "
                              f"from the measurement's {meas.convention!r}; convert one of them")
         comps.append(comp)
-    space = ParamSpace(cfg["params"], cfg["derived"] or {}, cfg["constraints"] or [])
-    # history and duration convention
-    if len(set(dz_convs)) > 1:
-        raise ValueError(f"grid components use different duration conventions {sorted(set(dz_convs))}")
-    hcfg = cfg["history"]
-    dz_conv = hcfg["dz_convention"] or (dz_convs[0] if dz_convs else None)
-    if dz_convs and hcfg["dz_convention"] and hcfg["dz_convention"] != dz_convs[0]:
-        raise ValueError(f"history.dz_convention {hcfg['dz_convention']!r} differs from the grid's "
-                         f"dz_convention {dz_convs[0]!r}")
+    return comps, grids
+
+
+def _grid_component(c, t, what, base, meas, digest):
+    if t.scaling is not None:
+        raise ConfigError(f"{what}.template: scaling applies to tables, not grids")
+    gpath = _resolve(base, t.grid)
+    grid, dzc, extra = load_grid(gpath, component=t.component)
+    _file_digest(digest, gpath)
+    comp = GridComponent(c.name, meas, grid, amplitude=c.amplitude,
+                         convention=t.convention or grid.convention, dz_convention=dzc, source=str(gpath),
+                         grid_extra=extra)
+    return comp, (grid, dzc, extra)
+
+
+def _table_component(c, t, what, base, meas, digest):
+    tpath = _resolve(base, t.table)
+    L, vals, header = read_table(tpath, column=t.column)
+    _file_digest(digest, tpath)
+    values = match_table(L, vals, meas, f"{what} table {tpath}")
+    conv = t.convention or header_convention(header)
+    if t.scaling is None:
+        return TableComponent(c.name, meas, values, amplitude=c.amplitude, convention=conv, source=str(tpath))
+    pivot, index = _power_law(what, as_dict(t.scaling))
+    return PowerLawComponent(c.name, meas, values, pivot, index, amplitude=c.amplitude, convention=conv,
+                             source=str(tpath))
+
+
+def _power_law(what, sc: dict) -> tuple[dict, dict]:
+    """(pivot, index) of a ``scaling: {power_law: {pivot: {...}, index: {...}}}`` mapping."""
+    if set(sc) != {"power_law"} or not isinstance(sc["power_law"], dict):
+        raise ConfigError(f"{what}.template.scaling must be {{power_law: {{pivot: ..., "
+                          f"index: ...}}}}, got {sc!r}")
+    pl = sc["power_law"]
+    unknown = sorted(set(pl) - {"pivot", "index"})
+    if unknown or not isinstance(pl.get("pivot"), dict) or not isinstance(pl.get("index"), dict):
+        raise ConfigError(f"{what}.template.scaling.power_law needs mappings pivot and index")
+    return pl["pivot"], pl["index"]
+
+
+def _history(hcfg, space: ParamSpace, grid_convs: list) -> tuple[History | None, str | None]:
+    """The tanh history of the built-ins (when the midpoint and duration parameters exist) and
+    the duration convention: ``history.dz_convention``, else the grids', else
+    :data:`~ksztri_infer.theory.durations.DEFAULT_DZ_CONVENTION`."""
+    if len(set(grid_convs)) > 1:
+        raise ValueError(f"grid components use different duration conventions {sorted(set(grid_convs))}")
+    dz_conv = hcfg.dz_convention or (grid_convs[0] if grid_convs else None)
+    if grid_convs and hcfg.dz_convention and hcfg.dz_convention != grid_convs[0]:
+        raise ValueError(f"history.dz_convention {hcfg.dz_convention!r} differs from the grid's "
+                         f"dz_convention {grid_convs[0]!r}")
     vnames = set(space.names) | set(space.derived)
-    history = None
-    if hcfg["z_mid"] in vnames and hcfg["dz"] in vnames:
-        try:
-            from ..theory.reionization import TanhHistory
+    if not (hcfg.z_mid in vnames and hcfg.dz in vnames):
+        return None, dz_conv
+    conv = dz_conv or DEFAULT_DZ_CONVENTION
+    try:
+        parse_dz_convention(conv)
+    except ValueError as exc:
+        raise ConfigError(f"history.dz_convention: {exc}") from None
+    return History(hcfg.z_mid, hcfg.dz, conv), dz_conv
 
-            TanhHistory(z_mid=10.0, dz=1.0).duration(dz_conv or DEFAULT_DZ_CONVENTION)
-        except ValueError as exc:
-            raise ConfigError(f"history.dz_convention: {exc}") from None
-        history = (hcfg["z_mid"], hcfg["dz"], dz_conv or DEFAULT_DZ_CONVENTION)
-    # external Gaussian terms
+
+def _external(cfg, base, grids, digest, history) -> dict:
+    """The optional Gaussian terms on τ and D_3000 (typed :class:`TauTerm`, :class:`D3000Term`)."""
     external = {}
-    ecfg = cfg["external"]
-    if ecfg["tau"] is not None:
-        external["tau"] = validate(ecfg["tau"], _EXT_SCHEMA["tau"], prefix="external.tau.")
-    if ecfg["d3000"] is not None:
-        d = validate(ecfg["d3000"], _EXT_SCHEMA["d3000"], prefix="external.d3000.")
-        if d["grid"] is not None:
-            gpath = _resolve(base, d["grid"])
-            g, _, extra = load_grid(gpath)
-            _file_digest(h, gpath)
-            grid_extra = (g, extra)
-        if grid_extra is None or "d3000_pksz" not in grid_extra[1]:
-            raise ConfigError("external.d3000 needs a theory grid with a d3000_pksz table "
-                              "(a grid component, or external.d3000.grid)")
-        g, extra = grid_extra
-        from ..theory.templates import TemplateGrid
+    ecfg = cfg.external
+    if ecfg.tau is not None:
+        t = validate_config(as_dict(ecfg.tau), _EXT_SCHEMA["tau"], "TauConfig", prefix="external.tau.")
+        external["tau"] = TauTerm(value=t.value, sigma=t.sigma)
+    if ecfg.d3000 is not None:
+        d = validate_config(as_dict(ecfg.d3000), _EXT_SCHEMA["d3000"], "D3000Config",
+                            prefix="external.d3000.")
+        external["d3000"] = D3000Term(value=d.value, sigma=d.sigma, late=d.late,
+                                      table=_d3000_table(d, base, grids, digest))
+    if external and history is None:
+        raise ConfigError(f"external {sorted(external)} needs parameters {cfg.history.z_mid!r} and "
+                          f"{cfg.history.dz!r} (see history)")
+    return external
 
-        tab = extra["d3000_pksz"]
-        if tab.ndim != 2:
-            raise ConfigError("external.d3000: grids with an a_z axis are not supported for D_3000")
-        d["table"] = TemplateGrid([1.0], g.axes[0], g.axes[1], tab[..., None])
-        external["d3000"] = d
-    if (external and history is None):
-        raise ConfigError(f"external {sorted(external)} needs parameters {hcfg['z_mid']!r} and "
-                          f"{hcfg['dz']!r} (see history)")
-    # support: narrow the prior box by the grid axes, then check the constraints
+
+def _d3000_table(d, base, grids, digest) -> TemplateGrid:
+    """One-bin grid of the patchy D_3000 over (z_mid, Δz): the ``d3000_pksz`` table of
+    ``external.d3000.grid``, else of the first grid component that has one."""
+    grid_extra = next(((g, extra) for g, _, extra in grids if "d3000_pksz" in extra), None)
+    if d.grid is not None:
+        gpath = _resolve(base, d.grid)
+        g, _, extra = load_grid(gpath)
+        _file_digest(digest, gpath)
+        grid_extra = (g, extra)
+    if grid_extra is None or "d3000_pksz" not in grid_extra[1]:
+        raise ConfigError("external.d3000 needs a theory grid with a d3000_pksz table "
+                          "(a grid component, or external.d3000.grid)")
+    g, extra = grid_extra
+    tab = extra["d3000_pksz"]
+    if tab.ndim != 2:
+        raise ConfigError("external.d3000: grids with an a_z axis are not supported for D_3000")
+    return TemplateGrid([1.0], g.axes[0], g.axes[1], tab[..., None])
+
+
+def _support_box(space: ParamSpace, comps) -> tuple[np.ndarray, np.ndarray]:
+    """The prior box of the free parameters narrowed by the templates' supports (grid axes);
+    ValueError if a fixed parameter lies outside a template's range."""
     lo_box, hi_box = space.box()
     for comp in comps:
         for nm, (a, b) in comp.support.items():
@@ -281,17 +321,16 @@ def build_analysis(raw: dict, base: Path | None = None, measurement=None,
             elif nm in space.fixed and not (a <= space.fixed[nm] <= b):
                 raise ValueError(f"fixed {nm} = {space.fixed[nm]:g} is outside component "
                                  f"{comp.name}'s range [{a:g}, {b:g}]")
-    corr = cfg["covariance"]["correction"]
-    n_sims = cfg["covariance"]["n_sims"] if cfg["covariance"]["n_sims"] is not None else meas.n_sims
+    return lo_box, hi_box
+
+
+def _correction(cov_cfg, meas: Measurement) -> tuple[str, int | None]:
+    """(covariance correction, n_sims): ``auto`` is ``hartlap`` when n_sims is known, else ``none``."""
+    n_sims = cov_cfg.n_sims if cov_cfg.n_sims is not None else meas.n_sims
+    corr = cov_cfg.correction
     if corr == "auto":
         corr = "hartlap" if n_sims is not None else "none"
-    lik = Likelihood(meas, comps, space, correction=corr, n_sims=n_sims, external=external,
-                     history=history)
-    lik.feasible_point = space.check_feasible(lo_box, hi_box)
-    lik.support_box = (lo_box, hi_box)
-    return Analysis(path=path, config=cfg, measurement=meas, likelihood=lik,
-                    fingerprint=h.hexdigest()[:16], dz_convention=history[2] if history else dz_conv,
-                    convention=meas.convention or next((c.convention for c in comps if c.convention), None))
+    return corr, n_sims
 
 
 def measurement_summary(meas: Measurement) -> dict:

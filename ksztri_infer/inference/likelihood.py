@@ -16,6 +16,8 @@ arrays: a grid template costs one interpolator call, the χ² one 8×8 product.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -23,9 +25,37 @@ from ..theory.templates import TemplateGrid
 from .measurement import Measurement
 from .params import ParamSpace, TanhBuiltins
 
-__all__ = ["Likelihood", "hartlap_factor", "CORRECTIONS"]
+__all__ = ["Likelihood", "hartlap_factor", "CORRECTIONS", "History", "TauTerm", "D3000Term"]
 
 CORRECTIONS = ("hartlap", "sellentin_heavens", "none")
+
+
+class History(NamedTuple):
+    """The parameters of the tanh history: midpoint and duration names, the duration's
+    convention ('05-95', ...; docs/inference.md, "Parameters")."""
+
+    z_mid: str
+    dz: str
+    dz_convention: str
+
+
+@dataclass(frozen=True)
+class TauTerm:
+    """Gaussian term on the optical depth: value ± sigma (dimensionless)."""
+
+    value: float
+    sigma: float
+
+
+@dataclass(frozen=True)
+class D3000Term:
+    """Gaussian term on the kSZ power D_3000 = patchy + late [μK²]: value ± sigma; ``late`` a
+    number or a parameter name; ``table`` a one-bin :class:`TemplateGrid` of the patchy part."""
+
+    value: float
+    sigma: float
+    late: float | str
+    table: TemplateGrid
 
 
 def hartlap_factor(n_sims: int, n_bins: int) -> float:
@@ -42,15 +72,13 @@ def hartlap_factor(n_sims: int, n_bins: int) -> float:
 class Likelihood:
     """ln posterior of the free parameters ``space.free`` (module doc).
 
-    ``components``: :class:`~ksztri_infer.inference.templates.Component` list. ``external``:
-    optional ``{"d3000": {value, sigma, late, table}, "tau": {value, sigma}}`` where
-    ``table`` is a one-bin :class:`TemplateGrid` of the patchy D_3000 and ``late`` a number
-    or a parameter name. ``history``: (z_mid name, dz name, dz_convention) or None.
+    ``components``: :class:`~ksztri_infer.inference.components.Component` list. ``external``:
+    optional ``{"tau": TauTerm, "d3000": D3000Term}``. ``history``: a :class:`History` or None.
     """
 
     def __init__(self, meas: Measurement, components: list, space: ParamSpace,
                  correction: str = "hartlap", n_sims: int | None = None, external: dict | None = None,
-                 history: tuple | None = None):
+                 history: History | None = None):
         if correction not in CORRECTIONS:
             raise ValueError(f"covariance.correction must be one of {list(CORRECTIONS)}, got {correction!r}")
         self.meas, self.components, self.space = meas, list(components), space
@@ -134,8 +162,8 @@ class Likelihood:
                                      "(or as a derived parameter)")
                 used.add(nm)
         ext = external or {}
-        if "d3000" in ext and isinstance(ext["d3000"].get("late"), str):
-            nm = ext["d3000"]["late"]
+        if "d3000" in ext and isinstance(ext["d3000"].late, str):
+            nm = ext["d3000"].late
             if nm not in known:
                 raise ValueError(f"external.d3000.late names unknown parameter {nm!r}")
             used.add(nm)
@@ -160,10 +188,10 @@ class Likelihood:
             if self.builtins is None:
                 raise ValueError("external.tau needs a reionization history: parameters named z_mid and "
                                  "dz (or history: {z_mid: NAME, dz: NAME})")
-            t = ext["tau"]
+            t: TauTerm = ext["tau"]
             iz, idz = self.index[self.history[0]], self.index[self.history[1]]
             tf = self.builtins.tau_fast
-            mu, sig = float(t["value"]), float(t["sigma"])
+            mu, sig = float(t.value), float(t.sigma)
 
             def tau_term(v, iz=iz, idz=idz, mu=mu, sig=sig):
                 x = tf(v[iz], v[idz])
@@ -173,17 +201,17 @@ class Likelihood:
                 return -0.5 * u * u
             out.append(tau_term)
         if "d3000" in ext:
-            t = ext["d3000"]
+            t: D3000Term = ext["d3000"]
             if self.history is None:
                 raise ValueError("external.d3000 needs parameters z_mid and dz")
-            tab: TemplateGrid = t["table"]
+            tab = t.table
             (zlo, zhi), (dlo, dhi) = (float(tab.axes[0][0]), float(tab.axes[0][-1])), (
                 float(tab.axes[1][0]), float(tab.axes[1][-1]))
             iz, idz = self.index[self.history[0]], self.index[self.history[1]]
-            late = t.get("late", 0.0)
+            late = t.late
             il = self.index[late] if isinstance(late, str) else None
             late = 0.0 if il is not None else float(late)
-            mu, sig = float(t["value"]), float(t["sigma"])
+            mu, sig = float(t.value), float(t.sigma)
             ev = tab.eval
 
             def d3000_term(v, iz=iz, idz=idz, mu=mu, sig=sig):

@@ -9,9 +9,12 @@
   affine map of the base vector (D p + e).
 * Constraints: ``min ≤ Σ_k c_k p_k ≤ max`` (names may be derived); also affine in the base
   parameters, checked for feasibility over the prior box with a linear programme.
-* Built-ins of the tanh history (when the analysis has a midpoint and a duration): the
-  optical depth ``tau`` (the package's :func:`optical_depth`, tabulated once and
-  interpolated), ``dz_25_75`` = z_25 − z_75 and ``z_end`` = z_99 (x_e = 0.99).
+* Built-ins of the tanh history (when the analysis has a midpoint and a duration), the
+  theory layer's :class:`~ksztri_infer.theory.reionization.TanhHistory` (symmetric) at
+  (z_mid, dz): the optical depth ``tau`` (:func:`optical_depth`, tabulated once and
+  interpolated), ``dz_tanh_25_75`` = z_25 − z_75 of that history (not AMBER's fitted
+  Δz_50, which a file defines as a linear derived parameter) and ``z_end`` = z_99
+  (x_e = 0.99).
 """
 
 from __future__ import annotations
@@ -21,12 +24,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..config import as_dict
+from ..theory.durations import DEFAULT_DZ_CONVENTION
 from ..theory.reionization import TanhHistory, optical_depth
 from ..theory.templates import TemplateGrid
 
 __all__ = ["Prior", "ParamSpace", "TanhBuiltins", "parse_prior", "BUILTIN_DERIVED"]
 
-BUILTIN_DERIVED = ("tau", "dz_25_75", "z_end")
+#: derived parameters of the tanh history added to every analysis with (z_mid, dz)
+BUILTIN_DERIVED = ("tau", "dz_tanh_25_75", "z_end")
 _GAUSS_SPAN = 8.0  # a Gaussian prior's box for tables, LP and the grid: mu ± 8 sigma
 
 
@@ -134,10 +140,12 @@ class ParamSpace:
     ``names``: every base parameter in declaration order; ``free``: the sampled ones (the
     order of the sampler's vector). ``derived`` maps name → (coefficient dict over base
     names, offset) after substitution. ``constraints``: list of (coeff dict over base names,
-    lo, hi, text).
+    lo, hi, text). The three sections are the likelihood file's free-form ``params``,
+    ``derived`` and ``constraints`` (plain or frozen mappings and sequences), validated here.
     """
 
     def __init__(self, params: dict, derived: dict | None = None, constraints: list | None = None):
+        params, derived, constraints = as_dict(params), as_dict(derived), as_dict(constraints)
         if not isinstance(params, dict) or not params:
             raise ValueError("params must be a non-empty mapping of parameter → prior")
         self.priors: dict[str, Prior] = {}
@@ -320,27 +328,29 @@ class ParamSpace:
 
 
 class TanhBuiltins:
-    """τ, z_25 − z_75 and z_end (= z_99) of a symmetric tanh history, vectorised.
+    """τ, z_25 − z_75 and z_end (= z_99) of the symmetric :class:`TanhHistory`, vectorised.
 
-    ``dz_convention``: what the analysis' duration parameter means ('10-90', '05-95', ...);
-    converted to the package's z_10 − z_90 with :meth:`TanhHistory.duration`. τ comes from
+    ``dz_convention``: what the analysis' duration parameter means ('05-95', the default,
+    '10-90', ...); converted to the history's z_10 − z_90 by the ratio
+    :meth:`TanhHistory.duration` gives for a unit history. The histories are built with
+    ``validate=False`` (any duration; arrays of samples at once). τ comes from
     :func:`optical_depth`, tabulated over (z_mid, Δz) and interpolated (local cubic, as the
     template grids; relative error < 1e-4): over ``z_range`` × ``dz_range`` (built on first
     use) for the likelihood's τ term, over the samples' own range for chains.
     """
 
-    def __init__(self, dz_convention: str = "10-90", z_range=(4.0, 16.0), dz_range=(0.3, 12.0)):
+    def __init__(self, dz_convention: str = DEFAULT_DZ_CONVENTION, z_range=(4.0, 16.0),
+                 dz_range=(0.3, 12.0)):
         self.dz_convention = dz_convention
-        self.to_1090 = 1.0 / TanhHistory(z_mid=10.0, dz=1.0).duration(dz_convention)
-        self._half_2575 = TanhHistory(z_mid=10.0, dz=1.0).duration("25-75")
-        self._w99 = float(np.arctanh(0.98))  # z_99 = z_mid − w atanh(0.98), w = Δz_10-90/(2 atanh 0.8)
-        self._c10 = float(np.arctanh(0.8))
+        unit = TanhHistory(z_mid=10.0, dz=1.0)
+        self.to_1090 = 1.0 / unit.duration(dz_convention)
+        self._half_2575 = unit.duration("25-75")
         self._range = (tuple(map(float, z_range)), tuple(float(v) * self.to_1090 for v in dz_range))
         self._table = None
 
     @staticmethod
     def _tau_direct(z_mid, dz_1090):
-        return optical_depth(_SymTanh(z_mid, dz_1090), n=2000)
+        return optical_depth(TanhHistory(z_mid=z_mid, dz=dz_1090, validate=False), n=2000)
 
     @classmethod
     def _make_table(cls, zr, dr):
@@ -390,26 +400,18 @@ class TanhBuiltins:
             return float(self._tau_direct(z_mid, d))
         return math.nan
 
-    def dz_25_75(self, z_mid, dz):
+    def dz_tanh_25_75(self, z_mid, dz):
+        """z_25 − z_75 of the history (durations scale with dz at fixed shape)."""
         return np.asarray(dz, dtype=float) * self.to_1090 * self._half_2575 + 0.0 * np.asarray(z_mid)
 
     def z_end(self, z_mid, dz):
-        w = np.asarray(dz, dtype=float) * self.to_1090 / (2.0 * self._c10)
-        return np.asarray(z_mid, dtype=float) - w * self._w99
+        """z_99, where x_e = 0.99."""
+        d1090 = np.asarray(dz, dtype=float) * self.to_1090
+        return TanhHistory(z_mid=np.asarray(z_mid, dtype=float), dz=d1090, validate=False).z_at(0.99)
 
     def all(self, z_mid, dz) -> dict:
-        return {"tau": self.tau(z_mid, dz), "dz_25_75": self.dz_25_75(z_mid, dz),
+        return {"tau": self.tau(z_mid, dz), "dz_tanh_25_75": self.dz_tanh_25_75(z_mid, dz),
                 "z_end": self.z_end(z_mid, dz)}
-
-
-class _SymTanh:
-    """Symmetric tanh x_e(z) (no z_90 > 0 requirement, for τ at extreme durations)."""
-
-    def __init__(self, z_mid, dz_1090):
-        self.z_mid, self.w = float(z_mid), float(dz_1090) / (2.0 * float(np.arctanh(0.8)))
-
-    def xe(self, z):
-        return 0.5 * (1.0 - np.tanh((np.asarray(z, dtype=float) - self.z_mid) / self.w))
 
 
 def _affine_text(coeffs: dict, offset: float = 0.0) -> str:

@@ -4,6 +4,8 @@
 with the prior ranges (``chain.ranges``), so a parameter whose posterior piles up at a
 prior edge gets a one-tail limit. ``upper_95`` (parameters bounded below) is the one-sided
 95% upper limit: the weighted 95% quantile (getdist ``confidence(…, 0.05, upper=True)``).
+Files are written atomically with :mod:`ksztri_infer.outputs` (strict JSON: a non-finite
+number in summary.json is ``null``; figures on the Agg backend).
 """
 
 from __future__ import annotations
@@ -14,15 +16,15 @@ from pathlib import Path
 
 import numpy as np
 
-from ..flatsky.io import atomic_path
+from ..outputs import atomic_path, pyplot, save_figure, signed_errorbar, write_json
 from .fit import chi2_pte, gls_joint, gls_single
 
 __all__ = ["write_getdist", "load_getdist", "param_stats", "build_summary", "write_summary",
            "render_report", "plot_triangle", "plot_clkk_fit", "write_outputs", "rebuild_report"]
 
 ROOT = "chain"
-_LABELS = {"z_mid": r"z_{\rm mid}", "dz": r"\Delta z", "tau": r"\tau", "dz_25_75": r"z_{25}-z_{75}",
-           "z_end": r"z_{\rm end}"}
+_LABELS = {"z_mid": r"z_{\rm mid}", "dz": r"\Delta z", "tau": r"\tau",
+           "dz_tanh_25_75": r"(z_{25}-z_{75})_{\rm tanh}", "z_end": r"z_{\rm end}"}
 
 
 def _label(name, labels):
@@ -105,8 +107,8 @@ def param_stats(mc, names, bounded_below=()) -> dict:
 
 
 def param_ranges(lik) -> dict:
-    """Hard ranges for getdist: the priors' supports; for affine derived parameters and
-    z_25 − z_75 the image of the prior support (interval arithmetic)."""
+    """Hard ranges for getdist: the priors' supports; for affine derived parameters and the
+    tanh history's z_25 − z_75 the image of the prior support (interval arithmetic)."""
     space = lik.space
     out = {n: (space.priors[n].lower, space.priors[n].upper) for n in space.free}
     for n, (coeffs, off) in space.derived.items():
@@ -119,8 +121,8 @@ def param_ranges(lik) -> dict:
     if lik.history is not None:
         dn = lik.history[1]
         a, b = out.get(dn, (0.0, math.inf))
-        f = float(lik.builtins.dz_25_75(10.0, 1.0))  # z_25 − z_75 per unit duration
-        out["dz_25_75"] = (max(a, 0.0) * f, b * f)
+        f = float(lik.builtins.dz_tanh_25_75(10.0, 1.0))  # z_25 − z_75 per unit duration
+        out["dz_tanh_25_75"] = (max(a, 0.0) * f, b * f)
     return out
 
 
@@ -215,20 +217,13 @@ def build_summary(analysis, result, samples, logpost, discard, thin) -> tuple[di
 
 
 def write_summary(path, summary):
-    with atomic_path(path) as tmp:
-        tmp.write_text(json.dumps(summary, indent=1, sort_keys=False, default=_json_default) + "\n")
-
-
-def _json_default(o):
-    if isinstance(o, (np.floating, np.integer)):
-        return o.item()
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    raise TypeError(type(o))
+    """summary.json: strict JSON (non-finite numbers as ``null``), written atomically."""
+    write_json(path, summary, indent=1, newline=True)
 
 
 def _g(v, nd=3):
-    return f"{v:.{nd}g}" if math.isfinite(v) else "nan"
+    """A number for the report; 'nan' for NaN/inf and for ``null`` (None) read back from JSON."""
+    return f"{v:.{nd}g}" if v is not None and math.isfinite(v) else "nan"
 
 
 def render_report(summary: dict) -> str:
@@ -293,11 +288,10 @@ def render_report(summary: dict) -> str:
 
 
 def plot_triangle(mc, names, path):
-    import matplotlib
-
-    matplotlib.use("Agg")
+    """getdist triangle plot of ``names`` (PNG, atomic)."""
     import warnings
 
+    pyplot()  # the Agg backend before getdist imports pyplot
     from getdist import plots
 
     with warnings.catch_warnings():
@@ -306,20 +300,14 @@ def plot_triangle(mc, names, path):
         g = plots.get_subplot_plotter(width_inch=2.2 * max(len(names), 2) + 1)
         g.settings.progress = False
         g.triangle_plot([mc], list(names), filled=True)
-    with atomic_path(path) as tmp, warnings.catch_warnings():
+    with warnings.catch_warnings():
         warnings.simplefilter("ignore", DeprecationWarning)
-        g.fig.savefig(tmp, format="png", dpi=110)
-    import matplotlib.pyplot as plt
-
-    plt.close(g.fig)
+        save_figure(g.fig, path, dpi=110)
 
 
 def plot_clkk_fit(lik, samples, x_map, path, rng, n_band: int = 400):
     """Data (open symbols for negative points), each component at the MAP, posterior band."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
     import matplotlib.ticker
 
     L, d, err = lik.meas.L_centers, lik.data, lik.meas.err
@@ -331,10 +319,7 @@ def plot_clkk_fit(lik, samples, x_map, path, rng, n_band: int = 400):
             tot.append(m)
     tot = np.array(tot)
     fig, ax = plt.subplots(figsize=(6.4, 4.4))
-    pos = d > 0
-    ax.errorbar(L[pos], d[pos], err[pos], fmt="o", color="C0", label="data")
-    if np.any(~pos):
-        ax.errorbar(L[~pos], -d[~pos], err[~pos], fmt="o", mfc="none", color="C0", label="data (negative)")
+    signed_errorbar(ax, L, d, err, color="C0", label="data")
     if tot.size:
         for q, alpha in (((2.5, 97.5), 0.2), ((16, 84), 0.35)):
             lo, hi = np.percentile(tot, q, axis=0)
@@ -349,9 +334,7 @@ def plot_clkk_fit(lik, samples, x_map, path, rng, n_band: int = 400):
     ax.set_ylabel(r"$|C_L^{KK}|$")
     ax.legend(fontsize=8)
     fig.tight_layout()
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, format="png", dpi=110)
-    plt.close(fig)
+    save_figure(fig, path, dpi=110)
 
 
 def write_outputs(analysis, result, out_dir, seed: int = 0) -> dict:

@@ -12,6 +12,9 @@
    (``get_autocorr_time(tol=0)``); the run stops when the chain is longer than
    ``tau_factor`` × max τ (``converged`` true) or at ``max_steps`` (``converged`` false).
 4. Seeded: the ball and emcee's generator come from ``sampler.seed``.
+
+The settings are one frozen :class:`SamplerSettings`, the likelihood file's validated
+``sampler`` section (:data:`SAMPLER_SCHEMA`).
 """
 
 from __future__ import annotations
@@ -23,7 +26,53 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["find_map", "initial_ball", "run_emcee", "ChainResult", "chain_samples"]
+from ..config import Field, at_least, positive
+
+__all__ = ["find_map", "initial_ball", "run_emcee", "ChainResult", "chain_samples", "SamplerSettings",
+           "SAMPLER_SCHEMA"]
+
+
+@dataclass(frozen=True)
+class SamplerSettings:
+    """How to sample (the likelihood file's ``sampler`` section; docs/inference.md, "Sampling").
+
+    ``walkers`` (≥ 2 × free parameters), ``max_steps`` (the step cap), ``seed`` (the
+    walker ball and emcee's generator), ``check_every`` (steps between autocorrelation
+    estimates and HDF5 flushes), ``tau_factor`` (converged when the chain is longer than
+    tau_factor × max τ_int), ``pool`` (1 = serial, N forked processes, or ``"mpi"``),
+    ``ball`` (walker ball radius around the MAP in units of each prior's width),
+    ``progress`` (a progress bar on stderr).
+    """
+
+    walkers: int = 32
+    max_steps: int = 20000
+    seed: int = 1
+    check_every: int = 200
+    tau_factor: float = 50.0
+    pool: int | str = 1
+    ball: float = 1e-3
+    progress: bool = True
+
+
+def _is_int_or_mpi(v):
+    return (isinstance(v, int) and not isinstance(v, bool) and v >= 1) or v == "mpi"
+
+
+_DEFAULTS = SamplerSettings()
+#: schema of the ``sampler`` section (defaults: :class:`SamplerSettings`)
+SAMPLER_SCHEMA = {
+    "walkers": at_least(4, int, default=_DEFAULTS.walkers),
+    "max_steps": positive(int, default=_DEFAULTS.max_steps),
+    "seed": Field(int, default=_DEFAULTS.seed),
+    "check_every": positive(int, default=_DEFAULTS.check_every),
+    "tau_factor": positive(float, default=_DEFAULTS.tau_factor,
+                           doc="converged when the chain is longer than tau_factor × τ_int"),
+    "pool": Field((int, str), default=_DEFAULTS.pool, check=_is_int_or_mpi,
+                  why="must be a number of processes ≥ 1 or 'mpi'"),
+    "ball": positive(float, default=_DEFAULTS.ball,
+                     doc="walker ball radius around the MAP, in units of each prior's width"),
+    "progress": Field(bool, default=_DEFAULTS.progress),
+}
 
 _FINGERPRINT_ATTR = "ksztri_fingerprint"
 _GLOBAL = {}
@@ -212,29 +261,14 @@ def _make_pool(pool, lik, analysis):
     return p, _global_logpost, close
 
 
-def run_emcee(lik, out_dir, walkers: int = 32, max_steps: int = 20000, seed: int = 1,
-              check_every: int = 200, tau_factor: float = 50.0, pool=1, ball: float = 1e-3,
-              progress: bool = False, fingerprint: str = "", analysis=None) -> ChainResult:
-    """Run (or continue) the chain in ``out_dir/chain.h5`` (module doc)."""
-    import emcee
+def _open_backend(path: Path, settings: SamplerSettings, ndim: int, fingerprint: str):
+    """(backend, resumed): the chain file of ``path``, continued when it holds this likelihood's
+    chain, else started afresh (ValueError for a chain of another likelihood or shape)."""
     import h5py
 
-    out_dir = Path(out_dir)
-    path = out_dir / "chain.h5"
-    ndim = len(lik.free)
-    if ndim < 1:
-        raise ValueError("no free parameter to sample (every parameter is fixed)")
-    if walkers < 2 * ndim:
-        raise ValueError(f"sampler.walkers = {walkers} must be at least 2 × {ndim} free parameters")
-    if pool == "mpi":
-        _check_mpi(analysis)
-    rng = np.random.default_rng(seed)
-    x_map, lp_map = find_map(lik)
-    # everything that can fail on bad input happens before anything is written
-    ball_pts = initial_ball(lik, x_map, walkers, rng, ball)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    resumed = False
     Backend = _buffered_backend_class()
+    walkers = settings.walkers
+    resumed = False
     if path.exists():
         with h5py.File(path, "r") as fh:
             old = fh.attrs.get(_FINGERPRINT_ATTR, "")
@@ -242,53 +276,86 @@ def run_emcee(lik, out_dir, walkers: int = 32, max_steps: int = 20000, seed: int
         if old != fingerprint:
             raise ValueError(f"{path} holds a chain of another likelihood (fingerprint {old!r}, now "
                              f"{fingerprint!r}); use a new --out folder")
-        backend = Backend(str(path), flush_every=check_every)
+        backend = Backend(str(path), flush_every=settings.check_every)
         if backend.iteration > 0 and tuple(backend.shape) != (walkers, ndim):
             raise ValueError(f"{path} holds {backend.shape[0]} walkers × {backend.shape[1]} parameters, "
                              f"the likelihood file asks for {walkers} × {ndim}")
         resumed = backend.iteration > 0
     if not resumed:
-        backend = Backend(str(path), flush_every=check_every)
+        backend = Backend(str(path), flush_every=settings.check_every)
         backend.reset(walkers, ndim)
         with h5py.File(path, "a") as fh:
             fh.attrs[_FINGERPRINT_ATTR] = fingerprint
+    return backend, resumed
+
+
+def _converged(backend, tau_factor: float, n: int):
+    """(τ per parameter, converged) of the first ``n`` steps in ``backend``."""
+    tau = backend.get_autocorr_time(tol=0)
+    return tau, bool(np.all(np.isfinite(tau)) and n > tau_factor * np.max(tau))
+
+
+def _advance(sampler, backend, initial, settings: SamplerSettings, ndim: int):
+    """Step the chain until converged or ``max_steps``; returns (τ, converged)."""
+    done = backend.iteration
+    converged = False
+    tau = np.full(ndim, np.nan)
+    if done > 0:
+        tau, converged = _converged(backend, settings.tau_factor, done)
+    if not converged and done < settings.max_steps:
+        if initial is None:
+            initial = backend.get_last_sample()  # carries emcee's generator state
+        it = done
+        for _ in sampler.sample(initial, iterations=settings.max_steps - done, progress=settings.progress,
+                                progress_kwargs=dict(file=sys.stderr)):
+            it += 1
+            if it % settings.check_every:
+                continue
+            backend.flush()
+            tau = backend.get_autocorr_time(tol=0)
+            if np.all(np.isfinite(tau)) and it > settings.tau_factor * np.max(tau):
+                converged = True
+                break
+    backend.flush()
+    n = backend.iteration
+    if n > 0:
+        tau, converged = _converged(backend, settings.tau_factor, n)
+    return tau, converged
+
+
+def run_emcee(lik, out_dir, settings: SamplerSettings, fingerprint: str = "", analysis=None) -> ChainResult:
+    """Run (or continue) the chain in ``out_dir/chain.h5`` (module doc) with ``settings``."""
+    import emcee
+
+    out_dir = Path(out_dir)
+    path = out_dir / "chain.h5"
+    ndim = len(lik.free)
+    walkers = settings.walkers
+    if ndim < 1:
+        raise ValueError("no free parameter to sample (every parameter is fixed)")
+    if walkers < 2 * ndim:
+        raise ValueError(f"sampler.walkers = {walkers} must be at least 2 × {ndim} free parameters")
+    if settings.pool == "mpi":
+        _check_mpi(analysis)
+    rng = np.random.default_rng(settings.seed)
+    x_map, lp_map = find_map(lik)
+    # everything that can fail on bad input happens before anything is written
+    ball_pts = initial_ball(lik, x_map, walkers, rng, settings.ball)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    backend, resumed = _open_backend(path, settings, ndim, fingerprint)
     initial = None if resumed else ball_pts
-    p, fn, close = _make_pool(pool, lik, analysis)
+    p, fn, close = _make_pool(settings.pool, lik, analysis)
     try:
         sampler = emcee.EnsembleSampler(walkers, ndim, fn, pool=p, backend=backend)
         if not resumed:
-            sampler.random_state = np.random.RandomState(seed).get_state()
-        done = backend.iteration
-        converged = False
-        tau = np.full(ndim, np.nan)
-        if done > 0:
-            tau = backend.get_autocorr_time(tol=0)
-            converged = bool(np.all(np.isfinite(tau)) and done > tau_factor * np.max(tau))
-        if not converged and done < max_steps:
-            if initial is None:
-                initial = backend.get_last_sample()  # carries emcee's generator state
-            it = done
-            for _ in sampler.sample(initial, iterations=max_steps - done, progress=progress,
-                                    progress_kwargs=dict(file=sys.stderr)):
-                it += 1
-                if it % check_every:
-                    continue
-                backend.flush()
-                tau = backend.get_autocorr_time(tol=0)
-                if np.all(np.isfinite(tau)) and it > tau_factor * np.max(tau):
-                    converged = True
-                    break
-        backend.flush()
-        n = backend.iteration
-        if n > 0:
-            tau = backend.get_autocorr_time(tol=0)
-            converged = bool(np.all(np.isfinite(tau)) and n > tau_factor * np.max(tau))
+            sampler.random_state = np.random.RandomState(settings.seed).get_state()
+        tau, converged = _advance(sampler, backend, initial, settings, ndim)
     finally:
         backend.flush()
         close()
     return ChainResult(path=path, n_steps=int(backend.iteration), n_walkers=walkers,
                        autocorr_time=np.asarray(tau, dtype=float), converged=converged, map_x=x_map,
-                       map_logpost=float(lp_map), resumed=resumed, tau_factor=tau_factor)
+                       map_logpost=float(lp_map), resumed=resumed, tau_factor=settings.tau_factor)
 
 
 def chain_samples(path, autocorr_time=None):

@@ -1,38 +1,30 @@
-"""Model components: theory templates brought onto a measurement's L bins.
+"""Template files for the likelihood: C^KK tables and theory grids, read and put on the bins.
 
-Three kinds (docs/inference.md, "Templates"):
+(docs/inference.md, "Templates".) The model components built from them are in
+:mod:`ksztri_infer.inference.components`.
 
-* ``grid``: a (z_mid, Δz[, A_z]) grid from ``ksztri templates ksz`` (:class:`TemplateGrid`);
-  its L bins must contain the measurement's bins; evaluated with the grid's own
-  interpolator, and −inf log-likelihood outside the grid's axes (checked here, so the
-  answer does not depend on whether the interpolator raises or extrapolates).
-* ``table``: a fixed C_L^KK table (CSV or whitespace text with ``#`` header lines, or NPZ),
-  taken bin by bin when its L values are the measurement's bin centres, else averaged over
-  the bins (mode-weighted, when the measurement has bin edges) or interpolated at the
-  centres.
-* a table with a ``power_law`` scaling: T(L; θ) = T_0(L) Π_i (θ_i / pivot_i)^{index_i}.
-
-Each component is *bound* to the likelihood's parameter vector: :meth:`Component.bind`
-returns a fast function ``f(v) -> array or None`` (None = outside the support).
+* :func:`read_table`: a fixed C_L^KK table (CSV or whitespace text with ``#`` header lines,
+  or NPZ); :func:`header_convention` reads a normalisation convention from its header.
+* :func:`match_table`: the table on a measurement's bins — taken bin by bin when its L
+  values are the bin centres, else averaged over the bins (mode-weighted, when the
+  measurement has bin edges) or interpolated at the centres.
+* :func:`load_grid`: a (z_mid, Δz[, A_z]) grid from ``ksztri templates ksz``
+  (:class:`TemplateGrid`), its duration convention and its optional node tables.
 """
 
 from __future__ import annotations
 
 import json
-import math
 import re
 from pathlib import Path
 
 import numpy as np
 
+from ..theory.durations import LEGACY_DZ_CONVENTION
 from ..theory.templates import Template1D, TemplateGrid, load_template
-from .measurement import Measurement, normalise_convention
+from .measurement import Measurement
 
-__all__ = ["Component", "read_table", "load_grid", "match_table", "header_convention",
-           "DEFAULT_DZ_CONVENTION"]
-
-#: duration convention of a grid's ``dz`` axis when the file does not say (today's grids)
-DEFAULT_DZ_CONVENTION = "10-90"
+__all__ = ["read_table", "load_grid", "match_table", "header_convention"]
 
 
 def header_convention(header: str):
@@ -144,143 +136,23 @@ def match_table(L, values, meas: Measurement, what: str) -> np.ndarray:
 
 
 def load_grid(path, component: str = "clkk_reion"):
-    """A :class:`TemplateGrid` plus the file's ``dz_convention`` (default '10-90') and the
-    optional ``d3000_pksz`` and ``tau`` node tables."""
+    """``(grid, dz_convention, extra)``: the :class:`TemplateGrid`, the convention of its
+    ``dz`` axis and the optional ``d3000_pksz`` and ``tau`` node tables.
+
+    The convention is the file's ``dz_convention`` (every grid ``ksztri templates ksz``
+    writes records one; the shipped grids are "05-95"). A file that records none was
+    written before grids did, when ``dz`` was z_10 − z_90: it is read as
+    :data:`~ksztri_infer.theory.durations.LEGACY_DZ_CONVENTION` ("10-90"), as
+    :meth:`TemplateGrid.from_npz` reads it.
+    """
     path = Path(path)
     if not path.is_file():
         raise ValueError(f"template grid {path} does not exist")
     g = TemplateGrid.from_npz(path, component=component)
+    dzc = g.dz_convention or LEGACY_DZ_CONVENTION
     extra = {}
     with np.load(path, allow_pickle=False) as d:
-        dzc = str(d["dz_convention"]) if "dz_convention" in d.files else None
-        dzc = dzc or getattr(g, "dz_convention", None) or DEFAULT_DZ_CONVENTION
         for k in ("d3000_pksz", "tau"):
             if k in d.files:
                 extra[k] = np.asarray(d[k], dtype=float)
     return g, dzc, extra
-
-
-class Component:
-    """One model component: ``amplitude`` (parameter name or None = 1) × template.
-
-    ``kind`` is 'grid', 'table' or 'power_law'. ``param_names`` are the parameters the
-    template reads; ``support`` maps a parameter to its (lo, hi) (grid axes).
-    """
-
-    def __init__(self, name: str, kind: str, meas: Measurement, amplitude: str | None = None,
-                 values=None, grid: TemplateGrid | None = None, pivot: dict | None = None,
-                 index: dict | None = None, convention=None, dz_convention=None, source: str = "",
-                 grid_extra: dict | None = None):
-        self.name, self.kind, self.amplitude = name, kind, amplitude
-        self.source = source
-        self.convention = normalise_convention(convention)
-        self.dz_convention = dz_convention
-        self.grid_extra = grid_extra or {}
-        self.support: dict[str, tuple[float, float]] = {}
-        self.n_bins = meas.n_bins
-        if kind == "grid":
-            self._grid_from(grid, meas)
-        elif kind in ("table", "power_law"):
-            self.t0 = np.ascontiguousarray(values, dtype=float)
-            self.param_names = ()
-            if kind == "power_law":
-                if not pivot or set(pivot) != set(index or {}):
-                    raise ValueError(f"component {name}: power_law pivot and index must name the "
-                                     f"same parameters, got {sorted(pivot or {})} and {sorted(index or {})}")
-                self.param_names = tuple(pivot)
-                self.pivot = {k: float(v) for k, v in pivot.items()}
-                self.index = {k: float(index[k]) for k in self.param_names}
-                for k, v in self.pivot.items():
-                    if not v > 0:
-                        raise ValueError(f"component {name}: power_law pivot {k} must be > 0, got {v}")
-                    self.support[k] = (0.0, math.inf)
-        else:  # pragma: no cover - analysis validates kinds
-            raise ValueError(f"unknown component kind {kind!r}")
-
-    def _grid_from(self, grid: TemplateGrid, meas: Measurement):
-        L = np.asarray(grid.L, dtype=float)
-        idx = []
-        for lc in meas.L_centers:
-            j = int(np.argmin(np.abs(L - lc)))
-            if abs(L[j] - lc) > 1e-6 * lc:
-                raise ValueError(
-                    f"component {self.name}: the grid's L bins do not cover the measurement "
-                    f"(no grid bin centred at L = {lc:g}; grid centres {np.round(L, 3).tolist()}); "
-                    "make the grid on the measurement's L_edges")
-            idx.append(j)
-        idx = np.asarray(idx)
-        if meas.L_edges is not None and grid.L_edges is not None:
-            ge = np.asarray(grid.L_edges, dtype=float)
-            lo, hi = ge[idx], ge[idx + 1]
-            if not (np.allclose(lo, meas.L_edges[:-1], rtol=1e-6) and np.allclose(hi, meas.L_edges[1:],
-                                                                                 rtol=1e-6)):
-                raise ValueError(f"component {self.name}: the grid's L bin edges differ from the "
-                                 "measurement's (same centres, other edges)")
-        axes = [np.asarray(a, dtype=float) for a in grid.axes]
-        # the node values (the interpolator is exact at the nodes) restricted to the bins;
-        # nodes the grid flags invalid stay flagged (their cells evaluate to NaN → −inf)
-        vals = np.exp(np.asarray(grid._lnv)[..., idx])
-        a_z = axes[2] if len(axes) == 3 else None
-        extra = {}
-        if hasattr(grid, "valid"):
-            extra["valid"] = np.asarray(grid.valid, dtype=bool)
-        if hasattr(grid, "dz_convention"):
-            extra["dz_convention"] = grid.dz_convention
-        self.grid = TemplateGrid(L[idx], axes[0], axes[1], vals, a_z=a_z, provenance=grid.provenance,
-                                 convention=grid.convention, **extra)
-        self.param_names = tuple(grid.param_names)
-        for nm, ax in zip(self.param_names, axes, strict=True):
-            self.support[nm] = (float(ax[0]), float(ax[-1]))
-        if self.convention is None:
-            self.convention = normalise_convention(getattr(grid, "convention", None))
-
-    # ---- evaluation ---------------------------------------------------------------------
-    def evaluate(self, params: dict):
-        """Template values (no amplitude) on the measurement bins, or None outside support."""
-        names = self.param_names
-        return self.bind({n: i for i, n in enumerate(names)})([float(params[n]) for n in names])
-
-    def bind(self, index: dict):
-        """Fast evaluator ``f(v)`` reading the parameters at ``index[name]`` of a list v."""
-        if self.kind == "table":
-            t0 = self.t0
-
-            def f(v):
-                return t0
-            return f
-        if self.kind == "power_law":
-            t0 = self.t0
-            terms = [(index[n], self.pivot[n], self.index[n]) for n in self.param_names]
-
-            def f(v):
-                fac = 1.0
-                for i, p, a in terms:
-                    x = v[i]
-                    if x <= 0.0:
-                        return None
-                    fac *= (x / p) ** a
-                return t0 * fac
-            return f
-        g = self.grid
-        ev = g.eval
-        (zlo, zhi), (dlo, dhi) = self.support["z_mid"], self.support["dz"]
-        iz, idz = index["z_mid"], index["dz"]
-        if len(self.param_names) == 2:
-            def f(v):
-                z, d = v[iz], v[idz]
-                if z < zlo or z > zhi or d < dlo or d > dhi:
-                    return None
-                out = ev(z, d)
-                # NaN: a cell the grid flags unphysical (reionization ending too late)
-                return None if out[0] != out[0] else out
-            return f
-        alo, ahi = self.support["a_z"]
-        ia = index["a_z"]
-
-        def f3(v):
-            z, d, a = v[iz], v[idz], v[ia]
-            if z < zlo or z > zhi or d < dlo or d > dhi or a < alo or a > ahi:
-                return None
-            out = ev(z, d, a)
-            return None if out[0] != out[0] else out
-        return f3
