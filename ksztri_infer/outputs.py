@@ -116,19 +116,24 @@ class atomic_dir:
                 os.replace(p, dst)
 
 
-def to_json_value(obj):
+def to_json_value(obj, describe_arrays: bool = False, default=None):
     """A strict-JSON form of ``obj``: mappings (keys as strings), sequences, numpy arrays
-    and scalars, dataclasses, paths; non-finite floats become None."""
+    and scalars, dataclasses, paths; non-finite floats become None. ``describe_arrays``:
+    an array becomes the string ``<array dtype shape>`` (for manifests of cache keys);
+    ``default``: how to write any other object (default: TypeError)."""
+    def again(v):
+        return to_json_value(v, describe_arrays, default)
+
     if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
         from .config import as_dict
 
         obj = as_dict(obj)
     if isinstance(obj, dict) or hasattr(obj, "items") and hasattr(obj, "keys"):
-        return {str(k): to_json_value(v) for k, v in obj.items()}
+        return {str(k): again(v) for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):
-        return [to_json_value(v) for v in obj]
+        return [again(v) for v in obj]
     if isinstance(obj, np.ndarray):
-        return to_json_value(obj.tolist())
+        return f"<array {obj.dtype} {obj.shape}>" if describe_arrays else again(obj.tolist())
     if isinstance(obj, (np.bool_, bool)):
         return bool(obj)
     if isinstance(obj, (np.integer, int)):
@@ -139,18 +144,21 @@ def to_json_value(obj):
         return str(obj)
     if obj is None or isinstance(obj, str):
         return obj
+    if default is not None:
+        return default(obj)
     raise TypeError(f"cannot write a {type(obj).__name__} to JSON: {obj!r}")
 
 
-def json_text(obj, indent=1, sort_keys: bool = False) -> str:
-    """Strict JSON text of ``obj`` (see :func:`to_json_value`)."""
-    return json.dumps(to_json_value(obj), indent=indent, sort_keys=sort_keys, allow_nan=False)
+def json_text(obj, indent=1, sort_keys: bool = False, **value_kw) -> str:
+    """Strict JSON text of ``obj`` (see :func:`to_json_value`, which takes ``value_kw``)."""
+    return json.dumps(to_json_value(obj, **value_kw), indent=indent, sort_keys=sort_keys, allow_nan=False)
 
 
-def write_json(path, obj, indent=1, sort_keys: bool = False, newline: bool = False) -> None:
-    """Write ``obj`` as strict JSON to ``path`` atomically."""
+def write_json(path, obj, indent=1, sort_keys: bool = False, newline: bool = False, **value_kw) -> None:
+    """Write ``obj`` as strict JSON to ``path`` atomically (``value_kw``: see
+    :func:`to_json_value`)."""
     with atomic_path(path) as tmp:
-        tmp.write_text(json_text(obj, indent, sort_keys) + ("\n" if newline else ""))
+        tmp.write_text(json_text(obj, indent, sort_keys, **value_kw) + ("\n" if newline else ""))
 
 
 def pyplot():

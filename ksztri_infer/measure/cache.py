@@ -19,16 +19,14 @@ without reading the maps.
 from __future__ import annotations
 
 import json
-import os
 import shutil
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from ..config import as_dict, config_hash
-from ..outputs import write_json
+from ..outputs import atomic_path, write_json
 
 __all__ = [
     "ResultCache", "CacheEntry", "entry_name", "config_identity", "record_run", "recorded_entries",
@@ -49,9 +47,8 @@ class ResultCache:
         self.dir.mkdir(parents=True, exist_ok=True)
         manifest = self.dir / "manifest.json"
         if not manifest.is_file():
-            self._atomic_write(
-                manifest, json.dumps({"term": term, "key": _jsonable(key)}, indent=1, sort_keys=True).encode()
-            )
+            write_json(manifest, {"term": term, "key": key}, sort_keys=True, describe_arrays=True,
+                       default=str)
 
     def path(self, idx: int) -> Path:
         return self.dir / f"{int(idx):06d}.npz"
@@ -63,36 +60,12 @@ class ResultCache:
         return [int(i) for i in indices if not self.has(i)]
 
     def save(self, idx: int, **arrays) -> None:
-        fd, tmp = tempfile.mkstemp(prefix=f".{int(idx):06d}.", suffix=".part.npz", dir=self.dir)
-        os.close(fd)
-        try:
-            np.savez(tmp, **arrays)
-            os.replace(tmp, self.path(idx))
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
+        with atomic_path(self.path(idx)) as tmp, open(tmp, "wb") as f:
+            np.savez(f, **arrays)
 
     def load(self, idx: int) -> dict:
         with np.load(self.path(idx), allow_pickle=False) as z:
             return {k: z[k] for k in z.files}
-
-    def _atomic_write(self, path: Path, blob: bytes) -> None:
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".part", dir=path.parent)
-        with os.fdopen(fd, "wb") as f:
-            f.write(blob)
-        os.replace(tmp, path)
-
-
-def _jsonable(obj):
-    if isinstance(obj, dict):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_jsonable(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return f"<array {obj.dtype} {obj.shape}>"
-    if isinstance(obj, (np.integer, np.floating)):
-        return obj.item()
-    return obj if obj is None or isinstance(obj, (bool, int, float, str)) else str(obj)
 
 
 # ------------------------------------------------------------------ entries in use, listing, pruning

@@ -37,6 +37,7 @@ from ..config import ConfigError, Field, as_dict, at_least, positive, validate_c
 from ..flatsky.io import atomic_dir, write_map
 from ..flatsky.spectra import gaussian_beam
 from ..instruments import get_instrument
+from ..outputs import pyplot, save_figure, write_json
 from .ilc import (
     VARIANTS,
     HarmonicILC,
@@ -359,16 +360,12 @@ def run_ilc(maps_dir, out_dir, config: dict | None = None, plots: bool = False,
         }
         if plots:
             summary["plots"] = _plots(tmp, ilc, weights, spectra, channels)
-        (tmp / "ilc.json").write_text(json.dumps(summary, indent=1, default=float))
+        write_json(tmp / "ilc.json", summary)
     return {"summary": summary, "weights": weights, "spectra": spectra, "ilc": ilc}
 
 
 def _plots(tmp, ilc, weights, spectra, channels):
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = pyplot()
     ell = ilc.ell
     fig, axes = plt.subplots(1, len(weights), figsize=(4.2 * len(weights), 3.4), squeeze=False)
     for ax, (v, w) in zip(axes[0], weights.items()):
@@ -380,8 +377,7 @@ def _plots(tmp, ilc, weights, spectra, channels):
     axes[0][0].set_ylabel("ILC weight")
     axes[0][0].legend(fontsize=7)
     fig.tight_layout()
-    fig.savefig(tmp / "ilc_weights.png", dpi=110)
-    plt.close(fig)
+    save_figure(fig, tmp / "ilc_weights.png", dpi=110)
 
     fig, ax = plt.subplots(figsize=(5.5, 4))
     d = ell * (ell + 1) / (2 * np.pi)
@@ -397,6 +393,5 @@ def _plots(tmp, ilc, weights, spectra, channels):
     ax.set_ylabel(r"$D_\ell^{\rm noise}$ per split [$\mu$K$^2$], beam-deconvolved")
     ax.legend(fontsize=7)
     fig.tight_layout()
-    fig.savefig(tmp / "ilc_noise.png", dpi=110)
-    plt.close(fig)
+    save_figure(fig, tmp / "ilc_noise.png", dpi=110)
     return ["ilc_weights.png", "ilc_noise.png"]

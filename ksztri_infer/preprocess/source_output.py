@@ -16,7 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..flatsky import ARCMIN, atomic_dir, atomic_path, write_map
+from ..flatsky import ARCMIN, atomic_dir, write_map
+from ..outputs import pyplot, save_figure, write_json
 from .clusters import cluster_table
 from .sources import Detections, source_table
 
@@ -57,8 +58,7 @@ def write_sources(result, split_set, out_dir: Path, plots: bool, t0: float) -> N
         if plots:
             _plot(tmp / "sources_snr.png", geom, result.snr_maps, result.point_sources, cl_det, cfg)
         result.summary["elapsed_s"] = round(time.time() - t0, 3)
-        (tmp / "sources_summary.json").write_text(json.dumps(result.summary, indent=1,
-                                                             default=float))
+        write_json(tmp / "sources_summary.json", result.summary)
 
 
 @dataclass
@@ -158,11 +158,7 @@ def _write_table(path, tables, geom, kind):
 
 
 def _plot(path, geom, snr_maps, src_dets, cl_det, cfg):
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = pyplot()
     n = len(snr_maps)
     ncol = min(3, n)
     nrow = int(np.ceil(n / ncol))
@@ -183,6 +179,4 @@ def _plot(path, geom, snr_maps, src_dets, cl_det, cfg):
     for ax in list(axes.flat)[n:]:
         ax.axis("off")
     fig.tight_layout()
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=90, format="png")
-    plt.close(fig)
+    save_figure(fig, path, dpi=90)
