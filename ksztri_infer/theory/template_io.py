@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..flatsky.io import atomic_path
+from ..outputs import atomic_path, json_text
 from .reionization import optical_depth
 from .shipped import (
     FIDUCIAL_FILE,
@@ -198,6 +198,6 @@ def write_fiducial(path, model: KSZTemplateModel | None = None, command: str | N
         "columns": "L; clkk_reion, clkk_late, clkk_total (dimensionless, convention "
                    f"{model.config.convention!r})",
     })
-    text = json.dumps(prov, sort_keys=True, indent=1, default=str)
+    text = json_text(prov, indent=1, sort_keys=True, default=str)
     return write_csv_template(path, {"L": L, "clkk_reion": reion, "clkk_late": late,
                                      "clkk_total": reion + late}, text)

@@ -11,13 +11,13 @@ the files record its plain form (:func:`ksztri_infer.config.as_dict`).
 
 from __future__ import annotations
 
-import json
 import time
 from pathlib import Path
 
 import numpy as np
 
 from ..config import as_dict, validate_config
+from ..outputs import json_text
 from .calibration import scaling_from_config
 from .clkk import KFilter, clkk, clkk_binned
 from .cosmology import Cosmology, default_cosmology, load_linear_table
@@ -212,7 +212,7 @@ def provenance(command: str | None, cfg, extra: dict | None = None) -> str:
         "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
     }
     out.update(extra or {})
-    return json.dumps(out, sort_keys=True, default=str)
+    return json_text(out, indent=None, sort_keys=True, default=str)
 
 
 def make_grid(config: dict | None = None, command: str | None = None, model=None,
