@@ -29,15 +29,16 @@ import numpy as np
 from ..config import ConfigError
 from ..flatsky import FlatSkyGeometry, fourier_mask, gaussian_beam, patch_mask, spectrum_to_grid
 from ..instruments import get_instrument
-from ..seds import T_CMB, cib_sed_cmb, mbb_flux_ratio, radio_flux_ratio, tsz_sed
+from ..seds import T_CMB, mbb_flux_ratio, radio_flux_ratio, tsz_sed
 from . import cmb as cmb_mod
-from .ksz import cltautau_model, d_to_cl, late_ksz_spectrum, patchy_ksz, pksz_spectrum
+from .ksz import cltautau_model, late_ksz_spectrum, patchy_ksz, pksz_spectrum
 from .noise import hit_map, noise_grid, noise_map
+from .populations import build_populations
 from .random import gaussian_harm, stream
 from .realization import COMPONENTS, SkyFields, SkyRealization
 from .schema import load_config, read_cl_file
-from .sources import DustyPopulation, RadioPopulation, paint_point_sources
-from .tsz import ClusterPopulation, paint_y
+from .sources import paint_point_sources
+from .tsz import paint_y
 
 __all__ = ["SkySimulator", "SkyRealization", "SkyFields", "COMPONENTS"]
 
@@ -89,41 +90,20 @@ class SkySimulator:
             self.cl_tautau = cltautau_model(self.lmax, tt["amplitude"], tt["l_c"], tt["slope"])
         lk = comp["late_ksz"]
         self.cl_late = late_ksz_spectrum(self.lmax, lk["d3000"], lk["slope"])
-        ts = comp["tsz"]
-        self.clusters = ClusterPopulation.from_d3000(
-            ts["d3000"], ts["nu_ref_ghz"], y_min=ts["y_min_arcmin2"], y_max=ts["y_max_arcmin2"],
-            slope=ts["slope"], y_cut=ts["y_cut_arcmin2"], theta_pivot=ts["theta_pivot_arcmin"],
-            y_pivot=ts["y_pivot_arcmin2"], theta_slope=ts["theta_slope"],
-            theta_scatter=ts["theta_scatter"])
-        r = comp["radio"]
-        self.radio = RadioPopulation.from_d3000(
-            r["d3000"], r["nu_ref_ghz"], r["slope"], r["s_min_mjy"] * 1e-3, r["s_max_mjy"] * 1e-3,
-            None if r["s_cal_mjy"] is None else r["s_cal_mjy"] * 1e-3,
-            s_break=None if r["s_break_mjy"] is None else r["s_break_mjy"] * 1e-3,
-            slope_bright=r["slope_bright"], alpha_mean=r["alpha_mean"], alpha_std=r["alpha_std"])
-        d = comp["dusty"]
-        self.dusty = DustyPopulation.from_d3000(
-            d["d3000"], d["nu_ref_ghz"], d["slope"], d["s_min_mjy"] * 1e-3, d["s_max_mjy"] * 1e-3,
-            None if d["s_cal_mjy"] is None else d["s_cal_mjy"] * 1e-3,
-            beta_mean=d["beta_mean"], beta_std=d["beta_std"], td_mean=d["td_mean"],
-            td_lnstd=d["td_lnstd"])
+        pops = build_populations(c)
+        self.populations = pops
+        self.clusters, self.radio, self.dusty = pops.clusters, pops.radio, pops.dusty
         for name, pop in (("radio", self.radio), ("dusty", self.dusty)):
             if comp[name]["enabled"] and pop.mean_number(self.geometry.area) > 3e7:
                 raise ConfigError(f"config key components.{name}.s_min_mjy: "
                                   f"{pop.mean_number(self.geometry.area):.3g} sources expected")
-        cc = comp["cib_clustered"]
-        cl = np.zeros(self.lmax + 1)
-        cl[1:] = (ell[1:] / 3000.0) ** cc["index"]
-        self.cl_cib = cl * d_to_cl(np.array([3000.0]), np.array([cc["d3000"]]))[0]
+        self.cl_cib = pops.cib.cl(self.lmax)
 
     # ------------------------------------------------------------------ helpers
     def cl_y_ell(self) -> np.ndarray:
         """Expected Poisson C_ℓ^yy of the cluster population, ℓ-indexed (cached)."""
         if getattr(self, "_cl_y", None) is None:
-            l_s = np.unique(np.concatenate([np.geomspace(1, self.lmax, 400), [self.lmax]]))
-            cl = np.interp(self.ell, l_s, self.clusters.cl_y(l_s))
-            cl[0] = 0.0
-            self._cl_y = cl
+            self._cl_y = self.clusters.cl_y_ell(self.lmax, nodes=400)
         return self._cl_y
 
     def enabled(self, name: str) -> bool:
@@ -182,9 +162,7 @@ class SkySimulator:
         if self.enabled("tsz"):
             out["tsz"] = self.cl_y_ell() * (T_CMB * 1e6 * float(tsz_sed(nu))) ** 2
         if self.enabled("cib_clustered"):
-            cc = self.cfg["components"]["cib_clustered"]
-            out["cib_clustered"] = self.cl_cib * cib_sed_cmb(
-                nu, cc["nu_ref_ghz"], cc["beta"], cc["t_cib"]) ** 2
+            out["cib_clustered"] = self.cl_cib * self.populations.cib.sed(nu) ** 2
         for name, pop in (("radio", self.radio), ("dusty", self.dusty)):
             if self.enabled(name):
                 cl = np.full(self.lmax + 1, pop.cl_uk(nu))
@@ -356,8 +334,7 @@ class SkySimulator:
             if parts is not None:
                 parts["tsz"] = h
         if f.cib is not None:
-            cc = comp["cib_clustered"]
-            h = f.cib * float(cib_sed_cmb(nu, cc["nu_ref_ghz"], cc["beta"], cc["t_cib"]))
+            h = f.cib * float(self.populations.cib.sed(nu))
             sky += h
             if parts is not None:
                 parts["cib_clustered"] = h

@@ -113,6 +113,15 @@ class ClusterPopulation:
         """Expected Poisson C_ℓ^yy (dimensionless y², per sr) at multipoles ``ell``."""
         return self.n_per_sr * self.mean_u2(ell)
 
+    def cl_y_ell(self, lmax: int, nodes: int = 400) -> np.ndarray:
+        """C_ℓ^yy at every ℓ ≤ ``lmax`` (ℓ-indexed, 0 at ℓ = 0), linearly interpolated from
+        :meth:`cl_y` at ``nodes`` log-spaced multipoles in [1, lmax] (and lmax itself)."""
+        lmax = int(lmax)
+        l_s = np.unique(np.concatenate([np.geomspace(1, lmax, nodes), [lmax]]))
+        cl = np.interp(np.arange(lmax + 1), l_s, self.cl_y(l_s))
+        cl[0] = 0.0
+        return cl
+
     def cl_uk(self, ell, nu_a: float, nu_b: float | None = None) -> np.ndarray:
         """Expected tSZ cross power in μK_CMB² between ``nu_a`` and ``nu_b``."""
         nu_b = nu_a if nu_b is None else nu_b
