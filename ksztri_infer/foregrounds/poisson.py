@@ -14,7 +14,13 @@ f = s^A(l) s^B(L − l): for ℓ-independent s this is s^A s^B N^{AB}_L ∫ W^A_
 spectral index; dusty β and T_d) enters through the fourth moments E[r_ν1 r_ν2 r_ν3 r_ν4]
 of the flux ratios r_ν = S_ν/S_ref, by Gauss–Hermite quadrature; the counts through
 ∫_{S < S_cut} S⁴ dN/dS. The response is bilinear, so the channel pairs (ν, ν') are
-computed once (n_channels² responses per estimator) and contracted with the moments.
+computed once (n_channels² responses per estimator, :func:`channel_responses`) and
+contracted with the moments (:func:`population_dclkk`).
+
+This is the package's one Poisson trispectrum: the foreground templates call
+:func:`poisson_dclkk` (a measurement's estimator pair, binned by the pair's binner), the
+Fisher forecast :func:`estimator_dclkk` (one estimator's auto spectrum, unbinned on its
+working grid; ``docs/forecast.md``, "Signal and contaminants").
 """
 
 from __future__ import annotations
@@ -26,7 +32,8 @@ from ..estimator.base import _token
 from ..flatsky import spectrum_to_grid
 from ..seds import mbb_flux_ratio, uk_per_jy_sr
 
-__all__ = ["PoissonPopulation", "leg_responses", "poisson_dclkk"]
+__all__ = ["PoissonPopulation", "leg_responses", "channel_responses", "population_dclkk",
+           "poisson_dclkk", "estimator_dclkk"]
 
 
 class PoissonPopulation:
@@ -65,7 +72,14 @@ class PoissonPopulation:
     @classmethod
     def from_simulator(cls, sim, name: str, nodes: int = 12) -> PoissonPopulation:
         """The simulator's radio or dusty population (its counts and SED scatter)."""
-        pop = getattr(sim, name)
+        return cls.from_population(name, getattr(sim, name), nodes)
+
+    @classmethod
+    def from_population(cls, name: str, pop, nodes: int = 12) -> PoissonPopulation:
+        """A radio (``name`` "radio": :class:`~ksztri_infer.sky.sources.RadioPopulation`) or
+        dusty ("dusty": :class:`~ksztri_infer.sky.sources.DustyPopulation`) population, its
+        SED scatter by Gauss–Hermite quadrature with ``nodes`` nodes per scattered parameter
+        (radio: α; dusty: β and ln T_d, ``nodes``² nodes)."""
         z, w = np.polynomial.hermite_e.hermegauss(nodes)
         w = w / w.sum()
         if name == "radio":
@@ -97,19 +111,40 @@ def _terms(est):
     return est._terms() if hasattr(est, "_terms") else [(1.0, est)]
 
 
-def _pair_responses(pair, e: str, a_legs: dict) -> np.ndarray:
-    """R^e_{νν'}(L) = response of estimator e to f = a^A_ν(l) a^B_ν'(L−l): (n, n, *work)."""
-    est = pair.est[e]
-    va, vb = pair.variant[(e, "a")], pair.variant[(e, "b")]
-    lw = pair.work.lmap
-    fa = [kn.Factor(f"s[{_token(x)}]", spectrum_to_grid(x, lw)) for x in a_legs[va]]
-    fb = fa if vb == va else [kn.Factor(f"s[{_token(x)}]", spectrum_to_grid(x, lw)) for x in a_legs[vb]]
+def channel_responses(est, work, a_a, a_b=None) -> np.ndarray:
+    """R_{νν'}(L): response of ``est`` (plain or hardened K, unit-normalised) to the mode
+    coupling f = a_ν(l) b_ν'(L−l), with a = ``a_a``, b = ``a_b`` (default a) the legs'
+    per-channel responses (n_channels, n_ell) of :func:`leg_responses`; on ``work`` (the
+    estimator's working grid), shape (n, n, *work.hshape)."""
+    lw = work.lmap
+    fa = [kn.Factor(f"s[{_token(x)}]", spectrum_to_grid(x, lw)) for x in a_a]
+    fb = fa if a_b is None else [kn.Factor(f"s[{_token(x)}]", spectrum_to_grid(x, lw)) for x in a_b]
     n = len(fa)
-    out = np.zeros((n, n) + pair.work.hshape)
+    out = np.zeros((n, n) + work.hshape)
     for i in range(n):
         for j in range(n):
             coupling = (kn.Term(fa[i], fb[j]),)
             out[i, j] = sum(c * sub.response_work(coupling) for c, sub in _terms(est)).real
+    return out
+
+
+def _pair_responses(pair, e: str, a_legs: dict) -> np.ndarray:
+    """R^e_{νν'}(L) = response of estimator e to f = a^A_ν(l) a^B_ν'(L−l): (n, n, *work)."""
+    va, vb = pair.variant[(e, "a")], pair.variant[(e, "b")]
+    return channel_responses(pair.est[e], pair.work, a_legs[va], None if vb == va else a_legs[vb])
+
+
+def population_dclkk(populations, freqs, r_ab, r_cd, s_cut_jy=None) -> dict:
+    """Unbinned ΔC_L^KK per population (module doc) from the channel responses of the two
+    estimators (:func:`channel_responses`): M4 Σ E[r_ν1 r_ν2 r_ν3 r_ν4] R^AB_ν1ν2 R^CD_ν3ν4,
+    on the responses' grid. ``s_cut_jy``: the flux cut at each population's ν_ref (Jy; one
+    number, or a dict by population name; None: no cut)."""
+    out = {}
+    for pop in populations:
+        w, r = pop.ratios(freqs)
+        cut = s_cut_jy.get(pop.name) if isinstance(s_cut_jy, dict) else s_cut_jy
+        mom = pop.moment4(cut) * np.einsum("q,qi,qj,qk,ql->ijkl", w, r, r, r, r)
+        out[pop.name] = np.einsum("ijkl,ij...,kl...->...", mom, r_ab, r_cd)
     return out
 
 
@@ -119,11 +154,13 @@ def poisson_dclkk(pair, a_legs: dict, freqs, populations, s_cut_jy=None) -> dict
     number, or a dict by population name; None: no cut)."""
     r_ab = _pair_responses(pair, "ab", a_legs)
     r_cd = r_ab if pair.same_cd else _pair_responses(pair, "cd", a_legs)
-    out = {}
-    for pop in populations:
-        w, r = pop.ratios(freqs)
-        cut = s_cut_jy.get(pop.name) if isinstance(s_cut_jy, dict) else s_cut_jy
-        mom = pop.moment4(cut) * np.einsum("q,qi,qj,qk,ql->ijkl", w, r, r, r, r)
-        dc = np.einsum("ijkl,ij...,kl...->...", mom, r_ab, r_cd)
-        out[pop.name] = pair.binner.bin(dc)
-    return out
+    dc = population_dclkk(populations, freqs, r_ab, r_cd, s_cut_jy)
+    return {name: pair.binner.bin(v) for name, v in dc.items()}
+
+
+def estimator_dclkk(est, a, freqs, populations, s_cut_jy=None) -> dict:
+    """Unbinned ΔC_L^KK per population of one estimator's auto spectrum (legs A = B with
+    per-channel responses ``a``, (n_channels, n_ell) of :func:`leg_responses`), on the
+    estimator's working grid; ``s_cut_jy`` as in :func:`population_dclkk`."""
+    r = channel_responses(est, est.work, a)
+    return population_dclkk(populations, freqs, r, r, s_cut_jy)
