@@ -32,7 +32,7 @@ from measure_helpers import make_ilc_dir, noise_cl, signal_cl
 
 from ksztri_infer.estimator import KEstimator
 from ksztri_infer.flatsky import Binner, FlatSkyGeometry, fourier_mask, patch_mask, wn
-from ksztri_infer.forecast.fisher import gaussian_covariance, kk_noise
+from ksztri_infer.forecast.noise import gaussian_covariance, kk_noise
 from ksztri_infer.measure.pipeline import run_measurement
 from ksztri_infer.theory.filters import filter_pksz
 

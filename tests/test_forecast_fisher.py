@@ -8,14 +8,8 @@ import pytest
 from ksztri_infer.cli import main
 from ksztri_infer.config import ConfigError
 from ksztri_infer.forecast.experiment import experiment_from_dict, get_experiment, load_experiment
-from ksztri_infer.forecast.fisher import (
-    derivative,
-    fisher_matrix,
-    gaussian_covariance,
-    marginalise,
-    mode_counts,
-    run_forecast,
-)
+from ksztri_infer.forecast.fisher import derivative, fisher_matrix, marginalise, run_forecast
+from ksztri_infer.forecast.noise import gaussian_covariance, mode_counts
 
 
 @pytest.fixture(scope="module")

@@ -7,7 +7,7 @@ import pytest
 from ksztri_infer.estimator import KEstimator
 from ksztri_infer.estimator.splits import SplitKSet, cross_split_spectrum
 from ksztri_infer.flatsky import Binner, FlatSkyGeometry, gaussian_harm
-from ksztri_infer.forecast.fisher import cross_split_variance, kk_noise, pairing_terms
+from ksztri_infer.forecast.noise import cross_split_variance, kk_noise, pairing_terms
 
 LMAX = 6000
 

@@ -36,10 +36,11 @@ def _labels():
 
 def write_ellipses(path, forecasts) -> None:
     """getdist triangle plot of each forecast's marginalised Gaussian (finite σ only)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
     import numpy as np
+
+    from ksztri_infer.outputs import pyplot, save_figure
+
+    pyplot()  # the Agg backend before getdist imports matplotlib
     from getdist import plots
     from getdist.gaussian_mixtures import GaussianND
 
@@ -58,7 +59,7 @@ def write_ellipses(path, forecasts) -> None:
         raise ValueError("no parameter has a finite forecast σ; nothing to plot")
     g = plots.get_subplot_plotter()
     g.triangle_plot(gauss, filled=True)
-    g.export(str(path))
+    save_figure(g.fig, path, dpi=g.fig.dpi, bbox_extra_artists=g.extra_artists, bbox_inches="tight")
 
 
 def read_matrix(path, n: int):
@@ -87,9 +88,10 @@ def read_matrix(path, n: int):
 def run(args) -> int:
     import numpy as np
 
-    from ksztri_infer.flatsky.io import atomic_dir
     from ksztri_infer.forecast.experiment import LMAX_LIMIT, load_experiment
-    from ksztri_infer.forecast.fisher import forecast_table, run_forecast
+    from ksztri_infer.forecast.fisher import run_forecast
+    from ksztri_infer.forecast.table import forecast_table
+    from ksztri_infer.outputs import atomic_dir, write_json
 
     # ---- everything is validated before any work
     main = load_experiment(args.experiment)
@@ -119,10 +121,9 @@ def run(args) -> int:
         main_fc = run_forecast(main, nongaussian_cov=extra)
     table = forecast_table(results)
     with atomic_dir(args.out) as tmp:
-        (tmp / "forecast.json").write_text(json.dumps(main_fc.to_json(), indent=1))
+        write_json(tmp / "forecast.json", main_fc.to_json())
         if others or args.lmax:
-            (tmp / "compare.json").write_text(json.dumps(
-                [r.to_json() for r in results], indent=1))
+            write_json(tmp / "compare.json", [r.to_json() for r in results])
         (tmp / "forecast.md").write_text(
             "# Fisher forecast (ksztri forecast)\n\n"
             "σ(A_kSZ): z_mid, Δz fixed, nuisance amplitudes marginalised with their priors; "

@@ -1,2 +1,8 @@
-"""Fisher forecasts of A_kSZ, z_mid and Δz for an experiment: noise through the ILC,
-contaminants, the Gaussian covariance and the Fisher matrix (``docs/forecast.md``)."""
+"""Fisher forecasts of A_kSZ, z_mid and Δz for an experiment (``docs/forecast.md``).
+
+Modules, one concept each: :mod:`.experiment` (the spec), :mod:`.sky` (the analytic sky
+and the flux cut), :mod:`.noise` (total power through the ILC, N0, the cross-split noise,
+the Gaussian covariance), :mod:`.contaminants` (Poisson and lensing C^KK), :mod:`.fisher`
+(derivatives, Fisher matrix, marginalisation, :func:`~.fisher.run_forecast`),
+:mod:`.table` (forecast.json, the Markdown table), :mod:`.validation` (against the
+map-level pipeline)."""

@@ -13,13 +13,24 @@ negative noise, ``lmax`` beyond the tables and every other bad value raise
 
 from __future__ import annotations
 
-import copy
-from dataclasses import dataclass, field, replace
+import dataclasses
+from dataclasses import dataclass, replace
 from pathlib import Path
+from types import MappingProxyType
 
 import numpy as np
 
-from ..config import ConfigError, Field, load_yaml, validate
+from ..config import (
+    ConfigError,
+    Field,
+    as_dict,
+    at_least,
+    freeze,
+    increasing_edges,
+    load_yaml,
+    positive,
+    validate_config,
+)
 from ..instruments import Channel, Instrument, get_instrument, preset_names
 from ..preprocess.ilc import VARIANTS
 
@@ -35,29 +46,20 @@ _FSKY = {"act_dr6_like": 0.30, "so_baseline": 0.40, "so_goal": 0.40, "s4_wide": 
          "spt3g_like": 0.036}
 
 
-def _pos(v):
-    return v > 0
-
-
-def _nonneg(v):
-    return v >= 0
-
-
-def _edges_ok(v):
-    return (len(v) >= 2 and all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in v)
-            and v[0] > 0 and all(b > a for a, b in zip(v, v[1:], strict=False)))
-
-
 def _channels_ok(v):
     return v is None or (isinstance(v, list) and len(v) >= 1 and all(isinstance(c, dict) for c in v))
 
 
+def _fourier_mask_ok(v):
+    return len(v) == 2 and all(isinstance(x, (int, float)) and x >= 0 for x in v)
+
+
 _CHANNEL_SCHEMA = {
     "name": Field(str),
-    "freq_ghz": Field(float, check=_pos, why="must be > 0"),
-    "fwhm_arcmin": Field(float, check=_pos, why="must be > 0"),
-    "noise_uk_arcmin": Field(float, check=_nonneg, why="must be ≥ 0 (μK·arcmin of the coadd)"),
-    "lknee": Field(float, default=0.0, check=_nonneg, why="must be ≥ 0"),
+    "freq_ghz": positive(),
+    "fwhm_arcmin": positive(),
+    "noise_uk_arcmin": at_least(0, float, doc="μK·arcmin of the coadd"),
+    "lknee": at_least(0, float, default=0.0),
     "alpha": Field(float, default=0.0, check=lambda v: v <= 0, why="must be ≤ 0"),
     "independent_splits": Field(bool, default=True,
                                 doc="false: the same map in every split (Planck-like)"),
@@ -70,33 +72,29 @@ EXPERIMENT_SCHEMA = {
                       why="must be a list of channel mappings"),
     "channel_subset": Field(list, default=None, nullable=True,
                             doc="names of the base preset's channels to keep"),
-    "noise_scale": Field(float, default=1.0, check=_pos, why="must be > 0",
-                         doc="multiplies every channel's white noise"),
+    "noise_scale": positive(default=1.0, doc="multiplies every channel's white noise"),
     "f_sky": Field(float, default=None, nullable=True, check=lambda v: 0 < v <= 1,
                    why="must be in (0, 1]"),
-    "n_splits": Field(int, default=None, nullable=True, check=_pos, why="must be ≥ 1"),
-    "lmin": Field(int, default=3000, check=_pos, why="must be > 0"),
-    "lmax": Field(int, default=4000, check=_pos, why="must be > 0"),
-    "L_edges": Field(list, default=list(DEFAULT_L_EDGES), check=_edges_ok,
-                     why="must be an increasing list of positive multipoles"),
+    "n_splits": at_least(1, int, default=None, nullable=True),
+    "lmin": positive(int, default=3000),
+    "lmax": positive(int, default=4000),
+    "L_edges": increasing_edges(list(DEFAULT_L_EDGES)),
     "ilc": Field(str, default="mv", choices=tuple(VARIANTS)),
     "estimator": Field(str, default="cross_split", choices=("auto", "cross_split")),
     "hardening": Field(str, default="none", choices=("none", "lensing")),
-    "fourier_mask": Field(list, default=None, nullable=True,
-                          check=lambda v: len(v) == 2 and all(isinstance(x, (int, float)) and x >= 0
-                                                              for x in v),
+    "fourier_mask": Field(list, default=None, nullable=True, check=_fourier_mask_ok,
                           why="must be [lx_cut, ly_cut] or null"),
     "flux_cut": {
-        "snr": Field(float, default=5.0, check=_pos, why="must be > 0",
-                     doc="sources above snr × the matched-filter noise are subtracted"),
-        "mjy": Field(float, default=None, nullable=True, check=_pos, why="must be > 0",
-                     doc="a fixed cut at the detection channel (mJy) instead of snr"),
-        "detect_ghz": Field(float, default=150.0, check=_pos, why="must be > 0",
-                            doc="sources are found in the channel closest to this frequency"),
+        "snr": positive(default=5.0,
+                        doc="sources above snr × the matched-filter noise are subtracted"),
+        "mjy": positive(default=None, nullable=True,
+                        doc="a fixed cut at the detection channel (mJy) instead of snr"),
+        "detect_ghz": positive(default=150.0,
+                               doc="sources are found in the channel closest to this frequency"),
     },
     "fiducial": {
-        "z_mid": Field(float, default=7.7, check=_pos, why="must be > 0"),
-        "dz": Field(float, default=4.0, check=_pos, why="must be > 0 (Δz_90 = z_05 − z_95)"),
+        "z_mid": positive(default=7.7),
+        "dz": positive(default=4.0, doc="Δz_90 = z_05 − z_95"),
     },
     "params": Field(list, default=["z_mid", "dz"],
                     doc="free parameters (A_kSZ, z_mid, dz, A_late, A_ps, A_lens); A_kSZ not "
@@ -105,15 +103,15 @@ EXPERIMENT_SCHEMA = {
                     doc="Gaussian prior σ per parameter (nuisance amplitudes not in "
                         "params with a prior are marginalised with it)"),
     "tau": {
-        "sigma": Field(float, default=0.007, nullable=True, check=_pos, why="must be > 0",
-                       doc="add a Gaussian τ measurement of this σ (default: Planck 2018's "
-                           "0.007); null: none"),
+        "sigma": positive(default=0.007, nullable=True,
+                          doc="add a Gaussian τ measurement of this σ (default: Planck 2018's "
+                              "0.007); null: none"),
     },
     "d3000": {
-        "sigma": Field(float, default=None, nullable=True, check=_pos, why="must be > 0",
-                       doc="add a Gaussian D_3000^kSZ measurement of this σ [μK²]"),
-        "late": Field(float, default=2.0, check=_nonneg, why="must be ≥ 0",
-                      doc="late-time kSZ D_3000 [μK²] added to the patchy D_3000"),
+        "sigma": positive(default=None, nullable=True,
+                          doc="add a Gaussian D_3000^kSZ measurement of this σ [μK²]"),
+        "late": at_least(0, float, default=2.0,
+                         doc="late-time kSZ D_3000 [μK²] added to the patchy D_3000"),
     },
     "contaminants": {
         "poisson": Field(bool, default=True, doc="Poisson-source trispectrum below the flux cut"),
@@ -121,8 +119,7 @@ EXPERIMENT_SCHEMA = {
         "late": Field(bool, default=True, doc="late-time kSZ C^KK"),
     },
     "grid": {
-        "side_deg": Field(float, default=15.0, check=_pos, why="must be > 0",
-                          doc="side of the flat-sky grid on which N0 is computed"),
+        "side_deg": positive(default=15.0, doc="side of the flat-sky grid on which N0 is computed"),
     },
 }
 
@@ -131,10 +128,21 @@ DEFAULT_PRIORS = {"A_late": 0.3, "A_ps": 0.5, "A_lens": 0.2}
 
 PARAM_NAMES = ("A_kSZ", "z_mid", "dz", "A_late", "A_ps", "A_lens")
 
+#: Experiment fields that :meth:`Experiment.with_changes` sets as the config key of that name
+_PLAIN_KEYS = ("lmax", "lmin", "f_sky", "n_splits", "estimator", "hardening", "ilc", "params",
+               "priors", "name", "contaminants")
+
 
 @dataclass(frozen=True)
 class Experiment:
-    """A validated experiment (``docs/forecast.md``, "Experiment")."""
+    """A validated experiment (``docs/forecast.md``, "Experiment").
+
+    ``flux_cut`` (``snr``, ``mjy``, ``detect_ghz``), ``fiducial`` (``z_mid``, ``dz``) and
+    ``contaminants`` (``poisson``, ``lensing``, ``late``) are the frozen sections of the
+    validated config, read by attribute; ``priors`` maps a parameter name to its Gaussian
+    σ (None: fixed), the defaults of :data:`DEFAULT_PRIORS` included; ``config`` is the
+    whole validated config (:func:`~ksztri_infer.config.as_dict` gives the mapping).
+    """
 
     name: str
     instrument: Instrument
@@ -143,30 +151,28 @@ class Experiment:
     lmin: int
     lmax: int
     L_edges: np.ndarray
-    ilc: str = "mv"
-    estimator: str = "cross_split"
-    hardening: str = "none"
-    fourier_mask: tuple | None = None
-    flux_cut: dict = field(default_factory=dict)
-    fiducial: dict = field(default_factory=dict)
-    params: tuple = ("z_mid", "dz")
-    priors: dict = field(default_factory=dict)
-    tau_sigma: float | None = None
-    d3000_sigma: float | None = None
-    d3000_late: float = 2.0
-    grid_side_deg: float = 15.0
-    contaminants: dict = field(default_factory=lambda: {"poisson": True, "lensing": True,
-                                                        "late": True})
-    config: dict = field(default_factory=dict)
+    ilc: str
+    estimator: str
+    hardening: str
+    fourier_mask: tuple | None
+    flux_cut: object
+    fiducial: object
+    params: tuple
+    priors: MappingProxyType
+    tau_sigma: float | None
+    d3000_sigma: float | None
+    d3000_late: float
+    grid_side_deg: float
+    contaminants: object
+    config: object
 
     def with_changes(self, **kw) -> Experiment:
         """A copy with fields changed (``lmax``, ``f_sky``, ``n_splits``, …), re-checked."""
-        cfg = copy.deepcopy(self.config)
+        cfg = as_dict(self.config)
         for k, v in kw.items():
             if k == "noise_scale":
                 cfg["noise_scale"] = cfg.get("noise_scale", 1.0) * float(v)
-            elif k in ("lmax", "lmin", "f_sky", "n_splits", "estimator", "hardening", "ilc",
-                       "params", "priors", "name", "contaminants"):
+            elif k in _PLAIN_KEYS:
                 cfg[k] = v if not isinstance(v, tuple) else list(v)
             elif k in ("tau_sigma", "d3000_sigma"):
                 cfg.setdefault(k.split("_")[0], {})["sigma"] = v
@@ -177,82 +183,98 @@ class Experiment:
         return experiment_from_dict(cfg)
 
 
-def _channel_from_dict(d: dict, i: int) -> Channel:
-    c = validate(d, _CHANNEL_SCHEMA, prefix=f"channels[{i}].")
-    return Channel(c["name"], c["freq_ghz"], c["fwhm_arcmin"], c["noise_uk_arcmin"], c["lknee"],
-                   c["alpha"], shared_splits=not c["independent_splits"])
+def _channel_from_dict(d, i: int) -> Channel:
+    c = validate_config(dict(d), _CHANNEL_SCHEMA, "ChannelConfig", prefix=f"channels[{i}].")
+    return Channel(c.name, c.freq_ghz, c.fwhm_arcmin, c.noise_uk_arcmin, c.lknee, c.alpha,
+                   shared_splits=not c.independent_splits)
+
+
+def _instrument(c) -> Instrument:
+    """The experiment's instrument: the base preset (subset), its own channels, noise scale."""
+    if c.base is None and c.channels is None:
+        raise ConfigError("config key base or channels: give an instrument preset "
+                          f"({', '.join(preset_names())}) or a list of channels")
+    if c.base is not None:
+        if c.base not in preset_names():
+            raise ConfigError(f"config key base: unknown preset {c.base!r}; "
+                              f"choose from {preset_names()}")
+        inst = get_instrument(c.base)
+        if c.channel_subset is not None:
+            try:
+                inst = inst.select(list(c.channel_subset))
+            except ValueError as exc:
+                raise ConfigError(f"config key channel_subset: {exc}") from exc
+    else:
+        inst = Instrument(c.name or "custom", ())
+    if c.channels is not None:
+        chans = tuple(_channel_from_dict(d, i) for i, d in enumerate(c.channels))
+        names = [ch.name for ch in chans]
+        if len(set(names)) != len(names):
+            raise ConfigError(f"config key channels: duplicate channel names {names}")
+        inst = replace(inst, channels=chans)
+    if c.noise_scale != 1.0:
+        inst = replace(inst, channels=tuple(replace(ch, noise_uk_arcmin=ch.noise_uk_arcmin
+                                                    * c.noise_scale) for ch in inst.channels))
+    if not inst.channels:
+        raise ConfigError("config key channels: the experiment has no channels")
+    return inst
+
+
+def _check_ranges(c, edges: np.ndarray) -> None:
+    """Cross-key checks of the multipole ranges and the parameter names."""
+    if c.lmin >= c.lmax:
+        raise ConfigError(f"config key lmin ({c.lmin}) must be < lmax ({c.lmax})")
+    if c.lmax + edges[-1] / 2 > LMAX_LIMIT:
+        raise ConfigError(f"config key lmax: lmax + L_max/2 = {c.lmax + edges[-1] / 2:.0f} is "
+                          f"beyond the forecast grid's limit {LMAX_LIMIT}")
+    if edges[-1] >= c.lmin:
+        raise ConfigError(f"config key L_edges: the last edge ({edges[-1]:.0f}) must be < lmin")
+    for p in c.params:
+        if p not in PARAM_NAMES:
+            raise ConfigError(f"config key params: unknown parameter {p!r}; choose from {PARAM_NAMES}")
+    if len(set(c.params)) != len(c.params) or not c.params:
+        raise ConfigError(f"config key params: need distinct names, got {list(c.params)}")
+
+
+def _priors(c) -> dict:
+    """The priors of ``c`` over :data:`DEFAULT_PRIORS`, each checked (σ > 0 or None)."""
+    priors = {**DEFAULT_PRIORS, **c.priors}
+    for p, s in priors.items():
+        if p not in PARAM_NAMES:
+            raise ConfigError(f"config key priors.{p}: unknown parameter; choose from {PARAM_NAMES}")
+        if s is not None and (isinstance(s, bool) or not isinstance(s, (int, float)) or not s > 0):
+            raise ConfigError(f"config key priors.{p}: must be a σ > 0 or null, got {s!r}")
+    return priors
 
 
 def experiment_from_dict(cfg: dict) -> Experiment:
     """Validate an experiment mapping (the YAML's contents) and build the :class:`Experiment`."""
     if not isinstance(cfg, dict):
         raise ConfigError(f"an experiment must be a mapping, got {type(cfg).__name__}")
-    raw = copy.deepcopy(cfg)
-    c = validate(raw, EXPERIMENT_SCHEMA)
-    if c["base"] is None and c["channels"] is None:
-        raise ConfigError("config key base or channels: give an instrument preset "
-                          f"({', '.join(preset_names())}) or a list of channels")
-    if c["base"] is not None:
-        if c["base"] not in preset_names():
-            raise ConfigError(f"config key base: unknown preset {c['base']!r}; "
-                              f"choose from {preset_names()}")
-        inst = get_instrument(c["base"])
-        if c["channel_subset"] is not None:
-            try:
-                inst = inst.select(c["channel_subset"])
-            except ValueError as exc:
-                raise ConfigError(f"config key channel_subset: {exc}") from exc
-    else:
-        inst = Instrument(c["name"] or "custom", ())
-    if c["channels"] is not None:
-        chans = tuple(_channel_from_dict(d, i) for i, d in enumerate(c["channels"]))
-        names = [ch.name for ch in chans]
-        if len(set(names)) != len(names):
-            raise ConfigError(f"config key channels: duplicate channel names {names}")
-        inst = replace(inst, channels=chans)
-    if c["noise_scale"] != 1.0:
-        inst = replace(inst, channels=tuple(replace(ch, noise_uk_arcmin=ch.noise_uk_arcmin
-                                                    * c["noise_scale"]) for ch in inst.channels))
-    if not inst.channels:
-        raise ConfigError("config key channels: the experiment has no channels")
-    if c["lmin"] >= c["lmax"]:
-        raise ConfigError(f"config key lmin ({c['lmin']}) must be < lmax ({c['lmax']})")
-    edges = np.asarray(c["L_edges"], dtype=float)
-    if c["lmax"] + edges[-1] / 2 > LMAX_LIMIT:
-        raise ConfigError(f"config key lmax: lmax + L_max/2 = {c['lmax'] + edges[-1] / 2:.0f} is "
-                          f"beyond the forecast grid's limit {LMAX_LIMIT}")
-    if edges[-1] >= c["lmin"]:
-        raise ConfigError(f"config key L_edges: the last edge ({edges[-1]:.0f}) must be < lmin")
-    for p in c["params"]:
-        if p not in PARAM_NAMES:
-            raise ConfigError(f"config key params: unknown parameter {p!r}; choose from {PARAM_NAMES}")
-    if len(set(c["params"])) != len(c["params"]) or not c["params"]:
-        raise ConfigError(f"config key params: need distinct names, got {c['params']}")
-    c["priors"] = {**DEFAULT_PRIORS, **c["priors"]}
-    for p, s in c["priors"].items():
-        if p not in PARAM_NAMES:
-            raise ConfigError(f"config key priors.{p}: unknown parameter; choose from {PARAM_NAMES}")
-        if s is not None and (isinstance(s, bool) or not isinstance(s, (int, float)) or not s > 0):
-            raise ConfigError(f"config key priors.{p}: must be a σ > 0 or null, got {s!r}")
-    n_splits = int(c["n_splits"] or inst.n_splits)
-    if c["estimator"] == "cross_split" and n_splits < 4:
+    c = validate_config(cfg, EXPERIMENT_SCHEMA, "ExperimentConfig")
+    inst = _instrument(c)
+    edges = np.asarray(c.L_edges, dtype=float)
+    edges.setflags(write=False)
+    _check_ranges(c, edges)
+    c = dataclasses.replace(c, priors=freeze(_priors(c)))
+    n_splits = int(c.n_splits or inst.n_splits)
+    if c.estimator == "cross_split" and n_splits < 4:
         raise ConfigError(f"config key n_splits: the cross-split estimator needs ≥ 4 splits, "
                           f"got {n_splits}")
-    f_sky = c["f_sky"] if c["f_sky"] is not None else _FSKY.get(c["base"])
+    f_sky = c.f_sky if c.f_sky is not None else _FSKY.get(c.base)
     if f_sky is None:
         raise ConfigError("config key f_sky: required for an experiment without a preset")
-    fm = c["fourier_mask"]
-    if fm is None and c["base"] is not None and c["channels"] is None:
+    fm = c.fourier_mask
+    if fm is None and c.base is not None and c.channels is None:
         fm = inst.fourier_mask
-    name = c["name"] or c["base"] or "custom"
     return Experiment(
-        name=name, instrument=inst, f_sky=float(f_sky), n_splits=n_splits, lmin=c["lmin"],
-        lmax=c["lmax"], L_edges=edges, ilc=c["ilc"], estimator=c["estimator"],
-        hardening=c["hardening"], fourier_mask=None if fm is None else tuple(float(x) for x in fm),
-        flux_cut=dict(c["flux_cut"]), fiducial=dict(c["fiducial"]), params=tuple(c["params"]),
-        priors={k: (None if v is None else float(v)) for k, v in c["priors"].items()},
-        tau_sigma=c["tau"]["sigma"], d3000_sigma=c["d3000"]["sigma"], d3000_late=c["d3000"]["late"],
-        grid_side_deg=c["grid"]["side_deg"], contaminants=dict(c["contaminants"]), config=c,
+        name=c.name or c.base or "custom", instrument=inst, f_sky=float(f_sky), n_splits=n_splits,
+        lmin=c.lmin, lmax=c.lmax, L_edges=edges, ilc=c.ilc, estimator=c.estimator,
+        hardening=c.hardening, fourier_mask=None if fm is None else tuple(float(x) for x in fm),
+        flux_cut=c.flux_cut, fiducial=c.fiducial, params=tuple(c.params),
+        priors=MappingProxyType({k: (None if v is None else float(v)) for k, v in c.priors.items()}),
+        tau_sigma=c.tau.sigma, d3000_sigma=c.d3000.sigma, d3000_late=c.d3000.late,
+        grid_side_deg=c.grid.side_deg, contaminants=c.contaminants, config=c,
     )
 
 
