@@ -6,27 +6,19 @@ simulated skies through ``run_measurement``. With 30 skies the scatter itself is
 script with 200 skies gives the quoted numbers.
 """
 
-import importlib.util
-from pathlib import Path
-
 import numpy as np
 import pytest
+from forecast_helpers import measure_skies, prediction
 
-SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "validate_forecast.py"
-
-
-def _load():
-    spec = importlib.util.spec_from_file_location("validate_forecast", SCRIPT)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+from ksztri_infer.forecast.validation import measurement_config, summarise
 
 
 @pytest.mark.slow
 def test_fisher_sigma_matches_map_level_scatter(tmp_path):
-    v = _load()
     n = 30
-    res = v.summarise(v.run(n, seed0=2000, workdir=tmp_path))
+    cfg = measurement_config()
+    res = summarise(measure_skies(n, cfg, seed0=2000, workdir=tmp_path), prediction(),
+                    cfg["sims"]["n_cov"])
     err = 1 / np.sqrt(2 * (n - 1))
     assert abs(res["ratio_scatter_to_fisher"] - 1) < 0.2 + 2 * err, res
     r = np.array(res["ratio_sky_to_gaussian"])
