@@ -16,53 +16,38 @@ import numpy as np
 from ..estimator import KEstimator
 from ..estimator.lensing import LensingEstimator
 from ..flatsky import spectrum_to_grid
-from ..seds import mbb_flux_ratio, radio_flux_ratio, uk_per_jy_sr
+from ..foregrounds.poisson import PoissonPopulation, estimator_dclkk, leg_responses
 from .experiment import Experiment
-from .noise import TotalPower, bin_2d, forecast_fourier_mask
+from .noise import TotalPower, bin_2d
 from .sky import SkyComponents, cut_ref
 
 __all__ = ["poisson_trispectrum_clkk", "lensing_clkk"]
 
 
 def poisson_trispectrum_clkk(est, exp: Experiment, sky: SkyComponents, tp: TotalPower):
-    """ΔC_L^KK of unresolved Poisson sources: Σ_pop M4_pop [N_L ∫ W_l W_{L−l} r_l r_{L−l}]².
+    """ΔC_L^KK of unresolved Poisson sources below the flux cut, in the experiment's L bins:
+    (total, {population: part}); ``est`` the forecast's estimator, ``tp`` its total power.
 
-    ``docs/forecast.md`` ("Signal and contaminants"). r_ℓ = Σ_i w_i(ℓ) dT_i/dS (mean SED, μK per
-    Jy/sr) is the ILC map's response to a source of unit reference flux, M4 = ∫ S⁴ dN/dS dS
-    below the flux cut (the population's counts). The integral is the K estimator's response
-    to a field with coupling r_l r_{L−l}, computed exactly on the grid.
+    ``docs/forecast.md`` ("Signal and contaminants"). For each population,
+    M4 Σ_{ν1..ν4} E[ρ_ν1 ρ_ν2 ρ_ν3 ρ_ν4] R_ν1ν2 R_ν3ν4 with R_νν' the estimator's response
+    to the coupling a_ν(l) a_ν'(L−l), a_ν(ℓ) = w_ν(ℓ) (dT/dS)_ν the ILC map's response to a
+    source of unit flux in channel ν (μK per Jy/sr), ρ_ν the per-source flux ratio S_ν/S_ref
+    (its SED scatter by quadrature) and M4 = ∫ S⁴ dN/dS dS below the flux cut moved to the
+    population's reference frequency (:func:`~ksztri_infer.forecast.sky.cut_ref`).
+    :func:`ksztri_infer.foregrounds.poisson.estimator_dclkk` computes it on the working grid.
     """
-    geometry = est.geometry
     edges = np.asarray(exp.L_edges, float)
-    lmax = int(exp.lmax)
     freqs = np.array([c.freq_ghz for c in exp.instrument.channels], float)
-    fm = forecast_fourier_mask(exp, geometry)
+    a = leg_responses({"ilc": tp.weights}, freqs)["ilc"]
+    pops = [PoissonPopulation.from_population(name, pop) for name, pop in sky.poisson()]
+    cuts = {name: cut_ref(pop, tp.flux_cut_jy, tp.detect_ghz) for name, pop in sky.poisson()}
+    dc = estimator_dclkk(est, a, freqs, pops, cuts)
     total = np.zeros(len(edges) - 1)
     parts = {}
-    for name, pop in sky.poisson():
-        s_ref = cut_ref(pop, tp.flux_cut_jy, tp.detect_ghz)
-        m4 = pop.counts.moment(4, hi=s_ref)
-        r = np.einsum("il,i->l", tp.weights, _mean_sed(pop, freqs))
-        r2 = np.zeros(lmax + 1)
-        rr = r[: lmax + 1] ** 2
-        r2[: rr.size] = rr
-        r2 = np.maximum(r2, 1e-300)  # K's u² must be > 0 somewhere; zeros stay negligible
-        src = KEstimator(geometry, r2, tp.cl_tot, exp.lmin, exp.lmax, Lmax=float(edges[-1]),
-                         fourier_mask=fm)
-        resp = _response(est, src)
-        parts[name] = m4 * bin_2d(geometry, resp**2, edges)
+    for name, _ in sky.poisson():
+        parts[name] = bin_2d(est.geometry, est.legs.to_input(dc[name]).real, edges)
         total += parts[name]
     return total, parts
-
-
-def _mean_sed(pop, nu) -> np.ndarray:
-    """Mean-SED flux ratio S_ν/S_ref times μK/(Jy/sr): the source's temperature per Jy."""
-    nu = np.asarray(nu, float)
-    if hasattr(pop, "alpha_mean"):
-        rho = radio_flux_ratio(nu, pop.nu_ref, pop.alpha_mean)
-    else:
-        rho = mbb_flux_ratio(nu, pop.nu_ref, pop.beta_mean, pop.td_mean)
-    return np.asarray(rho, float) * uk_per_jy_sr(nu)
 
 
 def _response(est, other) -> np.ndarray:
