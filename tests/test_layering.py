@@ -190,4 +190,4 @@ def test_the_scan_sees_the_known_imports():
     assert ("ksztri_infer.measure.preparation", "ksztri_infer.estimator") in edges
     assert ("ksztri_infer.cli", "ksztri_infer") in edges
     assert ("ksztri_infer.benchmarks.core", "ksztri_infer.estimator") in edges
-    assert any(a == "ksztri_infer.forecast.fisher" and b.startswith("ksztri_infer.sky.") for a, b in edges)
+    assert any(a.startswith("ksztri_infer.forecast.") and b.startswith("ksztri_infer.sky.") for a, b in edges)

@@ -31,7 +31,9 @@ from . import kernels as kn
 __all__ = ["QuadraticEstimator", "Legs", "Estimator"]
 
 
-def _token(*arrays) -> str:
+def array_token(*arrays) -> str:
+    """A short digest of arrays' shapes and bytes: the name of a kernel factor, so that
+    equal factors are recognised (and cached) by name."""
     h = hashlib.sha1()
     for a in arrays:
         a = np.ascontiguousarray(a)
@@ -132,7 +134,7 @@ class Legs:
                     f"fourier_mask has shape {fourier_mask.shape}, expected {geometry.hshape}"
                 )
             fm = geometry.transfer_harm(fourier_mask.astype(bool), self.work)
-            fm_token = _token(fourier_mask.astype(bool))
+            fm_token = array_token(fourier_mask.astype(bool))
         self.fourier_mask = fm
         self.fourier_mask_input = None if fourier_mask is None else fourier_mask.astype(bool)
         self.crop = bool(crop)
@@ -140,8 +142,8 @@ class Legs:
         self.in_range = (lw >= lmin) & (lw <= lmax) & fm
         self.out_mask = self.work.lmap <= Lmax
         base = f"{self.lmin:g}-{self.lmax:g}-{fm_token}"
-        self.tok_a = _token(self.cl_tot_a[: int(np.ceil(lmax)) + 1]) + base
-        self.tok_b = self.tok_a if self.same else _token(self.cl_tot_b[: int(np.ceil(lmax)) + 1]) + base
+        self.tok_a = array_token(self.cl_tot_a[: int(np.ceil(lmax)) + 1]) + base
+        self.tok_b = self.tok_a if self.same else array_token(self.cl_tot_b[: int(np.ceil(lmax)) + 1]) + base
 
     def inv_tot(self, leg: str) -> kn.Factor:
         """Factor χ(l)/C^tot(l) of a leg ('a' or 'b'): inverse-variance filter in range."""
@@ -164,7 +166,7 @@ class Legs:
             arr = check_spectrum(arr, name, self.lmax if lmax is None else lmax)
             vals = self.work.spectrum_on_grid(arr)
         # named by content only, so equal spectra given under different roles share maps
-        return kn.Factor(f"C[{_token(arr)}]", vals)
+        return kn.Factor(f"C[{array_token(arr)}]", vals)
 
     def to_work(self, h: np.ndarray, name: str) -> np.ndarray:
         """Validate an input-grid harmonic field and move it to the working grid."""

@@ -21,7 +21,7 @@ from scipy.integrate import trapezoid
 from ..conventions import CONVENTIONS, check_convention
 from ..flatsky.spectra import check_spectrum
 from . import kernels as kn
-from .base import QuadraticEstimator, _token
+from .base import QuadraticEstimator, array_token
 
 __all__ = ["KEstimator", "CONVENTIONS"]
 
@@ -63,7 +63,7 @@ class KEstimator(QuadraticEstimator):
         self.cl_pksz = cl_pksz
         lg = self.legs
         u = np.sqrt(lg.work.spectrum_on_grid(cl_pksz))
-        tok = _token(cl_pksz[: int(np.ceil(lmax)) + 1])
+        tok = array_token(cl_pksz[: int(np.ceil(lmax)) + 1])
         self._u = kn.Factor(f"u[{tok}]", u)
         inv_a, inv_b = lg.inv_tot("a"), lg.inv_tot("b")
         self._wa = kn.Factor(f"W[{tok}|{lg.tok_a}]", u * inv_a.values)

@@ -28,7 +28,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..estimator import kernels as kn
-from ..estimator.base import _token
+from ..estimator.base import array_token
 from ..flatsky import spectrum_to_grid
 from ..seds import mbb_flux_ratio, uk_per_jy_sr
 
@@ -117,8 +117,8 @@ def channel_responses(est, work, a_a, a_b=None) -> np.ndarray:
     per-channel responses (n_channels, n_ell) of :func:`leg_responses`; on ``work`` (the
     estimator's working grid), shape (n, n, *work.hshape)."""
     lw = work.lmap
-    fa = [kn.Factor(f"s[{_token(x)}]", spectrum_to_grid(x, lw)) for x in a_a]
-    fb = fa if a_b is None else [kn.Factor(f"s[{_token(x)}]", spectrum_to_grid(x, lw)) for x in a_b]
+    fa = [kn.Factor(f"s[{array_token(x)}]", spectrum_to_grid(x, lw)) for x in a_a]
+    fb = fa if a_b is None else [kn.Factor(f"s[{array_token(x)}]", spectrum_to_grid(x, lw)) for x in a_b]
     n = len(fa)
     out = np.zeros((n, n) + work.hshape)
     for i in range(n):
