@@ -99,3 +99,17 @@ def test_one_json_writer_one_savefig_one_negative_points_plot():
     for name in ("_clean", "_jsonable", "_json_default", "_atomic_write"):  # the old copies
         assert not _module_functions(name), (name, _module_functions(name))
     assert len(_definitions("atomic_path")) == 1 and len(_definitions("atomic_dir")) == 1
+
+
+def test_one_population_builder_and_one_poisson_trispectrum():
+    where = _definitions("build_populations")
+    assert len(where) == 1 and where[0].startswith("ksztri_infer/sky/populations.py"), where
+    # populations are made from the sky YAML's D_3000 levels by the builder only
+    made = _calls("from_d3000", outside=("ksztri_infer/sky/populations.py",))
+    assert not made, made
+    for name in ("population_dclkk", "estimator_dclkk", "poisson_dclkk"):
+        where = _definitions(name)
+        assert len(where) == 1 and where[0].startswith("ksztri_infer/foregrounds/poisson.py"), (name, where)
+    # the forecast's Poisson C^KK goes through it
+    forecast_calls = [p for p in _calls("estimator_dclkk") if p.startswith("ksztri_infer/forecast/")]
+    assert forecast_calls, "the forecast does not use foregrounds.poisson.estimator_dclkk"
