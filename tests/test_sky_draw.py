@@ -36,7 +36,7 @@ def test_draw_equals_the_written_maps(sim, tmp_path):
     assert r.hits is not None and np.array_equal(r.hits.astype(np.float32), hits)
     with np.load(tmp_path / "run" / "catalog.npz") as z:
         cat = r.catalog["radio"]
-        sel = cat.s_ref >= 1e-3 * sim.cfg["output"]["catalog_min_mjy"]
+        sel = cat.s_ref >= 1e-3 * sim.cfg.output.catalog_min_mjy
         np.testing.assert_array_equal(z["radio_s_ref_jy"], cat.s_ref[sel])
         assert z["clusters_y_arcmin2"].size <= len(r.catalog["clusters"])
 

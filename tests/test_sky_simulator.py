@@ -26,8 +26,8 @@ def _small(**over):
 # ------------------------------------------------------------------- config
 def test_default_config_is_the_documented_default():
     cfg = load_config(None)
-    assert cfg["geometry"]["shape"] == [2400, 2400] and cfg["geometry"]["res_arcmin"] == 0.5
-    assert cfg["instrument"]["preset"] == "act_dr6_like"
+    assert list(cfg.geometry.shape) == [2400, 2400] and cfg.geometry.res_arcmin == 0.5
+    assert cfg.instrument.preset == "act_dr6_like"
     sim = SkySimulator(None)
     assert [c.name for c in sim.instrument.channels] == ["f090", "f150", "p217", "p353", "p545"]
     assert sim.n_splits == 4

@@ -51,50 +51,50 @@ class SkySimulator:
     draws one sky and writes it (:func:`ksztri_infer.sky.writer.write_sky`).
     """
 
-    def __init__(self, cfg: dict | None = None):
+    def __init__(self, cfg=None):
+        #: the validated config (a frozen ``SkyConfig``, :func:`~ksztri_infer.sky.schema.load_config`)
         self.cfg = load_config(cfg)
         c = self.cfg
-        g = c["geometry"]
-        self.geometry = FlatSkyGeometry(tuple(g["shape"]), g["res_arcmin"])
-        self.lmax = int(c["lmax"])
-        inst = get_instrument(c["instrument"]["preset"])
-        if c["instrument"]["channels"] is not None:
-            inst = inst.select(c["instrument"]["channels"])
-        inst = inst.with_overrides(c["instrument"]["overrides"])
+        g = c.geometry
+        self.geometry = FlatSkyGeometry(tuple(g.shape), g.res_arcmin)
+        self.lmax = int(c.lmax)
+        inst = get_instrument(c.instrument.preset)
+        if c.instrument.channels is not None:
+            inst = inst.select(c.instrument.channels)
+        inst = inst.with_overrides(c.instrument.overrides)
         self.instrument = inst
-        self.n_splits = int(c["instrument"]["n_splits"] or inst.n_splits)
-        comp = c["components"]
+        self.n_splits = int(c.instrument.n_splits or inst.n_splits)
+        comp = c.components
         ell = np.arange(self.lmax + 1)
         self.ell = ell
         # --- models (fail here, before any work)
         try:
-            self.spectra = cmb_mod.cmb_spectra(comp["cmb"]["spectra_file"])
+            self.spectra = cmb_mod.cmb_spectra(comp.cmb.spectra_file)
         except (OSError, ValueError) as exc:
             raise ConfigError(f"config key components.cmb.spectra_file: {exc}") from exc
-        pk = comp["patchy_ksz"]
-        if pk["cl_file"]:
-            raw = read_cl_file(pk["cl_file"], "components.patchy_ksz.cl_file")
+        pk = comp.patchy_ksz
+        if pk.cl_file:
+            raw = read_cl_file(pk.cl_file, "components.patchy_ksz.cl_file")
             raw = np.pad(raw, (0, max(0, self.lmax + 1 - raw.size)))[: self.lmax + 1]
             d = raw[3000] * 3000 * 3001 / (2 * np.pi) if raw.size > 3000 else 0
             if d <= 0:
                 raise ConfigError("config key components.patchy_ksz.cl_file: C_3000 must be > 0")
-            self.cl_pksz = raw * pk["d3000"] / d
+            self.cl_pksz = raw * pk.d3000 / d
         else:
-            self.cl_pksz = pksz_spectrum(self.lmax, pk["d3000"], pk["l_peak"], pk["rise"],
-                                         pk["fall"])
-        tt = pk["tautau"]
-        if tt["cl_file"]:
-            raw = read_cl_file(tt["cl_file"], "components.patchy_ksz.tautau.cl_file")
+            self.cl_pksz = pksz_spectrum(self.lmax, pk.d3000, pk.l_peak, pk.rise, pk.fall)
+        tt = pk.tautau
+        if tt.cl_file:
+            raw = read_cl_file(tt.cl_file, "components.patchy_ksz.tautau.cl_file")
             self.cl_tautau = np.pad(raw, (0, max(0, self.lmax + 1 - raw.size)))[: self.lmax + 1]
         else:
-            self.cl_tautau = cltautau_model(self.lmax, tt["amplitude"], tt["l_c"], tt["slope"])
-        lk = comp["late_ksz"]
-        self.cl_late = late_ksz_spectrum(self.lmax, lk["d3000"], lk["slope"])
+            self.cl_tautau = cltautau_model(self.lmax, tt.amplitude, tt.l_c, tt.slope)
+        lk = comp.late_ksz
+        self.cl_late = late_ksz_spectrum(self.lmax, lk.d3000, lk.slope)
         pops = build_populations(c)
         self.populations = pops
         self.clusters, self.radio, self.dusty = pops.clusters, pops.radio, pops.dusty
         for name, pop in (("radio", self.radio), ("dusty", self.dusty)):
-            if comp[name]["enabled"] and pop.mean_number(self.geometry.area) > 3e7:
+            if getattr(comp, name).enabled and pop.mean_number(self.geometry.area) > 3e7:
                 raise ConfigError(f"config key components.{name}.s_min_mjy: "
                                   f"{pop.mean_number(self.geometry.area):.3g} sources expected")
         self.cl_cib = pops.cib.cl(self.lmax)
@@ -111,8 +111,8 @@ class SkySimulator:
         if name == "noise":
             return True
         if name == "point_sources":
-            return bool(self.cfg["components"]["point_sources"])
-        return bool(self.cfg["components"][name]["enabled"])
+            return bool(self.cfg.components.point_sources)
+        return bool(getattr(self.cfg.components, name).enabled)
 
     def active_components(self, components=None) -> frozenset:
         """The components a draw includes.
@@ -143,14 +143,14 @@ class SkySimulator:
         return gaussian_beam(channel.fwhm_arcmin, self.lmax)
 
     def seed(self, seed=None) -> int:
-        return int(self.cfg["seed"] if seed is None else seed)
+        return int(self.cfg.seed if seed is None else seed)
 
     def expected_spectra(self, channel) -> dict:
         """Injected (unbeamed) sky spectra at ``channel`` (μK², ℓ-indexed) and split noise."""
         nu = channel.freq_ghz
         out = {}
         if self.enabled("cmb"):
-            key = "tt_lensed" if self.cfg["components"]["cmb"]["lensed"] else "tt_unlensed"
+            key = "tt_lensed" if self.cfg.components.cmb.lensed else "tt_unlensed"
             cl = np.zeros(self.lmax + 1)
             src = self.spectra[key][: self.lmax + 1]
             cl[: src.size] = src
@@ -206,7 +206,7 @@ class SkySimulator:
                               fourier_mask_applied=fmask is not None)
 
     def _check_seed(self, seed) -> int:
-        seed = self.cfg["seed"] if seed is None else seed
+        seed = self.cfg.seed if seed is None else seed
         if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
             raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
         return int(seed)
@@ -232,8 +232,8 @@ class SkySimulator:
         if getattr(self, "_written_geometry", None) is None:
             from astropy.io import fits
 
-            g = self.cfg["geometry"]
-            wcs = self.geometry.make_wcs(g["ra0_deg"], g["dec0_deg"])
+            g = self.cfg.geometry
+            wcs = self.geometry.make_wcs(g.ra0_deg, g.dec0_deg)
             header = fits.PrimaryHDU(np.zeros((1, 1), np.float32), header=wcs.to_header()).header
             header["NAXIS1"], header["NAXIS2"] = self.geometry.shape[1], self.geometry.shape[0]
             self._written_geometry = FlatSkyGeometry.from_header(
@@ -242,7 +242,7 @@ class SkySimulator:
 
     def fourier_mask(self) -> np.ndarray | None:
         """The preset's Fourier-mode mask when ``output.apply_fourier_mask``, else ``None``."""
-        if self.cfg["output"]["apply_fourier_mask"] and self.instrument.fourier_mask:
+        if self.cfg.output.apply_fourier_mask and self.instrument.fourier_mask:
             return fourier_mask(self.geometry, *self.instrument.fourier_mask)
         return None
 
@@ -250,15 +250,15 @@ class SkySimulator:
         """Frequency-independent fields and catalogues of one sky (harmonic, unbeamed)."""
         g = self.geometry
         band = g.lmap <= self.lmax
-        comp = self.cfg["components"]
+        comp = self.cfg.components
         on = self.active_components() if active is None else active
         parts, info, kw = {}, {}, {}
         bb = np.zeros(g.hshape, complex)
         if "cmb" in on:
-            c = comp["cmb"]
+            c = comp.cmb
             h = cmb_mod.lensed_cmb(g, stream(seed, "cmb", "unlensed"), stream(seed, "cmb", "phi"),
-                                   self.spectra, lensed=c["lensed"], upsample=c["upsample"],
-                                   order=c["interp_order"])
+                                   self.spectra, lensed=c.lensed, upsample=c.upsample,
+                                   order=c.interp_order)
             h *= band
             bb += h
             if keep_parts:
@@ -281,7 +281,7 @@ class SkySimulator:
         if "tsz" in on:
             cat = self.clusters.draw(g, stream(seed, "tsz"))
             kw["clusters"] = cat
-            kw["y"] = paint_y(g, cat, comp["tsz"]["bin_width"]) * band
+            kw["y"] = paint_y(g, cat, comp.tsz.bin_width) * band
             info["n_clusters"] = len(cat)
         if "cib_clustered" in on:
             kw["cib"] = gaussian_harm(g, self.cl_cib, stream(seed, "cib_clustered"), "cib")
@@ -304,7 +304,7 @@ class SkySimulator:
         g = self.geometry
         ry, rx = np.broadcast_to(np.asarray(g.res_arcmin, float), (2,))
         pix, flux = [], []
-        for s in self.cfg["components"]["point_sources"]:
+        for s in self.cfg.components.point_sources:  # free-form (read-only) mappings
             iy, ix = int(s["y_arcmin"] / ry), int(s["x_arcmin"] / rx)
             pix.append(iy * g.shape[1] + ix)
             if s.get("sed", "radio") == "radio":
@@ -325,7 +325,7 @@ class SkySimulator:
         on = self.active_components() if active is None else active
         g = self.geometry
         nu = channel.freq_ghz
-        comp = self.cfg["components"]
+        comp = self.cfg.components
         band = g.lmap <= self.lmax
         sky = f.bb.copy()
         if f.y is not None:
@@ -345,7 +345,7 @@ class SkySimulator:
                 sky += h
                 if parts is not None:
                     parts[name] = h
-        if "point_sources" in on and comp["point_sources"]:
+        if "point_sources" in on and comp.point_sources:
             pix, flux = self.injected_fluxes(nu)
             sky += paint_point_sources(g, pix, flux, nu) * band
         return sky
@@ -396,17 +396,15 @@ class SkySimulator:
                           channel.noise_spectrum(self.lmax, self.n_splits, per_split=True))
 
     def hits(self, seed: int):
-        inst = self.cfg["instrument"]
-        if not inst["inhomogeneous_noise"] or not any(c.inhomogeneous
+        inst = self.cfg.instrument
+        if not inst.inhomogeneous_noise or not any(c.inhomogeneous
                                                       for c in self.instrument.channels):
             return None
-        return hit_map(self.geometry, stream(seed, "hits"), inst["hit_scatter"],
-                       inst["hit_ell_scale"])
+        return hit_map(self.geometry, stream(seed, "hits"), inst.hit_scatter, inst.hit_ell_scale)
 
     def mask(self) -> np.ndarray:
-        m = self.cfg["mask"]
-        return patch_mask(self.geometry, m["apod_arcmin"], m["edge_arcmin"],
-                          [tuple(h) for h in m["holes"]])
+        m = self.cfg.mask
+        return patch_mask(self.geometry, m.apod_arcmin, m.edge_arcmin, [tuple(h) for h in m.holes])
 
     # -------------------------------------------------------------------- run
     def run(self, out_dir, seed: int | None = None, preview: bool = False,

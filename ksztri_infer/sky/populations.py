@@ -66,25 +66,25 @@ class SkyPopulations:
         return (("radio", self.radio), ("dusty", self.dusty))
 
 
-def build_populations(config: dict) -> SkyPopulations:
-    """The populations of a validated sky config (the mapping of ``load_config``)."""
-    comp = config["components"]
-    ts = comp["tsz"]
+def build_populations(config) -> SkyPopulations:
+    """The populations of a validated sky config (the ``SkyConfig`` of ``load_config``)."""
+    comp = config.components
+    ts = comp.tsz
     clusters = ClusterPopulation.from_d3000(
-        ts["d3000"], ts["nu_ref_ghz"], y_min=ts["y_min_arcmin2"], y_max=ts["y_max_arcmin2"],
-        slope=ts["slope"], y_cut=ts["y_cut_arcmin2"], theta_pivot=ts["theta_pivot_arcmin"],
-        y_pivot=ts["y_pivot_arcmin2"], theta_slope=ts["theta_slope"],
-        theta_scatter=ts["theta_scatter"])
-    r = comp["radio"]
+        ts.d3000, ts.nu_ref_ghz, y_min=ts.y_min_arcmin2, y_max=ts.y_max_arcmin2,
+        slope=ts.slope, y_cut=ts.y_cut_arcmin2, theta_pivot=ts.theta_pivot_arcmin,
+        y_pivot=ts.y_pivot_arcmin2, theta_slope=ts.theta_slope,
+        theta_scatter=ts.theta_scatter)
+    r = comp.radio
     radio = RadioPopulation.from_d3000(
-        r["d3000"], r["nu_ref_ghz"], r["slope"], r["s_min_mjy"] * 1e-3, r["s_max_mjy"] * 1e-3,
-        _jy(r["s_cal_mjy"]), s_break=_jy(r["s_break_mjy"]), slope_bright=r["slope_bright"],
-        alpha_mean=r["alpha_mean"], alpha_std=r["alpha_std"])
-    d = comp["dusty"]
+        r.d3000, r.nu_ref_ghz, r.slope, r.s_min_mjy * 1e-3, r.s_max_mjy * 1e-3,
+        _jy(r.s_cal_mjy), s_break=_jy(r.s_break_mjy), slope_bright=r.slope_bright,
+        alpha_mean=r.alpha_mean, alpha_std=r.alpha_std)
+    d = comp.dusty
     dusty = DustyPopulation.from_d3000(
-        d["d3000"], d["nu_ref_ghz"], d["slope"], d["s_min_mjy"] * 1e-3, d["s_max_mjy"] * 1e-3,
-        _jy(d["s_cal_mjy"]), beta_mean=d["beta_mean"], beta_std=d["beta_std"],
-        td_mean=d["td_mean"], td_lnstd=d["td_lnstd"])
-    cc = comp["cib_clustered"]
-    cib = ClusteredCIB(cc["d3000"], cc["nu_ref_ghz"], cc["index"], cc["beta"], cc["t_cib"])
+        d.d3000, d.nu_ref_ghz, d.slope, d.s_min_mjy * 1e-3, d.s_max_mjy * 1e-3,
+        _jy(d.s_cal_mjy), beta_mean=d.beta_mean, beta_std=d.beta_std,
+        td_mean=d.td_mean, td_lnstd=d.td_lnstd)
+    cc = comp.cib_clustered
+    cib = ClusteredCIB(cc.d3000, cc.nu_ref_ghz, cc.index, cc.beta, cc.t_cib)
     return SkyPopulations(clusters, radio, dusty, cib)

@@ -20,7 +20,6 @@ failed or interrupted run leaves no partial output. Maps are not multiplied by t
 
 from __future__ import annotations
 
-import copy
 import shutil
 import time
 from dataclasses import asdict, dataclass
@@ -29,6 +28,7 @@ from typing import Any
 
 import numpy as np
 
+from ..config import as_dict
 from ..flatsky import Binner, atomic_dir, atomic_path, write_map
 from ..outputs import write_json
 
@@ -61,8 +61,8 @@ def write_sky(sim, out_dir, seed: int | None = None, preview: bool = False,
     seed = sim._check_seed(seed)
     out_dir = Path(out_dir)
     g = sim.geometry
-    wcs = g.make_wcs(sim.cfg["geometry"]["ra0_deg"], sim.cfg["geometry"]["dec0_deg"])
-    dtype = np.dtype(sim.cfg["output"]["dtype"])
+    wcs = g.make_wcs(sim.cfg.geometry.ra0_deg, sim.cfg.geometry.dec0_deg)
+    dtype = np.dtype(sim.cfg.output.dtype)
     fmask = sim.fourier_mask()
     edges = np.unique(np.concatenate([np.arange(0, 2000, 100), np.arange(2000, 10001, 250)]))
     edges = edges[(edges >= 2 * max(g.fundamental)) & (edges <= min(sim.lmax, g.nyquist))]
@@ -88,10 +88,10 @@ def _write_all(sim, out_dir, plan: _WritePlan, bar):
     measured = {"ell_centers": binner.mode_centers.tolist(), "bb": {}, "channels": {}}
     for name, h in fields.parts.items():
         measured["bb"][name] = binner.spectrum(h).tolist()
-    if fields.tau is not None and sim.cfg["output"]["write_tau"]:
+    if fields.tau is not None and sim.cfg.output.write_tau:
         write_map(out_dir / "tau.fits", g.harm2map(fields.tau), g, dtype=dtype, wcs=wcs,
                   unit="", header_cards={"CONTENT": "patchy-kSZ modulation tau", "SEED": seed})
-    if sim.cfg["output"]["write_patchy_ksz"] and "patchy_ksz" in fields.parts:
+    if sim.cfg.output.write_patchy_ksz and "patchy_ksz" in fields.parts:
         write_map(out_dir / "patchy_ksz.fits", g.harm2map(fields.parts["patchy_ksz"]), g,
                   dtype=dtype, wcs=wcs, header_cards={"CONTENT": "patchy kSZ, unbeamed",
                                                       "SEED": seed})
@@ -162,7 +162,7 @@ def _write_catalog(sim, path, fields) -> None:
     from the map's first-pixel corner (pixel (i, j) spans [i, i+1) × res).
     """
     out = {}
-    smin = sim.cfg["output"]["catalog_min_mjy"] * 1e-3
+    smin = sim.cfg.output.catalog_min_mjy * 1e-3
     for name, pop in (("radio", sim.radio), ("dusty", sim.dusty)):
         cat = getattr(fields, name)
         if cat is None:
@@ -178,7 +178,7 @@ def _write_catalog(sim, path, fields) -> None:
             out[f"{name}_flux_{ch.name}_jy"] = pop.flux(cat, ch.freq_ghz)[sel]
     if fields.clusters is not None:
         cat = fields.clusters
-        sel = cat.y_int >= sim.cfg["output"]["catalog_min_y_arcmin2"]
+        sel = cat.y_int >= sim.cfg.output.catalog_min_y_arcmin2
         out["clusters_y_arcmin"] = cat.y_arcmin[sel]
         out["clusters_x_arcmin"] = cat.x_arcmin[sel]
         out["clusters_y_arcmin2"] = cat.y_int[sel]
@@ -190,7 +190,7 @@ def _write_catalog(sim, path, fields) -> None:
 
 def _truth(sim, seed, info, measured, written, elapsed) -> dict:
     g = sim.geometry
-    comp = sim.cfg["components"]
+    comp = sim.cfg.components
     step = 20
     ell_s = sim.ell[::step]
     chans = []
@@ -205,7 +205,7 @@ def _truth(sim, seed, info, measured, written, elapsed) -> dict:
         d3000[ch.name] = {k: float(v[3000] * 3000 * 3001 / (2 * np.pi))
                           for k, v in ex.items() if v.size > 3000 and k != "noise_split"}
         for name, pop in (("radio", sim.radio), ("dusty", sim.dusty)):
-            cut = comp[name]["s_cal_mjy"]
+            cut = getattr(comp, name).s_cal_mjy
             if sim.enabled(name) and cut is not None:
                 d3000[ch.name][f"{name}_below_s_cal"] = float(
                     pop.cl_uk(ch.freq_ghz, s_cut=cut * 1e-3) * 3000 * 3001 / (2 * np.pi))
@@ -220,18 +220,18 @@ def _truth(sim, seed, info, measured, written, elapsed) -> dict:
                     "names": streams},
         "geometry": {"shape": list(g.shape), "res_arcmin": g.res_arcmin,
                      "area_sr": g.area, "lmax": sim.lmax,
-                     "ra0_deg": sim.cfg["geometry"]["ra0_deg"],
-                     "dec0_deg": sim.cfg["geometry"]["dec0_deg"], "projection": "CAR"},
+                     "ra0_deg": sim.cfg.geometry.ra0_deg,
+                     "dec0_deg": sim.cfg.geometry.dec0_deg, "projection": "CAR"},
         "instrument": {"preset": sim.instrument.name, "n_splits": sim.n_splits,
                        "fourier_mask": sim.instrument.fourier_mask,
-                       "fourier_mask_applied": bool(sim.cfg["output"]["apply_fourier_mask"]),
+                       "fourier_mask_applied": bool(sim.cfg.output.apply_fourier_mask),
                        "channels": chans},
         "components": {
-            name: {**copy.deepcopy(comp[name]),
+            name: {**as_dict(getattr(comp, name)),
                    **({"n_drawn": info.get(f"n_{name}")} if f"n_{name}" in info else {})}
             for name in ("cmb", "patchy_ksz", "late_ksz", "tsz", "radio", "dusty",
                          "cib_clustered")
-        } | {"point_sources": comp["point_sources"]},
+        } | {"point_sources": as_dict(comp.point_sources)},
         "n_clusters": info.get("n_clusters"),
         "patchy_ksz_clipped_fraction": info.get("patchy_ksz_clipped_fraction"),
         "d3000_injected": d3000,
@@ -240,7 +240,7 @@ def _truth(sim, seed, info, measured, written, elapsed) -> dict:
         "injected_spectra": injected,
         "measured_spectra": measured,
         "maps": written,
-        "config": sim.cfg,
+        "config": as_dict(sim.cfg),
         "elapsed_s": elapsed,
     }
 
