@@ -34,6 +34,21 @@ def test_default_config_is_the_documented_default():
     assert sim.geometry.area == pytest.approx((20 * np.pi / 180) ** 2, rel=1e-12)
 
 
+def test_config_is_a_frozen_object():
+    import dataclasses
+
+    from ksztri_infer.config import as_dict
+
+    cfg = load_config({"instrument": {"overrides": {"f090": {"lknee": 3000.0}}}})
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        cfg.lmax = 1
+    assert cfg.instrument.overrides["f090"]["lknee"] == 3000.0
+    with pytest.raises(TypeError):
+        cfg.instrument.overrides["f090"] = {}
+    assert load_config(as_dict(cfg)) == cfg == load_config(cfg)
+    assert as_dict(cfg)["instrument"]["overrides"] == {"f090": {"lknee": 3000.0}}
+
+
 @pytest.mark.parametrize("cfg,key", [
     ({"geometry": {"shape": [128, 128], "pixel": 1}}, "geometry.pixel"),
     ({"components": {"radio": {"enabled": True, "fluxcut": 3}}}, "components.radio.fluxcut"),
