@@ -26,12 +26,27 @@ def _small(**over):
 # ------------------------------------------------------------------- config
 def test_default_config_is_the_documented_default():
     cfg = load_config(None)
-    assert cfg["geometry"]["shape"] == [2400, 2400] and cfg["geometry"]["res_arcmin"] == 0.5
-    assert cfg["instrument"]["preset"] == "act_dr6_like"
+    assert list(cfg.geometry.shape) == [2400, 2400] and cfg.geometry.res_arcmin == 0.5
+    assert cfg.instrument.preset == "act_dr6_like"
     sim = SkySimulator(None)
     assert [c.name for c in sim.instrument.channels] == ["f090", "f150", "p217", "p353", "p545"]
     assert sim.n_splits == 4
     assert sim.geometry.area == pytest.approx((20 * np.pi / 180) ** 2, rel=1e-12)
+
+
+def test_config_is_a_frozen_object():
+    import dataclasses
+
+    from ksztri_infer.config import as_dict
+
+    cfg = load_config({"instrument": {"overrides": {"f090": {"lknee": 3000.0}}}})
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        cfg.lmax = 1
+    assert cfg.instrument.overrides["f090"]["lknee"] == 3000.0
+    with pytest.raises(TypeError):
+        cfg.instrument.overrides["f090"] = {}
+    assert load_config(as_dict(cfg)) == cfg == load_config(cfg)
+    assert as_dict(cfg)["instrument"]["overrides"] == {"f090": {"lknee": 3000.0}}
 
 
 @pytest.mark.parametrize("cfg,key", [
