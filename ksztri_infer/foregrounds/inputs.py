@@ -24,8 +24,6 @@ import numpy as np
 
 from ..config import as_dict
 from ..estimator import HARDENING
-from ..flatsky.masks import fourier_mask as make_fourier_mask
-from ..flatsky.masks import wn
 from ..measure.inputs import analysis_grid
 from ..theory.filters import filter_pksz
 from .residuals import ResidualBuilder, WrittenSky, sky_components
@@ -118,9 +116,9 @@ def analysis_setup(cfg, skies: SkySet) -> AnalysisGrid:
     native = skies.sim.written_geometry()
     geom = analysis_grid(native, cfg.lmax, float(cfg.L_edges[-1]), cfg.band)
     mask = analysis_mask(native, skies.mask, geom)
-    w2, w4 = wn(mask, 2), wn(mask, 4)
+    w2, w4 = geom.wn(mask, 2), geom.wn(mask, 4)
     fm = cfg.fourier_mask
-    fmask = make_fourier_mask(geom, fm.lx, fm.ly) if fm.enabled else None
+    fmask = geom.fourier_mask(fm.lx, fm.ly) if fm.enabled else None
     return AnalysisGrid(native, geom, mask, w2, w4, fmask)
 
 

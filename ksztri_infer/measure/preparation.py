@@ -14,8 +14,6 @@ from pathlib import Path
 import numpy as np
 
 from ..estimator import EstimatorSpec, build_estimator_pair
-from ..flatsky.masks import fourier_mask as make_fourier_mask
-from ..flatsky.spectra import spectrum_to_grid
 from ..theory.filters import filter_pksz
 from .config import HARDENING, validate_measure_config
 from .inputs import LegData, read_leg_data
@@ -70,7 +68,7 @@ def prepare(maps_dir, mask_path, config=None) -> Setup:
     )
     geom = data.geometry
     fm = cfg.fourier_mask
-    fmask = make_fourier_mask(geom, fm.lx, fm.ly) if fm.enabled else None
+    fmask = geom.fourier_mask(fm.lx, fm.ly) if fm.enabled else None
     lmax_grid = int(np.ceil(geom.lmap.max())) + 1
     cl_pksz = filter_pksz(cfg.filter.pksz, lmax_grid)
     pair = _estimator_pair(cfg, data, cl_pksz, fmask)
@@ -175,7 +173,7 @@ def fiducial_clkk(n: int, l_top: int | None = None) -> np.ndarray:
 
 def binned_spectrum(pair: KPair, cl) -> np.ndarray:
     """An ℓ-indexed spectrum put on the 2D grid and averaged in the pair's L bins."""
-    return pair.binner.bin(spectrum_to_grid(cl, pair.work.lmap))
+    return pair.binner.bin(pair.work.spectrum_on_grid(cl))
 
 
 def sim_model_spectra(setup: Setup) -> dict:

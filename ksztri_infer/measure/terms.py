@@ -298,15 +298,14 @@ class TransferInjection:
     def maps(self, idx: int, g_part: str = "g"):
         """Harmonic maps {variant: [x]} and {variant: [x₀]} of injection ``idx``: the τ of
         the index, the Gaussian g of stream ``g_part``."""
-        from ..flatsky.random import gaussian_harm
         from ..seeding import stream
         from ..sky.ksz import modulate
 
         g = self.geometry
-        gk = g.harm2map(gaussian_harm(g, self.cl_pksz, stream(self.seed, "transfer", int(idx), g_part),
-                                      "cl_pksz"))
+        gk = g.harm2map(g.gaussian_harm(self.cl_pksz, stream(self.seed, "transfer", int(idx), g_part),
+                                        "cl_pksz"))
         tau = g.harm2map(
-            gaussian_harm(g, self.cl_tautau, stream(self.seed, "transfer", int(idx), "tau"), "cl_tautau")
+            g.gaussian_harm(self.cl_tautau, stream(self.seed, "transfer", int(idx), "tau"), "cl_tautau")
         )
         x = g.map2harm(modulate(gk, tau) * self.mask)
         x0 = g.map2harm(gk * self.mask)
