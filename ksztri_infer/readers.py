@@ -1,0 +1,109 @@
+"""Reading a user's files: every failure is one :class:`InputError` naming the file.
+
+A truncated or bit-flipped NPZ, a FITS file astropy cannot parse (its warnings are caught,
+not printed), a missing key, an array that is not finite, a covariance that is not
+positive definite: each raises ``InputError("<file>: <what is wrong>")`` — a ValueError,
+so the command line prints it as one line and exits with code 2 (``docs/conventions.md``,
+"Bad input"). NumPy files are read with ``allow_pickle=False``: nothing here ever
+unpickles.
+"""
+
+from __future__ import annotations
+
+import warnings
+import zipfile
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["InputError", "load_npz", "load_array", "read_fits_hdu", "require_finite",
+           "require_positive_definite"]
+
+
+class InputError(ValueError):
+    """Bad user input; the message names the file or key and what is wrong."""
+
+
+def _exists(path: Path, what: str) -> None:
+    if not path.is_file():
+        raise InputError(f"{what} {path} does not exist" if what else f"{path} does not exist")
+
+
+def load_npz(path, what: str = "file", keys=()) -> dict:
+    """Every array of an NPZ file (``keys``: those that must be there)."""
+    path = Path(path)
+    _exists(path, what)
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            out = {k: z[k] for k in z.files}
+    except (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile, zipfile.LargeZipFile) as exc:
+        raise InputError(f"{what} {path} is not a readable NPZ file ({_reason(exc)})") from exc
+    missing = [k for k in keys if k not in out]
+    if missing:
+        raise InputError(f"{what} {path} lacks {', '.join(map(repr, missing))} "
+                         f"(has {', '.join(sorted(out)) or 'nothing'})")
+    return out
+
+
+def load_array(path, what: str = "file") -> np.ndarray:
+    """One float array from a .npy file or a whitespace-separated text table."""
+    path = Path(path)
+    _exists(path, what)
+    try:
+        if path.suffix == ".npy":
+            return np.asarray(np.load(path, allow_pickle=False), dtype=float)
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            return np.loadtxt(path, dtype=float)
+    except (OSError, ValueError, EOFError, UserWarning) as exc:
+        raise InputError(f"{what} {path} is not a readable array ({_reason(exc)})") from exc
+
+
+def read_fits_hdu(path, hdu: int = 0, what: str = "FITS file"):
+    """(data, header) of one HDU; astropy's warnings about a damaged file are errors here."""
+    from astropy.io import fits
+
+    path = Path(path)
+    _exists(path, what)
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            with fits.open(path, memmap=False) as hdul:
+                if hdu >= len(hdul):
+                    raise InputError(f"{what} {path} has {len(hdul)} HDU(s), HDU {hdu} is missing")
+                header = hdul[hdu].header.copy()
+                data = None if hdul[hdu].data is None else np.array(hdul[hdu].data)
+    except InputError:
+        raise
+    except Exception as exc:  # astropy raises OSError, ValueError, TypeError, its own warnings
+        raise InputError(f"{what} {path} is not a readable FITS file ({_reason(exc)})") from exc
+    return data, header
+
+
+def require_finite(a, what: str) -> np.ndarray:
+    """``a`` as an array, or InputError if any element is NaN or infinite."""
+    a = np.asarray(a)
+    if a.dtype.kind in "fc" and not np.all(np.isfinite(a)):
+        n = int(np.size(a) - np.count_nonzero(np.isfinite(a)))
+        raise InputError(f"{what} has {n} non-finite value(s)")
+    return a
+
+
+def require_positive_definite(cov, what: str) -> np.ndarray:
+    """A finite, symmetric, positive-definite matrix, or InputError."""
+    c = require_finite(np.asarray(cov, dtype=float), what)
+    if c.ndim != 2 or c.shape[0] != c.shape[1]:
+        raise InputError(f"{what} must be a square matrix, got shape {c.shape}")
+    if not np.allclose(c, c.T, rtol=1e-8, atol=0.0):
+        raise InputError(f"{what} is not symmetric")
+    try:
+        np.linalg.cholesky(c)
+    except np.linalg.LinAlgError:
+        lo = float(np.linalg.eigvalsh(0.5 * (c + c.T)).min())
+        raise InputError(f"{what} is not positive definite (smallest eigenvalue {lo:.3g})") from None
+    return c
+
+
+def _reason(exc: BaseException) -> str:
+    text = str(exc) or type(exc).__name__
+    return " ".join(text.split())[:200]
