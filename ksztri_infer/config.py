@@ -20,6 +20,7 @@ import copy
 import dataclasses
 import hashlib
 import json
+import math
 import types
 from dataclasses import dataclass
 from pathlib import Path
@@ -47,7 +48,8 @@ class Field:
     ``kind``: a type or tuple of types (``float`` accepts ints; ``bool`` is never taken
     for a number). ``check``: optional predicate, with ``why`` the message if it fails.
     ``choices``: allowed values. ``default``: used when the key is missing (required if
-    not given). ``nullable``: None allowed.
+    not given). ``nullable``: None allowed. Numbers must be finite — a NaN or ±inf, also
+    inside a list or mapping value, is refused; ``allow_inf``: ±inf accepted (NaN never).
     """
 
     kind: type | tuple = object
@@ -57,6 +59,7 @@ class Field:
     choices: tuple | None = None
     nullable: bool = False
     doc: str = ""
+    allow_inf: bool = False
 
     @property
     def required(self) -> bool:
@@ -72,15 +75,39 @@ def _type_ok(value, kind) -> bool:
     return isinstance(value, kinds)
 
 
+def _non_finite(value, allow_inf: bool):
+    """The first non-finite float in ``value`` (a number, or plain lists, tuples and
+    mappings of them; arrays are not searched), or None."""
+    if isinstance(value, float):
+        bad = math.isnan(value) or (math.isinf(value) and not allow_inf)
+        return value if bad else None
+    if isinstance(value, dict):
+        value = list(value.values())
+    if isinstance(value, (list, tuple)):
+        for v in value:
+            bad = _non_finite(v, allow_inf)
+            if bad is not None:
+                return bad
+    return None
+
+
 def load_yaml(path) -> dict:
-    """Read a YAML mapping with ``yaml.safe_load``; ConfigError on a missing/bad file."""
+    """Read a YAML mapping with ``yaml.safe_load``; ConfigError naming the file when it is
+    missing, a folder, unreadable, not text, not valid YAML or not a mapping."""
     path = Path(path)
+    if path.is_dir():
+        raise ConfigError(f"config file {path} is a folder, not a file")
     if not path.is_file():
         raise ConfigError(f"config file {path} does not exist")
     try:
         data = yaml.safe_load(path.read_text())
     except yaml.YAMLError as exc:
         raise ConfigError(f"config file {path} is not valid YAML: {exc}") from exc
+    except UnicodeDecodeError as exc:
+        why = f"{exc.reason} at byte {exc.start}"
+        raise ConfigError(f"config file {path} is not a text file ({why})") from exc
+    except OSError as exc:
+        raise ConfigError(f"config file {path} cannot be read: {exc.strerror or exc}") from exc
     if data is None:
         data = {}
     if not isinstance(data, dict):
@@ -123,6 +150,10 @@ def validate(cfg: dict | None, schema: dict, prefix: str = "") -> dict:
             raise ConfigError(
                 f"config key {name} must be {' or '.join(k.__name__ for k in kinds)}, got {value!r}"
             )
+        bad = _non_finite(value, spec.allow_inf)
+        if bad is not None:
+            what = "be finite" if isinstance(value, float) else "hold finite numbers only"
+            raise ConfigError(f"config key {name} must {what}, got {bad!r}")
         if spec.choices is not None and value not in spec.choices:
             raise ConfigError(f"config key {name} must be one of {list(spec.choices)}, got {value!r}")
         if spec.check is not None and not spec.check(value):
