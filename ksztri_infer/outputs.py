@@ -1,6 +1,7 @@
 """Atomic outputs, strict JSON and figures: the package's one way to write a result.
 
 No command leaves a partial output behind (``docs/conventions.md``, "Atomic outputs"):
+:func:`check_writable` refuses an ``--out`` that cannot be written before any work;
 :class:`atomic_path` writes one file (a temporary sibling renamed on success);
 :class:`atomic_dir` builds a whole output folder in a temporary sibling folder and moves
 it into place only when everything in it succeeded. :func:`json_text` /
@@ -16,14 +17,78 @@ import dataclasses
 import json
 import math
 import os
+import re
 import shutil
 import tempfile
 from pathlib import Path
 
 import numpy as np
 
-__all__ = ["atomic_path", "atomic_dir", "to_json_value", "json_text", "write_json",
+__all__ = ["check_writable", "atomic_path", "atomic_dir", "to_json_value", "json_text", "write_json",
            "pyplot", "save_figure", "signed_errorbar"]
+
+
+#: file systems no output may go to (kernel interfaces, not storage)
+PSEUDO_FILE_SYSTEMS = frozenset({
+    "proc", "sysfs", "devtmpfs", "devpts", "cgroup", "cgroup2", "debugfs", "tracefs",
+    "securityfs", "configfs", "pstore", "bpf", "fusectl", "mqueue", "binfmt_misc", "efivarfs"})
+
+
+def check_writable(path, kind: str = "folder") -> Path:
+    """Refuse an output ``path`` that cannot be written, before any work; returns it.
+
+    ``kind`` ``"folder"`` (an output folder, created if missing) or ``"file"`` (one output
+    file, replaced atomically). ValueError naming ``path`` when it exists as the other
+    kind (or as a device, pipe, …), when its nearest existing ancestor is a file, is not
+    writable, is on a read-only file system or on a kernel pseudo file system (``/proc``,
+    ``/sys``: root may "write" there, nothing would be stored). Creates nothing.
+    """
+    if kind not in ("folder", "file"):
+        raise TypeError(f"kind must be 'folder' or 'file', got {kind!r}")
+    if not str(path).strip():
+        raise ValueError("--out is empty")
+    path = Path(path)
+    if kind == "folder" and path.exists() and not path.is_dir():
+        raise ValueError(f"--out {path} exists and is not a folder")
+    if kind == "file":
+        if path.is_dir():
+            raise ValueError(f"--out {path} is a folder; give the name of the file to write")
+        if path.exists() and not path.is_file():
+            raise ValueError(f"--out {path} exists and is not a regular file")
+    # the folder that must accept new entries: the output folder itself, or the file's
+    # folder; when missing, its nearest existing ancestor (where the folders are created)
+    target = path if kind == "folder" else path.parent
+    anc = Path(os.path.abspath(target))
+    while not anc.exists() and not anc.is_symlink():
+        anc = anc.parent
+    if not anc.is_dir():
+        raise ValueError(f"--out {path}: {anc} is not a folder")
+    fs = _file_system(anc)
+    if fs in PSEUDO_FILE_SYSTEMS:
+        raise ValueError(f"--out {path}: {anc} is on the {fs} pseudo file system, which stores no files")
+    if hasattr(os, "statvfs") and os.statvfs(anc).f_flag & getattr(os, "ST_RDONLY", 1):
+        raise ValueError(f"--out {path}: {anc} is on a read-only file system")
+    if not os.access(anc, os.W_OK | os.X_OK):
+        raise ValueError(f"--out {path}: Permission denied ({anc} is not writable)")
+    return path
+
+
+def _file_system(path: Path) -> str | None:
+    """The type of the file system holding ``path`` (Linux /proc/self/mounts; None elsewhere)."""
+    try:
+        lines = Path("/proc/self/mounts").read_text().splitlines()
+    except OSError:
+        return None
+    real, best, kind = os.path.realpath(path), "", None
+    for line in lines:
+        parts = line.split()
+        if len(parts) < 3:
+            continue
+        point = re.sub(r"\\([0-7]{3})", lambda m: chr(int(m.group(1), 8)), parts[1])  # \040: a blank
+        inside = real == point or real.startswith(point.rstrip("/") + "/")
+        if inside and len(point) >= len(best):
+            best, kind = point, parts[2]
+    return kind
 
 
 class atomic_path:
@@ -40,13 +105,14 @@ class atomic_path:
         return self.tmp
 
     def __exit__(self, exc_type, exc, tb):
-        if exc_type is None:
-            # mkstemp makes 0600 files: give the result the permissions of a normal file
-            umask = os.umask(0)
-            os.umask(umask)
-            os.chmod(self.tmp, 0o666 & ~umask)
-            os.replace(self.tmp, self.path)
-        else:
+        try:
+            if exc_type is None:
+                # mkstemp makes 0600 files: give the result the permissions of a normal file
+                umask = os.umask(0)
+                os.umask(umask)
+                os.chmod(self.tmp, 0o666 & ~umask)
+                os.replace(self.tmp, self.path)
+        finally:  # the temporary never stays (also when the rename itself fails)
             self.tmp.unlink(missing_ok=True)
         return False
 
