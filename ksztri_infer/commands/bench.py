@@ -23,8 +23,10 @@ def add_arguments(p):
 
 def run(args) -> int:
     from ksztri_infer.benchmarks.core import run_core_bench
-    from ksztri_infer.outputs import json_text, write_json
+    from ksztri_infer.outputs import check_writable, json_text, write_json
 
+    if args.out:
+        check_writable(args.out, "file")
     res = run_core_bench(args.grid, args.splits, args.res, args.lmin, args.lmax, args.Lmax,
                          args.repeats)
     from ksztri_infer.benchmarks.likelihood import time_likelihood_call

@@ -24,7 +24,9 @@ def add_arguments(p):
 
 def run(args) -> int:
     from ksztri_infer.demo.run import format_summary, run_demo
+    from ksztri_infer.outputs import check_writable
 
+    check_writable(args.out, "folder")
     if args.injection < 0:
         raise ValueError(f"--injection must be ≥ 0, got {args.injection}")
     res = run_demo(args.out, fast=args.fast, injection=args.injection, seed=args.seed, quiet=args.quiet)

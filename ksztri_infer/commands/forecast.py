@@ -91,9 +91,10 @@ def run(args) -> int:
     from ksztri_infer.forecast.experiment import LMAX_LIMIT, load_experiment
     from ksztri_infer.forecast.fisher import run_forecast
     from ksztri_infer.forecast.table import forecast_table
-    from ksztri_infer.outputs import atomic_dir, write_json
+    from ksztri_infer.outputs import atomic_dir, check_writable, write_json
 
     # ---- everything is validated before any work
+    check_writable(args.out, "folder")
     main = load_experiment(args.experiment)
     others = [load_experiment(s) for s in args.compare]
     for v in args.lmax or []:

@@ -22,11 +22,16 @@ def add_arguments(p):
 
 def run(args) -> int:
     from ksztri_infer.config import load_yaml
-    from ksztri_infer.preprocess.ilc_maps import run_ilc
+    from ksztri_infer.locking import output_lock
+    from ksztri_infer.outputs import check_writable
+    from ksztri_infer.preprocess.ilc_maps import load_ilc_config, run_ilc
 
+    check_writable(args.out, "folder")
     cfg = load_yaml(args.config) if args.config else None
-    res = run_ilc(args.maps, args.out, cfg, plots=args.plots,
-                  progress=not args.quiet and sys.stderr.isatty())
+    load_ilc_config(cfg)  # a bad config is refused before the lock is taken
+    with output_lock(args.out, "ksztri ilc"):
+        res = run_ilc(args.maps, args.out, cfg, plots=args.plots,
+                      progress=not args.quiet and sys.stderr.isatty())
     s = res["summary"]
     print(f"ILC of {len(s['channels'])} channels x {s['n_splits']} splits -> {args.out} "
           f"({', '.join(s['variants'])})")

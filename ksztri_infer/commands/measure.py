@@ -36,24 +36,28 @@ def run(args) -> int:
 
     from ksztri_infer.config import load_yaml
     from ksztri_infer.measure.config import validate_measure_config
+    from ksztri_infer.outputs import check_writable
 
     cfg = validate_measure_config(load_yaml(args.config) if args.config else None)
     if args.list_cache or args.prune_cache:
         return _cache_command(args, cfg)
     if args.maps is None:
-        raise ValueError("ksztri measure: --maps is required (except with --list-cache or --prune-cache)")
+        raise ValueError("--maps is required (except with --list-cache or --prune-cache)")
+    check_writable(args.out, "folder")
     from ksztri_infer.measure.output import write_measurement
     from ksztri_infer.measure.pipeline import run_measurement
 
     mask = args.mask if args.mask else str(Path(args.maps) / "mask.fits")
-    res = run_measurement(args.maps, mask, args.out, cfg, progress=not args.quiet and sys.stderr.isatty())
     rank = 0
     if cfg.executor.kind == "mpi":
         from ksztri_infer.parallel import mpi_world
 
         rank = mpi_world()[1]
+    with _lock(args.out, cfg):
+        res = run_measurement(args.maps, mask, args.out, cfg, progress=not args.quiet and sys.stderr.isatty())
+        if rank == 0:
+            write_measurement(args.out, res, plots=not args.no_plots)
     if rank == 0:
-        write_measurement(args.out, res, plots=not args.no_plots)
         m = res["measurement"]
         print(
             f"C_L^KK in {len(m['L_centers'])} bins ({m['estimator']}, legs {'/'.join(m['legs'])}, "
@@ -61,6 +65,42 @@ def run(args) -> int:
             f"[{m['elapsed_s']:.0f} s]"
         )
     return 0
+
+
+def _lock(out, cfg):
+    """The exclusive lock on ``out`` (ksztri_infer/locking.py), as a context manager.
+    Under MPI rank 0 takes it and tells the other ranks, so that all refuse together."""
+    from contextlib import ExitStack
+
+    from ksztri_infer.locking import OutputLocked, output_lock
+
+    stack = ExitStack()
+    lock = output_lock(out, "ksztri measure")
+    if cfg.executor.kind != "mpi":
+        lock.acquire()
+        stack.callback(lock.release)
+        return stack
+    from ksztri_infer.parallel import mpi_world
+
+    try:
+        comm, rank, _ = mpi_world()
+    except ValueError:  # no mpi4py: one process (measuring then says what is missing)
+        lock.acquire()
+        stack.callback(lock.release)
+        return stack
+    error = None
+    if rank == 0:
+        try:
+            lock.acquire()
+            stack.callback(lock.release)
+        except (ValueError, OSError) as exc:
+            error = exc
+    message = comm.bcast(None if error is None else str(error), root=0)
+    if error is not None:
+        raise error
+    if message is not None:
+        raise OutputLocked(message)
+    return stack
 
 
 def _cache_command(args, cfg) -> int:
@@ -71,7 +111,7 @@ def _cache_command(args, cfg) -> int:
     from ksztri_infer.measure.pipeline import cache_in_use
 
     if args.list_cache and args.prune_cache:
-        raise ValueError("ksztri measure: give --list-cache or --prune-cache, not both")
+        raise ValueError("give --list-cache or --prune-cache, not both")
     root = Path(args.out) / "cache"
     used = cache_in_use(args.out, cfg, args.maps, args.mask)
     if args.list_cache:
@@ -84,7 +124,8 @@ def _cache_command(args, cfg) -> int:
     if used is None:
         raise ValueError(f"{root} holds no record of a run with this config: give --maps (and --mask) "
                          "to find the entries it uses, or run it once")
-    removed = prune_entries(root, used, config_identity(cfg))
+    with _lock(args.out, cfg):  # never prune while a run writes the cache
+        removed = prune_entries(root, used, config_identity(cfg))
     for e in removed:
         print("removed " + e.describe(False))
     print(f"{len(removed)} unused cache entr{'y' if len(removed) == 1 else 'ies'} removed from {root}")

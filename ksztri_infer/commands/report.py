@@ -17,7 +17,9 @@ def add_arguments(p):
 
 def run(args) -> int:
     from ..inference.report import rebuild_report
+    from ..outputs import check_writable
 
+    check_writable(args.out, "file")
     rebuild_report(args.chains, args.out)
     if not args.quiet:
         print(f"wrote {args.out}")

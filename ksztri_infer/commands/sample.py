@@ -29,8 +29,11 @@ def run(args) -> int:
     from ..inference.analysis import load_analysis
     from ..inference.report import write_outputs
     from ..inference.sampler import run_emcee
+    from ..locking import output_lock
+    from ..outputs import check_writable
 
     t0 = time.perf_counter()
+    check_writable(args.out, "folder")
     overrides = {}
     if args.seed is not None:
         overrides.setdefault("sampler", {})["seed"] = args.seed
@@ -41,14 +44,15 @@ def run(args) -> int:
     analysis = load_analysis(args.likelihood, measurement=args.measurement, overrides=overrides)
     s = analysis.sampler
     settings = replace(s, progress=s.progress and not args.quiet and sys.stderr.isatty())
-    try:
-        result = run_emcee(analysis.likelihood, args.out, settings, fingerprint=analysis.fingerprint,
-                           analysis=analysis)
-    except KeyboardInterrupt:
-        print(f"ksztri sample: interrupted; the chain so far is in {args.out}/chain.h5 — rerun the "
-              "same command to continue it", file=sys.stderr)
-        return 130
-    summary = write_outputs(analysis, result, args.out, seed=s.seed)
+    with output_lock(args.out, "ksztri sample"):  # one chain.h5 writer
+        try:
+            result = run_emcee(analysis.likelihood, args.out, settings, fingerprint=analysis.fingerprint,
+                               analysis=analysis)
+        except KeyboardInterrupt:
+            print(f"ksztri sample: interrupted; the chain so far is in {args.out}/chain.h5 — rerun the "
+                  "same command to continue it", file=sys.stderr)
+            return 130
+        summary = write_outputs(analysis, result, args.out, seed=s.seed)
     if not args.quiet:
         print(f"{result.n_steps} steps × {result.n_walkers} walkers"
               f"{' (resumed)' if result.resumed else ''}, converged: {summary['converged']}, "

@@ -22,13 +22,17 @@ def add_arguments(parser) -> None:
 
 
 def run(args) -> int:
+    from ..locking import output_lock
+    from ..outputs import check_writable
     from ..sky.simulator import SkySimulator, load_config
 
+    check_writable(args.out, "folder")
     if args.seed is not None and args.seed < 0:
         raise ValueError(f"--seed must be ≥ 0, got {args.seed}")
     sim = SkySimulator(load_config(args.config))
-    truth = sim.run(args.out, seed=args.seed, preview=args.preview,
-                    progress=not args.quiet and sys.stderr.isatty())
+    with output_lock(args.out, "ksztri simulate"):
+        truth = sim.run(args.out, seed=args.seed, preview=args.preview,
+                        progress=not args.quiet and sys.stderr.isatty())
     print(f"wrote {len(truth['maps'])} maps to {args.out} in {truth['elapsed_s']:.1f} s "
           f"(seed {truth['seed']})")
     return 0

@@ -42,11 +42,17 @@ def _reuse_freed_memory() -> None:
 
 
 def run(args) -> int:
+    from ..locking import output_lock
+    from ..outputs import check_writable
+
+    check_writable(args.out, "folder")
     os.environ.setdefault("KSZTRI_FFTW_EFFORT", "FFTW_ESTIMATE")
     _reuse_freed_memory()
-    from ..preprocess.source_pipeline import run_sources
+    from ..preprocess.source_pipeline import load_sources_config, run_sources
 
-    summary = run_sources(args.config, args.maps, args.out, plots=args.plots)
+    load_sources_config(args.config)  # a bad config is refused before the lock is taken
+    with output_lock(args.out, "ksztri sources"):
+        summary = run_sources(args.config, args.maps, args.out, plots=args.plots)
     ns = ", ".join(f"{c}: {n}" for c, n in summary["n_point_sources"].items())
     print(f"sources ({ns}); {summary['n_clusters']} clusters; {summary['n_holes']} holes; "
           f"wrote {args.out} in {summary['elapsed_s']:.1f} s")

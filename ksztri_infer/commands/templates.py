@@ -49,9 +49,14 @@ def command_line(args) -> str:
 
 
 def run(args) -> int:
+    from ..outputs import check_writable
+
     kind = getattr(args, "templates_command", None)
     if kind is None:
         raise ValueError("choose a template kind: ksz, fiducial or foreground (see --help)")
+    check_writable(args.out, "file")
+    if kind in ("ksz", "foreground") and not str(args.out).endswith(".npz"):
+        raise ValueError(f"--out must end in .npz, got {args.out}")
     try:
         return _run(args, kind)
     except OSError as exc:  # missing config, unwritable --out: one line, exit 2
@@ -61,7 +66,8 @@ def run(args) -> int:
 def _run(args, kind) -> int:
     import numpy as np
 
-    from ..theory.templates import KSZTemplateModel, make_grid, save_grid, write_fiducial
+    from ..locking import output_lock
+    from ..theory.templates import KSZTemplateModel
 
     cfg = _load(args.config)
     command = command_line(args)
@@ -70,6 +76,15 @@ def _run(args, kind) -> int:
     model = KSZTemplateModel(cfg)
     if not np.isfinite(model.filter.n0_inv):
         raise ValueError("the filter normalisation N_0^{-1} is not finite; check filter.cltot")
+    with output_lock(args.out, f"ksztri templates {kind}"):
+        return _write_ksz(args, kind, model, command)
+
+
+def _write_ksz(args, kind, model, command) -> int:
+    """``ksztri templates ksz|fiducial`` once the config is valid and the output locked."""
+    import numpy as np
+
+    from ..theory.templates import make_grid, save_grid, write_fiducial
 
     def progress(i, n):
         if not args.quiet and sys.stderr.isatty():
@@ -92,13 +107,21 @@ def _run(args, kind) -> int:
 
 def _run_foreground(args, cfg, command) -> int:
     """``ksztri templates foreground``: docs/foregrounds.md."""
+    from ..foregrounds.config import validate_foreground_config
+    from ..locking import output_lock
+
+    validate_foreground_config(cfg)  # a bad config is refused before the lock is taken
+    with output_lock(args.out, "ksztri templates foreground"):
+        return _write_foreground(args, cfg, command)
+
+
+def _write_foreground(args, cfg, command) -> int:
+    """``ksztri templates foreground`` once the config is valid and the output locked."""
     from ..foregrounds.io import save_foreground_templates
     from ..foregrounds.templates import build_foreground_templates
     from .sources import _reuse_freed_memory
 
     _reuse_freed_memory()  # many short-lived full-resolution arrays, as in ksztri sources
-    if not str(args.out).endswith(".npz"):
-        raise ValueError(f"--out must end in .npz, got {args.out}")
 
     def progress(i, n):
         if not args.quiet and sys.stderr.isatty():
