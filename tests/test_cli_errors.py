@@ -137,3 +137,92 @@ def test_atomic_dir_success_failure_and_existing_folder(tmp_path):
     with pytest.raises(ValueError, match="not a folder"):
         with atomic_dir(out / "keep.txt"):
             pass
+
+
+# ----------------------------------------------------------------- the one error path (cli.main)
+def _fake_run(monkeypatch, exc):
+    def run(args):
+        raise exc
+
+    monkeypatch.setattr("ksztri_infer.commands.report.run", run)
+    return ["report", "--chains", "c", "--out", "r.md"]
+
+
+def test_internal_error_is_one_line_exit_1_with_the_debug_hint(monkeypatch, capsys):
+    monkeypatch.delenv("KSZTRI_DEBUG", raising=False)
+    argv = _fake_run(monkeypatch, RuntimeError("deep\n  inside"))
+    assert main(argv) == 1
+    line = _one_error_line_any(capsys)
+    assert line == ("ksztri report: internal error: RuntimeError: deep inside "
+                    "(set KSZTRI_DEBUG=1 or pass --debug for the traceback)")
+
+
+def _one_error_line_any(capsys):
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1, err
+    return err[0]
+
+
+@pytest.mark.parametrize("how", ["env", "flag"])
+def test_debug_switch_reraises_with_the_traceback(monkeypatch, how):
+    argv = _fake_run(monkeypatch, KeyError("x"))
+    if how == "env":
+        monkeypatch.setenv("KSZTRI_DEBUG", "1")
+    else:
+        monkeypatch.delenv("KSZTRI_DEBUG", raising=False)
+        argv = ["--debug", *argv]
+    with pytest.raises(KeyError):
+        main(argv)
+
+
+def test_debug_off_values(monkeypatch, capsys):
+    for value in ("", "0", "false", "no"):
+        monkeypatch.setenv("KSZTRI_DEBUG", value)
+        assert main(_fake_run(monkeypatch, KeyError("x"))) == 1
+        capsys.readouterr()
+
+
+def test_user_errors_are_one_line_exit_2(monkeypatch, capsys):
+    monkeypatch.delenv("KSZTRI_DEBUG", raising=False)
+    assert main(_fake_run(monkeypatch, ValueError("bad value\nof key x:\n\tsee here"))) == 2
+    assert _one_error_line_any(capsys) == "ksztri report: error: bad value of key x: see here"
+    assert main(_fake_run(monkeypatch, FileNotFoundError(2, "No such file or directory", "in.fits"))) == 2
+    assert _one_error_line_any(capsys) == "ksztri report: error: No such file or directory: in.fits"
+
+
+def test_ctrl_c_is_one_line_exit_130(monkeypatch, capsys):
+    monkeypatch.delenv("KSZTRI_DEBUG", raising=False)
+    assert main(_fake_run(monkeypatch, KeyboardInterrupt())) == 130
+    assert _one_error_line_any(capsys) == "ksztri report: interrupted"
+
+
+def test_library_warnings_are_captured_not_printed(monkeypatch, capsys):
+    import warnings
+
+    monkeypatch.delenv("KSZTRI_DEBUG", raising=False)
+
+    def run(args):
+        warnings.warn("astropy says: the header is odd", UserWarning, stacklevel=1)
+        warnings.warn("overflow encountered", RuntimeWarning, stacklevel=1)
+        print("done")
+        return 0
+
+    monkeypatch.setattr("ksztri_infer.commands.report.run", run)
+    argv = ["report", "--chains", "c", "--out", "r.md"]
+    assert main(argv) == 0
+    cap = capsys.readouterr()
+    assert cap.err == "" and cap.out == "done\n"
+    monkeypatch.setenv("KSZTRI_DEBUG", "1")  # the debug switch shows them
+    with warnings.catch_warnings(record=True) as shown:
+        warnings.simplefilter("always")
+        assert main(argv) == 0
+    assert [str(w.message) for w in shown] == ["astropy says: the header is odd", "overflow encountered"]
+
+
+def test_top_level_usage_errors_are_one_line(capsys):
+    for argv in (["nosuch"], ["--bogus"], ["--debug", "nosuch"]):
+        assert main(argv) == 2
+        line = _one_error_line_any(capsys)
+        assert line.startswith("ksztri: error: ") and argv[-1] in line
+    assert main([]) == 1  # no command: the help, exit 1
+    assert "usage: ksztri" in capsys.readouterr().out
