@@ -33,8 +33,9 @@ FRONT = {"demo", "commands", "cli"}
 #: the top-level modules) or a dotted module below ``ksztri_infer`` ("preprocess.ilc"):
 #: then only that module (or its submodules), not its package's ``__init__``.
 ALLOWED = {
-    "flatsky": {"outputs"},  # the package's atomic writers, which import no backend
-    "sphere": {"outputs"},
+    # the package's atomic writers and its readers of user files, which import no backend
+    "flatsky": {"outputs", "readers"},
+    "sphere": {"outputs", "readers"},
     TOP: BOTTOM,  # the backends and each other
     "estimator": BOTTOM,
     "sky": BOTTOM,

@@ -260,13 +260,14 @@ class FlatSkyGeometry(FlatHarmonicMethods):
         """Geometry of a 2D CAR or tangent-plane (TAN) FITS map, read with astropy.
 
         For CAR the x pixel side is ``|CDELT1| cos(dec_centre)`` (flat-sky approximation at
-        the patch centre); for TAN the projection-plane pixel scales are used.
+        the patch centre); for TAN the projection-plane pixel scales are used. Only the
+        header is read; a missing, truncated or damaged file, or a header without a usable
+        2D geometry, is one :class:`~ksztri_infer.readers.InputError` naming the file
+        (:func:`~ksztri_infer.flatsky.io.read_geometry`, ``docs/conventions.md``, "Bad input").
         """
-        from astropy.io import fits
+        from .io import read_geometry
 
-        with fits.open(path) as hdul:
-            header = hdul[hdu].header
-        return cls.from_header(header)
+        return read_geometry(path, hdu, "FITS file")
 
     @classmethod
     def from_header(cls, header) -> FlatSkyGeometry:

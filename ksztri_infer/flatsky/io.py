@@ -1,34 +1,87 @@
 """FITS map I/O with astropy (flat TAN/CAR patches, μK_CMB). The atomic writers
 :class:`atomic_path` and :class:`atomic_dir` live in :mod:`ksztri_infer.outputs`
-(``docs/conventions.md``, "Atomic outputs") and are re-exported here."""
+(``docs/conventions.md``, "Atomic outputs") and are re-exported here.
+
+Reading a user's map never ends in a traceback: a missing, truncated or damaged file, a
+header that describes no 2D CAR/TAN map, data that are not 2D real numbers or hold NaN
+or inf — each is one :class:`~ksztri_infer.readers.InputError` naming the file
+(``docs/conventions.md``, "Bad input"); astropy's warnings about a damaged file are
+errors here, never printed.
+"""
 
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 
 import numpy as np
 
 from ..outputs import atomic_dir, atomic_path
+from ..readers import InputError, read_fits_hdu
 from .geometry import FlatSkyGeometry
 
-__all__ = ["read_map", "write_map", "atomic_path", "atomic_dir"]
+__all__ = ["read_map", "read_geometry", "write_map", "atomic_path", "atomic_dir"]
 
 
-def read_map(path, hdu: int = 0) -> tuple[FlatSkyGeometry, np.ndarray]:
-    """Read a 2D FITS map: returns ``(geometry, data)`` with data as float64 (ny, nx)."""
+def read_map(path, hdu: int = 0, what: str = "map file") -> tuple[FlatSkyGeometry, np.ndarray]:
+    """Read a 2D FITS map: returns ``(geometry, data)`` with data as float64 (ny, nx).
+
+    ``what`` names the file in error messages ("mask", "noise simulation" …).
+    """
+    path = Path(path)
+    data, header = read_fits_hdu(path, hdu, what)
+    if data is None or data.ndim != 2:
+        shape = None if data is None else data.shape
+        raise InputError(f"{what} {path}: expected a 2D map, got data of shape {shape}")
+    if data.dtype.kind not in "iuf":
+        raise InputError(f"{what} {path}: expected real numbers, got data of type {data.dtype}")
+    data = np.asarray(data, dtype=np.float64)
+    geometry = header_geometry(header, path, what)
+    if data.shape != geometry.shape:
+        raise InputError(f"{what} {path}: data of shape {data.shape}, the header says {geometry.shape}")
+    if not np.isfinite(np.sum(data)):  # one pass; NaN/inf anywhere makes the sum non-finite
+        n = int(data.size - np.count_nonzero(np.isfinite(data)))
+        raise InputError(f"{what} {path} contains NaN or inf ({n} pixel(s))")
+    return geometry, data
+
+
+def read_geometry(path, hdu: int = 0, what: str = "map file") -> FlatSkyGeometry:
+    """The geometry of a 2D FITS map from its header alone (the data are not read, but a
+    file shorter than its header says is refused): checks many files before any work."""
     from astropy.io import fits
 
     path = Path(path)
     if not path.is_file():
-        raise ValueError(f"map file {path} does not exist")
-    with fits.open(path) as hdul:
-        header = hdul[hdu].header
-        data = np.array(hdul[hdu].data, dtype=np.float64)
-    if data.ndim != 2:
-        raise ValueError(f"{path}: expected a 2D map, got data of shape {data.shape}")
-    geometry = FlatSkyGeometry.from_header(header)
-    geometry.check_map(data, f"map {path}")
-    return geometry, data
+        raise InputError(f"{what} {path} does not exist")
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            with fits.open(path, memmap=False) as hdul:
+                if hdu >= len(hdul):
+                    raise InputError(f"{what} {path} has {len(hdul)} HDU(s), HDU {hdu} is missing")
+                header = hdul[hdu].header.copy()
+    except InputError:
+        raise
+    except Exception as exc:  # astropy raises OSError, ValueError, TypeError, its own warnings
+        raise InputError(f"{what} {path} is not a readable FITS file ({_reason(exc)})") from exc
+    return header_geometry(header, path, what)
+
+
+def header_geometry(header, path, what: str = "map file") -> FlatSkyGeometry:
+    """:meth:`FlatSkyGeometry.from_header` of a 2D map's header, every failure (not 2D, a
+    broken or unsupported WCS, bad pixel sizes) an InputError naming ``path``."""
+    from astropy.wcs import FITSFixedWarning
+
+    if header.get("NAXIS") != 2:
+        raise InputError(f"{what} {path}: expected a 2D map, the header has NAXIS = {header.get('NAXIS')}")
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            warnings.simplefilter("ignore", FITSFixedWarning)  # astropy's notes on cards it fixed
+            return FlatSkyGeometry.from_header(header)
+    except Exception as exc:  # astropy.wcs errors, KeyError of a missing card, bad pixel sizes
+        raise InputError(f"{what} {path}: no usable flat-sky geometry in its header "
+                         f"({_reason(exc)})") from exc
 
 
 def write_map(path, data: np.ndarray, geometry: FlatSkyGeometry, header_cards: dict | None = None,
@@ -47,3 +100,8 @@ def write_map(path, data: np.ndarray, geometry: FlatSkyGeometry, header_cards: d
     hdu = fits.PrimaryHDU(np.asarray(data, dtype=dtype), header=header)
     with atomic_path(path) as tmp:
         hdu.writeto(tmp, overwrite=True)
+
+
+def _reason(exc: BaseException) -> str:
+    text = str(exc) or type(exc).__name__
+    return " ".join(text.split())[:200]
