@@ -5,8 +5,11 @@ A path template with ``{sim}``, ``{split}`` and ``{variant}`` (e.g.
 simulation, split and leg variant, on the data's (native) grid, in μK_CMB, unmasked. Maps
 are read one at a time, checked, cropped harmonically to the analysis grid and added to
 the Gaussian signal before masking; each simulation set takes its own block of
-simulation numbers (so no two sets reuse a noise map). Missing files or a library too
-small for the requested simulations fail before the loops start.
+simulation numbers (so no two sets reuse a noise map). Before the loops start every file
+the loops will read is checked — it exists, its header is readable and gives the data's
+geometry (a missing file, or a library too small for the requested simulations, fails
+there); the data are checked when read (NaN or inf, all zero): one InputError naming the
+file either way (``docs/measurement.md``, "Bad input").
 """
 
 from __future__ import annotations
@@ -17,7 +20,8 @@ from pathlib import Path
 import numpy as np
 
 from ..flatsky.geometry import FlatSkyGeometry
-from ..flatsky.io import read_map
+from ..flatsky.io import read_geometry, read_map
+from ..readers import InputError
 
 __all__ = ["NoiseLibrary"]
 
@@ -39,25 +43,32 @@ class NoiseLibrary:
             ) from exc
 
     def check(self, n_sims: int) -> None:
-        """Every file of simulations 0 … n_sims−1 exists (one clear error otherwise)."""
+        """Every file of simulations 0 … n_sims−1 exists and its header gives the data's
+        geometry (one clear error otherwise); the data are not read."""
         for sim in range(n_sims):
             for k in range(self.m):
                 for v in self.variants:
                     p = self.path(sim, k, v)
                     if not p.is_file():
-                        raise ValueError(
+                        raise InputError(
                             f"noise simulation {p} does not exist ({n_sims} noise simulations × {self.m} "
                             f"splits × {len(self.variants)} variants are needed)"
                         )
+                    self._check_geometry(read_geometry(p, what="noise simulation"), p)
+
+    def _check_geometry(self, g, p: Path) -> None:
+        if g.shape != self.native.shape or not np.allclose(g.res_yx, self.native.res_yx, rtol=1e-6):
+            raise InputError(
+                f"noise simulation {p} has geometry {g.shape} at {g.res_arcmin}′, the data have "
+                f"{self.native.shape} at {self.native.res_arcmin}′"
+            )
 
     def read(self, sim: int, split: int, variant: str) -> np.ndarray:
-        """Harmonic noise map on the analysis grid."""
+        """Harmonic noise map on the analysis grid (InputError naming the file if it is
+        unreadable, of another geometry, not finite or zero everywhere)."""
         p = self.path(sim, split, variant)
-        g, data = read_map(p)
-        if g.shape != self.native.shape or not np.allclose(g.res_yx, self.native.res_yx, rtol=1e-6):
-            raise ValueError(
-                f"noise simulation {p} has geometry {g.shape}, the data have {self.native.shape}"
-            )
-        if not np.all(np.isfinite(data)):
-            raise ValueError(f"noise simulation {p} contains NaN or inf")
+        g, data = read_map(p, what="noise simulation")  # NaN or inf: InputError naming p
+        self._check_geometry(g, p)
+        if not np.any(data):
+            raise InputError(f"noise simulation {p} is zero everywhere")
         return self.native.transfer_harm(self.native.map2harm(data), self.geometry)

@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from ..estimator import EstimatorSpec, build_estimator_pair
+from ..readers import InputError
 from ..theory.filters import filter_pksz
 from .config import HARDENING, validate_measure_config
 from .inputs import LegData, read_leg_data
@@ -54,7 +55,11 @@ class Setup:
 
 def prepare(maps_dir, mask_path, config=None) -> Setup:
     """Validate the config (a raw mapping, None for the defaults, or a ``MeasureConfig``)
-    and the inputs, read the data, build the estimators and the simulations."""
+    and the inputs, read the data, build the estimators and the simulations.
+
+    Every input — maps, mask, ``ilc_spectra.npz``, ``ilc.json``, the headers of every
+    noise file — is checked before the estimators and simulations are built (one
+    InputError naming the file, ``docs/measurement.md``, "Bad input")."""
     cfg = validate_measure_config(config)
     legs = tuple(cfg.legs)
     data = read_leg_data(
@@ -65,20 +70,24 @@ def prepare(maps_dir, mask_path, config=None) -> Setup:
         float(cfg.L_edges[-1]),
         cfg.band,
         n_splits=4 if cfg.cross_only else 1,
+        lmin=cfg.lmin,
+        split_spectra=cfg.sims.kind == "theory",
     )
+    w2, w4 = data.w(2), data.w(4)
+    maps_masked = _maps_masked(cfg.filter.maps_masked, Path(maps_dir), w2)
+    noise = _noise_library(cfg, data)
     geom = data.geometry
     fm = cfg.fourier_mask
     fmask = geom.fourier_mask(fm.lx, fm.ly) if fm.enabled else None
     lmax_grid = int(np.ceil(geom.lmap.max())) + 1
     cl_pksz = filter_pksz(cfg.filter.pksz, lmax_grid)
     pair = _estimator_pair(cfg, data, cl_pksz, fmask)
-    w2, w4 = data.w(2), data.w(4)
-    if not _maps_masked(cfg.filter.maps_masked, Path(maps_dir), w2):
+    if not maps_masked:
         g = data.geometry
         data.splits = {
             v: [g.map2harm(g.harm2map(h) * data.mask) for h in hs] for v, hs in data.splits.items()
         }
-    spectra, sims = _simulations(cfg, data, Path(maps_dir), fmask, w2)
+    spectra, sims = _simulations(cfg, data, Path(maps_dir), fmask, w2, noise)
     return Setup(cfg, data, pair, sims, cl_pksz, fmask, w2, w4, spectra)
 
 
@@ -101,8 +110,22 @@ def _estimator_pair(cfg, data: LegData, cl_pksz, fmask) -> KPair:
     return KPair(est_ab, est_cd, legs, cfg.L_edges, mode_mask=None)
 
 
-def _simulations(cfg, data: LegData, maps_dir: Path, fmask, w2: float):
-    """(target split spectra, the Gaussian simulation set "gauss") of ``sims.*``."""
+def _noise_library(cfg, data: LegData) -> NoiseLibrary | None:
+    """The noise files of ``sims.noise_files`` (None without), every one that the loops
+    will read checked — it exists, its header gives the data's geometry — before any work:
+    files 0 … n_rdn0 for the mean-field/RDN0 loop (index i and its MCN0 partner i + 1),
+    then n_cov for the covariance."""
+    sc = cfg.sims
+    if not sc.noise_files:
+        return None
+    lib = NoiseLibrary(sc.noise_files, data.native, data.geometry, data.variants, data.n_splits)
+    lib.check(sc.n_rdn0 + 1 + sc.n_cov)
+    return lib
+
+
+def _simulations(cfg, data: LegData, maps_dir: Path, fmask, w2: float, noise: NoiseLibrary | None = None):
+    """(target split spectra, the Gaussian simulation set "gauss") of ``sims.*``; ``noise``:
+    the checked noise files (:func:`_noise_library`) or None."""
     geom = data.geometry
     sc = cfg.sims
     if sc.kind == "theory":
@@ -118,12 +141,8 @@ def _simulations(cfg, data: LegData, maps_dir: Path, fmask, w2: float):
         "gauss", geom, data.mask, spectra, sc.seed, sc.n_calibration, sc.smooth_window, fmask,
         noise_rms=noise_rms,
     )
-    if sc.noise_files:
-        lib = NoiseLibrary(sc.noise_files, data.native, geom, data.variants, data.n_splits)
-        # files 0 … n_rdn0 for the mean-field/RDN0 loop (index i and its MCN0 partner i + 1),
-        # then n_cov for the covariance
-        lib.check(sc.n_rdn0 + 1 + sc.n_cov)
-        sims = sims.with_noise_files("gauss", lib, 0, 1)
+    if noise is not None:
+        sims = sims.with_noise_files("gauss", noise, 0, 1)
     return spectra, sims
 
 
@@ -133,16 +152,32 @@ def _maps_masked(setting, maps_dir: Path, w2_mask: float) -> bool:
     without ilc.json the maps are taken as masked."""
     if setting != "auto":
         return bool(setting)
-    info = maps_dir / "ilc.json"
-    if not info.is_file():
+    w2_ilc = _ilc_w2(maps_dir / "ilc.json")
+    if w2_ilc is None:
         return True
-    w2_ilc = float(json.loads(info.read_text()).get("w2", 1.0))
     if abs(w2_ilc - w2_mask) < 2e-3 * w2_mask:
         return True
     if abs(w2_ilc - 1.0) < 1e-9:
         return False
     raise ValueError(f"the ILC maps in {maps_dir} were masked with another mask (w2 {w2_ilc:.4f}, "
                      f"the given mask has w2 {w2_mask:.4f}); set filter.maps_masked to override")
+
+
+def _ilc_w2(info: Path) -> float | None:
+    """The mask's w2 recorded in ``ILC/ilc.json`` (1 when it records none), None without
+    the file; InputError naming it when it is not a JSON object with a positive number."""
+    if not info.is_file():
+        return None
+    try:
+        record = json.loads(info.read_text())
+    except (OSError, ValueError) as exc:  # UnicodeDecodeError and JSONDecodeError are ValueErrors
+        raise InputError(f"{info} is not valid JSON ({' '.join(str(exc).split())[:120]})") from None
+    if not isinstance(record, dict):
+        raise InputError(f"{info} must hold a JSON object, got {type(record).__name__}")
+    w2 = record.get("w2", 1.0)
+    if isinstance(w2, bool) or not isinstance(w2, (int, float)) or not np.isfinite(w2) or w2 <= 0:
+        raise InputError(f"{info}: w2 must be a positive number, got {w2!r}")
+    return float(w2)
 
 
 def flat_tautau(setup: Setup) -> tuple[np.ndarray, float]:

@@ -27,6 +27,7 @@ import numpy as np
 from ..config import config_hash
 from ..flatsky.spectra import smooth_binned
 from ..harmonic import HarmonicBackend, LBinner
+from ..readers import InputError, load_npz
 from ..seeding import stream
 from ..sky.ksz import modulate
 
@@ -131,19 +132,19 @@ def theory_split_spectra(spectra_file, variants, m: int, lmax: int) -> SplitSpec
     nv = len(variants)
     sig = np.zeros((nv, nv, lmax + 1))
     noise = np.zeros((nv, nv, lmax + 1))
-    with np.load(spectra_file, allow_pickle=False) as z:
-        for a, v in enumerate(variants):
-            for key in (f"cl_tot_split_{v}", f"noise_split_{v}"):
-                if key not in z.files:
-                    raise ValueError(f"sims.kind theory needs {key} in {spectra_file}")
-            tot, nz = (np.asarray(z[k], float) for k in (f"cl_tot_split_{v}", f"noise_split_{v}"))
-            n = min(tot.size, lmax + 1)
-            s = np.zeros(lmax + 1)
-            s[:n] = np.clip(tot[:n] - nz[:n], 0.0, None)
-            s[n:] = s[n - 1] if n else 0.0
-            sig[a, a] = s
-            noise[a, a, :n] = np.clip(nz[:n], 0.0, None)
-            noise[a, a, n:] = noise[a, a, n - 1] if n else 0.0
+    z = load_npz(spectra_file, "ILC spectra")  # one InputError naming the file if unreadable
+    for a, v in enumerate(variants):
+        for key in (f"cl_tot_split_{v}", f"noise_split_{v}"):
+            if key not in z:
+                raise InputError(f"sims.kind theory needs {key} in {spectra_file}")
+        tot, nz = (np.asarray(z[k], float) for k in (f"cl_tot_split_{v}", f"noise_split_{v}"))
+        n = min(tot.size, lmax + 1)
+        s = np.zeros(lmax + 1)
+        s[:n] = np.clip(tot[:n] - nz[:n], 0.0, None)
+        s[n:] = s[n - 1] if n else 0.0
+        sig[a, a] = s
+        noise[a, a, :n] = np.clip(nz[:n], 0.0, None)
+        noise[a, a, n:] = noise[a, a, n - 1] if n else 0.0
     for a in range(nv):
         for b in range(a + 1, nv):
             sig[a, b] = sig[b, a] = np.sqrt(sig[a, a] * sig[b, b])
