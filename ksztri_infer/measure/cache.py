@@ -8,6 +8,13 @@ simulation (binned spectra, compact K modes), each written atomically: a killed 
 leaves only whole files, a rerun skips them, and a changed input gets another folder.
 Ranks or processes write disjoint indices, so no locking is needed.
 
+Each entry carries its own checksum (the sha256 of its arrays, :func:`entry_checksum`, in
+the array ``__sha256__`` of the same file: written with it, so concurrent writers share
+no file). An entry that does not load (truncated, bit-flipped, not a zip) or whose
+checksum does not match is deleted, with one line on stderr, and counts as missing: the
+loop that produces it recomputes it, and the result is the one an uninterrupted run
+gives. Entries written before checksums existed are accepted when they load.
+
 Folders of other configs accumulate. Each run records the folders its config uses in
 ``ROOT/runs/<identity>.json`` (:func:`record_run`; the identity is :func:`config_identity`,
 the config's hash without ``executor``), so that :func:`list_entries` and
@@ -18,8 +25,10 @@ without reading the maps.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import shutil
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -30,15 +39,18 @@ from ..outputs import atomic_path, write_json
 
 __all__ = [
     "ResultCache", "CacheEntry", "entry_name", "config_identity", "record_run", "recorded_entries",
-    "list_entries", "prune_entries", "RUNS",
+    "list_entries", "prune_entries", "RUNS", "CHECKSUM_KEY", "entry_checksum", "read_entry",
 ]
 
 #: the sub-folder of the cache root holding the per-config records of the entries in use
 RUNS = "runs"
+#: the array of an entry holding the sha256 of its other arrays (:func:`entry_checksum`)
+CHECKSUM_KEY = "__sha256__"
 
 
 class ResultCache:
-    """The cache of one term (module doc)."""
+    """The cache of one term (module doc): ``get``/``has`` verify an entry (a damaged one
+    is deleted, logged and reported missing), ``save`` writes one with its checksum."""
 
     def __init__(self, root, term: str, key: dict):
         self.key = key
@@ -54,18 +66,69 @@ class ResultCache:
         return self.dir / f"{int(idx):06d}.npz"
 
     def has(self, idx: int) -> bool:
-        return self.path(idx).is_file()
+        """Whether entry ``idx`` is there and whole (a damaged one is deleted: missing)."""
+        return self.get(idx) is not None
 
     def missing(self, indices) -> list:
         return [int(i) for i in indices if not self.has(i)]
 
     def save(self, idx: int, **arrays) -> None:
+        """Write entry ``idx`` (atomically) with the checksum of its arrays."""
+        if CHECKSUM_KEY in arrays:
+            raise ValueError(f"{CHECKSUM_KEY} is the cache's own array name")
+        arrays = {k: np.asanyarray(v) for k, v in arrays.items()}
+        digest = np.array(entry_checksum(arrays))
         with atomic_path(self.path(idx)) as tmp, open(tmp, "wb") as f:
-            np.savez(f, **arrays)
+            np.savez(f, **arrays, **{CHECKSUM_KEY: digest})
+
+    def get(self, idx: int) -> dict | None:
+        """The arrays of entry ``idx``; None when it is missing or damaged — unreadable, or
+        not matching its checksum — in which case it is deleted with one line on stderr
+        (the loop then recomputes it). An entry without a checksum (written before
+        checksums were) counts as whole when it loads."""
+        p = self.path(idx)
+        if not p.is_file():
+            return None
+        arrays, reason = read_entry(p)
+        if arrays is None:
+            p.unlink(missing_ok=True)
+            print(f"cache: {self.dir.name}/{p.name} unreadable ({reason}), recomputed", file=sys.stderr,
+                  flush=True)
+        return arrays
 
     def load(self, idx: int) -> dict:
-        with np.load(self.path(idx), allow_pickle=False) as z:
-            return {k: z[k] for k in z.files}
+        """The arrays of entry ``idx``; ValueError when it is missing or was damaged."""
+        arrays = self.get(idx)
+        if arrays is None:
+            raise ValueError(f"cache entry {self.path(idx)} is missing")
+        return arrays
+
+
+def entry_checksum(arrays: dict) -> str:
+    """sha256 over the names, dtypes, shapes and bytes of ``arrays`` (in name order)."""
+    h = hashlib.sha256()
+    for k in sorted(arrays):
+        a = np.ascontiguousarray(arrays[k])
+        h.update(f"{k}\0{a.dtype.str}\0{a.shape}\0".encode())
+        h.update(a.tobytes())
+    return h.hexdigest()
+
+
+def read_entry(path) -> tuple:
+    """(arrays, None) of a whole cache entry, (None, reason) of a damaged one: a file NumPy
+    or zipfile cannot read (truncated, bad CRC, not a zip), or a checksum that does not
+    match its arrays."""
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            arrays = {k: z[k] for k in z.files}
+    except Exception as exc:  # zipfile.BadZipFile, OSError, ValueError, EOFError, … of a damaged file
+        return None, " ".join((str(exc) or type(exc).__name__).split())[:120]
+    stored = arrays.pop(CHECKSUM_KEY, None)
+    if stored is None:
+        return arrays, None
+    if stored.dtype.kind != "U" or stored.shape != () or str(stored) != entry_checksum(arrays):
+        return None, "checksum mismatch"
+    return arrays, None
 
 
 # ------------------------------------------------------------------ entries in use, listing, pruning
@@ -89,11 +152,16 @@ def record_run(root, identity: str, entries: dict) -> None:
 
 
 def recorded_entries(root, identity: str) -> dict | None:
-    """``{term: folder name}`` recorded by the last run of config ``identity``, or None."""
+    """``{term: folder name}`` recorded by the last run of config ``identity``, or None
+    (also when the record is damaged: the next run of the config rewrites it)."""
     path = Path(root) / RUNS / f"{identity}.json"
     if not path.is_file():
         return None
-    return dict(json.loads(path.read_text())["entries"])
+    try:
+        entries = json.loads(path.read_text())["entries"]
+        return {str(k): str(v) for k, v in dict(entries).items()}
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
 
 
 @dataclass(frozen=True)

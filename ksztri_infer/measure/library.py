@@ -161,6 +161,21 @@ class MeasurementLibrary:
         run_indices(task, range(n), desc=desc, executor=ex.kind, processes=ex.processes,
                     progress=self.progress)
 
+    def _results(self, task, n: int, desc: str) -> list:
+        """Run ``task`` (it writes ``task.cache``) over simulations 0 … n−1 — entries that
+        are there and whole are skipped, damaged ones deleted and recomputed
+        (:class:`~.cache.ResultCache`) — and read its n entries back; one that cannot be
+        read back (damaged since) is recomputed here."""
+        self._run(task, n, desc)
+        out = []
+        for i in range(n):
+            rec = task.cache.get(i)
+            if rec is None:
+                task(i)
+                rec = task.cache.load(i)
+            out.append(rec)
+        return out
+
     # ------------------------------------------------------------------ simulation sets
     @_once
     def transfer_task(self) -> TransferInjection:
@@ -214,10 +229,8 @@ class MeasurementLibrary:
     @_once
     def sim_records(self) -> list:
         """The mean-field/MCN0/RDN0 records of simulations 0 … n_rdn0 − 1 (:class:`~.terms.SimTerms`)."""
-        cache = self._cache("sims")
-        nr = self.cfg.sims.n_rdn0
-        self._run(SimTerms(self.pair, self.setup.sims, cache, self.filtered_data()), nr, "mean field / RDN0")
-        return [cache.load(i) for i in range(nr)]
+        task = SimTerms(self.pair, self.setup.sims, self._cache("sims"), self.filtered_data())
+        return self._results(task, self.cfg.sims.n_rdn0, "mean field / RDN0")
 
     @_once
     def mean_field(self) -> MeanField:
@@ -263,9 +276,9 @@ class MeasurementLibrary:
         task = self.transfer_task()
         task.cache = self._cache("transfer")
         nt = self.cfg.sims.n_transfer
-        self._run(task, nt, "transfer")
+        recs = self._results(task, nt, "transfer")
         cl_tt, level = self.injected_tautau()
-        resp = np.array([task.cache.load(i)["response"] for i in range(nt)]) / (
+        resp = np.array([r["response"] for r in recs]) / (
             self.setup.w4 * binned_spectrum(self.pair, cl_tt)
         )
         values = resp.mean(axis=0)
@@ -277,10 +290,9 @@ class MeasurementLibrary:
         """MC-N1 (hardened estimators with ``sims.n_n1`` > 0), else None."""
         if not self.uses("n1"):
             return None
-        cache = self._cache("n1")
-        nn = self.cfg.sims.n_n1
-        self._run(LensingN1(self.pair, self.lensing_sims(), cache), nn, "N1")
-        return np.mean([cache.load(i)["n1"] for i in range(nn)], axis=0)
+        recs = self._results(LensingN1(self.pair, self.lensing_sims(), self._cache("n1")), self.cfg.sims.n_n1,
+                             "N1")
+        return np.mean([r["n1"] for r in recs], axis=0)
 
     def n1_used(self) -> np.ndarray:
         n1 = self.n1()
@@ -297,8 +309,7 @@ class MeasurementLibrary:
         nc = self.cfg.sims.n_cov
         n0_task = self.covariance_n0_task()
         task = MeanFieldSubtractedSpectrum(self.mean_field(), self.covariance_sims(), cache, n0_task)
-        self._run(task, nc, "covariance")
-        recs = [cache.load(i) for i in range(nc)]
+        recs = self._results(task, nc, "covariance")
         raw = np.array([r[self.kind] for r in recs])
         norm = self.norm()
         # each covariance simulation debiased with the common MCN0, or with its own RDN0
