@@ -146,7 +146,7 @@ def _split_files(root: Path, variants: list, n_splits: int | None) -> dict:
         found = {}
         for p in vdir.glob("ilc_split*.fits"):
             k = p.stem[len("ilc_split"):]
-            if k.isdigit():
+            if k.isascii() and k.isdigit():
                 found[int(k)] = p
         if not found:
             raise InputError(f"no ILC maps for variant {v!r} ({vdir}/ilc_split<k>.fits)")
