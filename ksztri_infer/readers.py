@@ -106,4 +106,6 @@ def require_positive_definite(cov, what: str) -> np.ndarray:
 
 def _reason(exc: BaseException) -> str:
     text = str(exc) or type(exc).__name__
+    if "allow_pickle" in text or "pickled" in text:  # NumPy's hint to load it unsafely: never
+        return "not an array file, or object arrays that would need unpickling, which is never done"
     return " ".join(text.split())[:200]
