@@ -17,10 +17,12 @@ from pathlib import Path
 import numpy as np
 
 from ..outputs import atomic_path, pyplot, save_figure, signed_errorbar, write_json
+from ..readers import InputError
 from .fit import chi2_pte, gls_joint, gls_single
 
 __all__ = ["write_getdist", "load_getdist", "param_stats", "build_summary", "write_summary",
-           "render_report", "plot_triangle", "plot_clkk_fit", "write_outputs", "rebuild_report"]
+           "render_report", "plot_triangle", "plot_clkk_fit", "write_outputs", "rebuild_report",
+           "read_summary"]
 
 ROOT = "chain"
 _LABELS = {"z_mid": r"z_{\rm mid}", "dz": r"\Delta z", "tau": r"\tau",
@@ -58,15 +60,12 @@ def write_getdist(out_dir, names, labels, ranges, samples, minus_logpost, derive
 
 
 def load_getdist(chains_dir):
-    """getdist MCSamples from the chain files of a run folder (ranges applied)."""
-    from getdist import loadMCSamples
+    """getdist MCSamples from the chain files of a run folder (ranges applied), read and
+    checked by :mod:`.chainfiles` and built from arrays: getdist's pickle cache
+    (``*.py_mcsamples``) is never read or written."""
+    from .chainfiles import chain_mcsamples, read_chain_files
 
-    root = Path(chains_dir) / ROOT
-    for ext in (".txt", ".paramnames"):
-        if not Path(str(root) + ext).is_file():
-            raise ValueError(f"{chains_dir} has no {ROOT}{ext} (run ksztri sample first)")
-    with _quiet():
-        return loadMCSamples(str(root), settings={"ignore_rows": 0})
+    return chain_mcsamples(read_chain_files(chains_dir), settings={"ignore_rows": 0})
 
 
 def _quiet():
@@ -355,17 +354,39 @@ def write_outputs(analysis, result, out_dir, seed: int = 0) -> dict:
     return summary
 
 
-def rebuild_report(chains_dir, out_path) -> dict:
-    """``ksztri report``: recompute the marginal statistics from the getdist files of a run
-    folder, merge them into its summary.json and write the report."""
+#: the summary.json keys the report reads
+_SUMMARY_KEYS = ("params", "measurement", "covariance", "components", "constraints", "amplitude_fit",
+                 "chi2", "autocorr_time", "n_effective", "converged", "convergence_rule", "n_steps",
+                 "n_walkers", "discard", "thin", "n_samples")
+
+
+def read_summary(chains_dir) -> dict:
+    """The summary.json of a run folder, checked for the keys the report reads (InputError)."""
     chains_dir = Path(chains_dir)
+    if not chains_dir.is_dir():
+        raise InputError(f"chains folder {chains_dir} does not exist")
     spath = chains_dir / "summary.json"
     if not spath.is_file():
-        raise ValueError(f"{chains_dir} has no summary.json (run ksztri sample --out {chains_dir} first)")
+        raise InputError(f"{chains_dir} has no summary.json (run ksztri sample --out {chains_dir} first)")
     try:
         summary = json.loads(spath.read_text())
-    except json.JSONDecodeError as exc:
-        raise ValueError(f"{spath} is not valid JSON: {exc}") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise InputError(f"{spath} is not valid JSON: {exc}") from None
+    if not isinstance(summary, dict):
+        raise InputError(f"{spath} must hold a JSON object (the summary written by ksztri sample)")
+    missing = [k for k in _SUMMARY_KEYS if k not in summary]
+    if missing or not isinstance(summary["params"], dict):
+        raise InputError(f"{spath} lacks {', '.join(map(repr, missing or ['params']))}: not a summary "
+                         "written by ksztri sample")
+    return summary
+
+
+def rebuild_report(chains_dir, out_path) -> dict:
+    """``ksztri report``: recompute the marginal statistics from the getdist files of a run
+    folder (read with the package's readers, never from getdist's cache), merge them into
+    its summary.json and write the report."""
+    chains_dir = Path(chains_dir)
+    summary = read_summary(chains_dir)
     mc = load_getdist(chains_dir)
     names = [p.name for p in mc.paramNames.names]
     bounded = [n for n in names if "upper_95" in summary.get("params", {}).get(n, {})]
@@ -376,6 +397,11 @@ def rebuild_report(chains_dir, out_path) -> dict:
             if k in old:
                 s[k] = old[k]
     summary["params"] = stats
+    try:
+        text = render_report(summary)
+    except (KeyError, TypeError, IndexError, ValueError) as exc:
+        raise InputError(f"{chains_dir / 'summary.json'} has unexpected content ({type(exc).__name__}: "
+                         f"{exc}): not a summary written by ksztri sample") from None
     with atomic_path(out_path) as tmp:
-        tmp.write_text(render_report(summary))
+        tmp.write_text(text)
     return summary
