@@ -306,6 +306,9 @@ def _d3000_table(d, base, grids, digest) -> TemplateGrid:
     tab = extra["d3000_pksz"]
     if tab.ndim != 2:
         raise ConfigError("external.d3000: grids with an a_z axis are not supported for D_3000")
+    if not np.all(tab > 0):
+        raise ConfigError("external.d3000: the grid's d3000_pksz table must be > 0 everywhere "
+                          "(it is interpolated in log)")
     return TemplateGrid([1.0], g.axes[0], g.axes[1], tab[..., None])
 
 

@@ -69,6 +69,30 @@ def hartlap_factor(n_sims: int, n_bins: int) -> float:
     return (n_sims - n_bins - 2.0) / (n_sims - 1.0)
 
 
+def _bin(meas: Measurement, a) -> str:
+    """'bin b (L = …)' of the largest (or first non-finite) |a_b|."""
+    a = np.abs(np.asarray(a, dtype=float))
+    bad = ~np.isfinite(a)
+    b = int(np.argmax(bad)) if np.any(bad) else int(np.argmax(a))
+    return f"bin {b} (L = {meas.L_centers[b]:g})"
+
+
+def _check_scale(whiten, data, meas: Measurement) -> None:
+    """ValueError naming the measurement and the bin when the inverse covariance or the χ² of
+    the data overflows double precision (e.g. clkk = 1e300: a units mistake)."""
+    src = f"measurement {meas.source}" if meas.source else "measurement"
+    with np.errstate(all="ignore"):
+        if not np.all(np.isfinite(whiten)):
+            raise ValueError(f"{src}: cov cannot be inverted in double precision (its inverse overflows; "
+                             f"smallest variance {np.min(np.diag(meas.cov)):.3g}): check its units")
+        y = whiten @ data
+        chi2 = float(y @ y)
+        if not (np.all(np.isfinite(y)) and math.isfinite(chi2)):
+            z = data / meas.err
+            raise ValueError(f"{src}: clkk in {_bin(meas, z)} is {float(np.max(np.abs(z))):.3g} σ from zero: "
+                             "the χ² overflows double precision (check the units of clkk and cov)")
+
+
 class Likelihood:
     """ln posterior of the free parameters ``space.free`` (module doc).
 
@@ -100,6 +124,7 @@ class Likelihood:
                                  "Sellentin–Heavens likelihood")
         self.cinv = self.hartlap * cinv_raw  # the inverse covariance the Gaussian χ² uses
         self.data = np.ascontiguousarray(meas.clkk)
+        _check_scale(self.whiten, self.data, meas)
         # names of the parameter list v: base parameters, then affine derived ones
         self.vnames = list(space.names) + list(space.derived)
         self.index = {nm: i for i, nm in enumerate(self.vnames)}
@@ -345,6 +370,44 @@ class Likelihood:
     def chi2(self, x) -> float:
         m = self.model_v(self.values(x))
         return math.inf if m is None else self.chi2_of_model(m)
+
+    def explain(self, x) -> str:
+        """Why ln posterior(x) is not finite, naming the parameter, constraint, component,
+        bin or external term at fault (for the error of a start point without posterior)."""
+        v = self.values(x)
+        for nm, xi in zip(self.space.free, [v[j] for j in self._free_pos], strict=True):
+            p = self.space.priors[nm]
+            if not (p.lower <= xi <= p.upper) or not math.isfinite(xi):
+                return f"{nm} = {xi:g} is outside its prior {p.describe()}"
+        for (terms, lo, hi), (*_, text) in zip(self._constraints, self.space.constraints, strict=True):
+            s = sum(c * v[k] for k, c in terms)
+            if s < lo or s > hi:
+                return f"the constraint {text} is not satisfied"
+        with np.errstate(all="ignore"):
+            return self._explain_model(v)
+
+    def _explain_model(self, v) -> str:
+        m = None
+        for c, (f, ia) in zip(self.components, self._comps, strict=True):
+            t = f(v)
+            if t is None:
+                rng = ", ".join(f"{k} in [{a:g}, {b:g}]" for k, (a, b) in c.support.items())
+                return f"component {c.name} is outside its template's range ({rng})"
+            t = np.asarray(t if ia is None else v[ia] * t, dtype=float)
+            if not np.all(np.isfinite(t)):
+                return f"component {c.name} ({c.source or c.kind}) is not finite in {_bin(self.meas, t)}"
+            m = t if m is None else m + t
+        r = self.data - m
+        y = self.whiten @ r
+        if not (np.all(np.isfinite(y)) and math.isfinite(float(y @ y))):
+            return (f"the χ² overflows: the data − model difference in {_bin(self.meas, r / self.meas.err)} "
+                    "is too large for the covariance (check the units of the templates, clkk and cov)")
+        names = [n for n in ("tau", "d3000") if n in self.external]
+        for nm, term in zip(names, self._ext, strict=True):
+            val = term(v)
+            if not math.isfinite(val):
+                return f"the external.{nm} term is not finite there (the history or the D_3000 grid's range)"
+        return "the log-likelihood is not finite"
 
     def derived_table(self, samples: np.ndarray) -> dict:
         """Affine derived and built-in history parameters for free samples (n, n_free)."""

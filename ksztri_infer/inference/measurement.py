@@ -8,8 +8,11 @@ files"). Accepted files:
   ``n_sims``, the number of simulations behind the covariance, and a normalisation
   ``convention``).
 
-Everything is checked at the boundary: equal lengths, finite values, a symmetric
-positive-definite covariance (Cholesky), increasing multipoles.
+Everything is checked at the boundary: equal lengths, numbers (not strings, lists of
+lists of unequal length or nulls), finite values, a symmetric positive-definite covariance
+(Cholesky), increasing multipoles, a positive integer ``n_sims``, a string ``convention``.
+A damaged file (a truncated NPZ, JSON that does not parse) is one
+:class:`~ksztri_infer.readers.InputError` naming it (``docs/conventions.md``, "Bad input").
 """
 
 from __future__ import annotations
@@ -19,6 +22,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+
+from ..readers import InputError, load_npz
 
 __all__ = ["Measurement", "load_measurement", "normalise_convention"]
 
@@ -52,7 +57,7 @@ class Measurement:
         src = f"measurement {self.source}" if self.source else "measurement"
         self.L_centers = _float_array(self.L_centers, "L_centers", src)
         self.clkk = _float_array(self.clkk, "clkk", src)
-        self.cov = np.asarray(self.cov, dtype=float)
+        self.cov = _float_array(self.cov, "cov", src, ndim=None)
         n = self.clkk.size
         if self.clkk.ndim != 1 or n < 1:
             raise ValueError(f"{src}: clkk must be a non-empty 1D array, got shape {self.clkk.shape}")
@@ -86,10 +91,9 @@ class Measurement:
             raise ValueError(f"{src}: cov is not positive definite (smallest eigenvalue "
                              f"{ev[0]:.3g})") from None
         if self.n_sims is not None:
-            v = self.n_sims
-            if isinstance(v, bool) or not float(v).is_integer() or int(v) < 1:
-                raise ValueError(f"{src}: n_sims must be a positive integer, got {v!r}")
-            self.n_sims = int(v)
+            self.n_sims = _positive_int(self.n_sims, "n_sims", src)
+        if self.convention is not None and not isinstance(self.convention, str):
+            raise InputError(f"{src}: convention must be a string such as 'unit', got {self.convention!r}")
         self.convention = normalise_convention(self.convention)
 
     @property
@@ -119,14 +123,39 @@ class Measurement:
                            source=self.source, extra=dict(self.extra))
 
 
-def _float_array(v, name, src):
+def _float_array(v, name, src, ndim=1):
+    """``v`` as a float array of ``ndim`` dimensions (None: any); InputError naming ``name``
+    for strings, mappings, ragged lists or another number of dimensions."""
+    if isinstance(v, (str, bytes, dict)) or (isinstance(v, np.ndarray) and v.dtype.kind not in "biuf"):
+        raise InputError(f"{src}: {name} must be an array of numbers, got {_short(v)}")
     try:
         a = np.asarray(v, dtype=float)
     except (TypeError, ValueError) as exc:
-        raise ValueError(f"{src}: {name} is not numeric ({exc})") from None
-    if a.ndim != 1:
-        raise ValueError(f"{src}: {name} must be 1D, got shape {a.shape}")
+        why = "rows of different lengths" if "inhomogeneous" in str(exc) else " ".join(str(exc).split())[:120]
+        raise InputError(f"{src}: {name} is not an array of numbers ({why})") from None
+    if ndim is not None and a.ndim != ndim:
+        raise InputError(f"{src}: {name} must be {ndim}D, got shape {a.shape}")
     return a
+
+
+def _positive_int(v, name, src) -> int:
+    """A positive integer (an int, an integral float or a 0-d NumPy number); InputError else."""
+    if isinstance(v, np.ndarray) and v.ndim == 0:
+        v = v.item()
+    if isinstance(v, np.generic):
+        v = v.item()
+    ok = isinstance(v, (int, float)) and not isinstance(v, bool) and np.isfinite(v) \
+        and float(v).is_integer() and v >= 1
+    if not ok:
+        raise InputError(f"{src}: {name} must be a positive integer (the number of simulations behind "
+                         f"cov), got {_short(v)}")
+    return int(v)
+
+
+def _short(v) -> str:
+    """A value for an error message, at most 60 characters."""
+    text = repr(v.tolist() if isinstance(v, np.ndarray) else v)
+    return text if len(text) <= 60 else text[:57] + "..."
 
 
 def _from_mapping(d: dict, src: str) -> Measurement:
@@ -157,16 +186,12 @@ def load_measurement(path, lmin=None, lmax=None) -> Measurement:
         raise ValueError(f"measurement file {path} does not exist")
     src = str(path)
     if path.suffix == ".npz":
-        with np.load(path, allow_pickle=False) as z:
-            d = {}
-            for k in z.files:
-                a = z[k]
-                d[k] = a.item() if a.ndim == 0 else a
+        d = {k: (a.item() if a.ndim == 0 else a) for k, a in load_npz(path, "measurement file").items()}
     elif path.suffix == ".json":
         try:
             d = json.loads(path.read_text())
-        except json.JSONDecodeError as exc:
-            raise ValueError(f"measurement file {path} is not valid JSON: {exc}") from None
+        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+            raise InputError(f"measurement file {path} is not valid JSON: {exc}") from None
         if not isinstance(d, dict):
             raise ValueError(f"measurement file {path} must hold a JSON object")
         if "clkk" in d and isinstance(d["clkk"], list):

@@ -63,7 +63,8 @@ _DEFAULTS = SamplerSettings()
 SAMPLER_SCHEMA = {
     "walkers": at_least(4, int, default=_DEFAULTS.walkers),
     "max_steps": positive(int, default=_DEFAULTS.max_steps),
-    "seed": Field(int, default=_DEFAULTS.seed),
+    "seed": Field(int, default=_DEFAULTS.seed, check=lambda v: 0 <= v < 2**32,
+                  why="must be an integer in [0, 2**32) (it seeds numpy's generators)"),
     "check_every": positive(int, default=_DEFAULTS.check_every),
     "tau_factor": positive(float, default=_DEFAULTS.tau_factor,
                            doc="converged when the chain is longer than tau_factor × τ_int"),
@@ -111,11 +112,12 @@ def find_map(lik, starts=None) -> tuple[np.ndarray, float]:
         cands.append(np.asarray(fp, dtype=float))
     if starts is not None:
         cands.extend(np.atleast_2d(starts))
-    vals = [lik.logpost(c) for c in cands]
+    with np.errstate(all="ignore"):  # an overflowing start point is explained, not warned about
+        vals = [lik.logpost(c) for c in cands]
     best = int(np.argmax(vals))
     if not math.isfinite(vals[best]):
-        raise ValueError("the posterior is zero at the prior centre and at the constraints' "
-                         "feasible point: check the priors against the templates' ranges")
+        where = "the prior centre" + (" and at the constraints' feasible point" if fp is not None else "")
+        raise ValueError(f"the posterior is zero or not finite at {where}: {lik.explain(cands[0])}")
     x0 = cands[best]
     f = _neg(lik)
     scale = np.array([max(space.priors[n].scale(), 1e-12) for n in space.free])
@@ -270,14 +272,19 @@ def _open_backend(path: Path, settings: SamplerSettings, ndim: int, fingerprint:
     walkers = settings.walkers
     resumed = False
     if path.exists():
-        with h5py.File(path, "r") as fh:
-            old = fh.attrs.get(_FINGERPRINT_ATTR, "")
-            old = old.decode() if isinstance(old, bytes) else str(old)
+        old = _stored_fingerprint(path)
         if old != fingerprint:
             raise ValueError(f"{path} holds a chain of another likelihood (fingerprint {old!r}, now "
                              f"{fingerprint!r}); use a new --out folder")
         backend = Backend(str(path), flush_every=settings.check_every)
-        if backend.iteration > 0 and tuple(backend.shape) != (walkers, ndim):
+        try:
+            iteration, shape = backend.iteration, tuple(backend.shape)
+            if iteration > 0:  # every dataset a resumed run reads, read once here
+                backend.get_chain(), backend.get_log_prob(), backend.get_last_sample()
+        except (OSError, KeyError, ValueError, AttributeError) as exc:
+            raise ValueError(f"{path} is not a readable emcee chain ({' '.join(str(exc).split())[:150]}): "
+                             "move it away or use a new --out folder") from None
+        if iteration > 0 and shape != (walkers, ndim):
             raise ValueError(f"{path} holds {backend.shape[0]} walkers × {backend.shape[1]} parameters, "
                              f"the likelihood file asks for {walkers} × {ndim}")
         resumed = backend.iteration > 0
@@ -287,6 +294,20 @@ def _open_backend(path: Path, settings: SamplerSettings, ndim: int, fingerprint:
         with h5py.File(path, "a") as fh:
             fh.attrs[_FINGERPRINT_ATTR] = fingerprint
     return backend, resumed
+
+
+def _stored_fingerprint(path: Path) -> str:
+    """The likelihood fingerprint stored in an existing chain file; ValueError naming the file
+    when it is not a readable HDF5 file (truncated, overwritten)."""
+    import h5py
+
+    try:
+        with h5py.File(path, "r") as fh:
+            old = fh.attrs.get(_FINGERPRINT_ATTR, "")
+    except (OSError, KeyError, ValueError) as exc:
+        raise ValueError(f"{path} is not a readable HDF5 chain file ({' '.join(str(exc).split())[:150]}): "
+                         "move it away or use a new --out folder") from None
+    return old.decode() if isinstance(old, bytes) else str(old)
 
 
 def _converged(backend, tau_factor: float, n: int):

@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..readers import InputError, load_npz
 from ..theory.durations import LEGACY_DZ_CONVENTION
 from ..theory.templates import Template1D, TemplateGrid, load_template
 from .measurement import Measurement
@@ -56,11 +57,16 @@ def read_table(path, column: str | None = None):
     if not path.is_file():
         raise ValueError(f"template table {path} does not exist")
     if path.suffix == ".npz":
-        t = load_template(path, column=column)
+        load_npz(path, "template table")  # a damaged file: one error naming it
+        t = _named(path, "template table", lambda: load_template(path, column=column))
         if isinstance(t, TemplateGrid):
             raise ValueError(f"{path} is a (z_mid, dz) grid: use template: {{grid: {path.name}}}")
         return np.asarray(t.L), np.asarray(t.values), t.provenance
-    lines = path.read_text().splitlines()
+    try:
+        lines = path.read_text().splitlines()
+    except UnicodeDecodeError as exc:
+        raise InputError(f"template table {path} is not a text table ({exc.reason} at byte {exc.start}); "
+                         "tables are CSV/text or .npz") from None
     header = "\n".join(ln.lstrip()[1:].strip() for ln in lines if ln.lstrip().startswith("#"))
     body = [ln for ln in lines if ln.strip() and not ln.lstrip().startswith("#")]
     if not body:
@@ -77,10 +83,13 @@ def read_table(path, column: str | None = None):
     except ValueError:
         names = first
         rows = body[1:]
+    widths = sorted({len(split(r)) for r in rows})
+    if len(widths) > 1:
+        raise InputError(f"template table {path}: rows have different numbers of columns {widths}")
     try:
         data = np.array([[float(t) for t in split(r)] for r in rows], dtype=float)
     except ValueError as exc:
-        raise ValueError(f"template table {path}: non-numeric data ({exc})") from None
+        raise InputError(f"template table {path}: non-numeric data ({exc})") from None
     if data.ndim != 2 or data.shape[0] < 1 or data.shape[1] < 2:
         raise ValueError(f"template table {path}: need at least two columns (L, C^KK) and one row")
     if names is None:
@@ -148,11 +157,25 @@ def load_grid(path, component: str = "clkk_reion"):
     path = Path(path)
     if not path.is_file():
         raise ValueError(f"template grid {path} does not exist")
-    g = TemplateGrid.from_npz(path, component=component)
+    arrays = load_npz(path, "template grid")  # a damaged file: one error naming it
+    g = _named(path, "template grid", lambda: TemplateGrid.from_npz(path, component=component))
     dzc = g.dz_convention or LEGACY_DZ_CONVENTION
     extra = {}
-    with np.load(path, allow_pickle=False) as d:
-        for k in ("d3000_pksz", "tau"):
-            if k in d.files:
-                extra[k] = np.asarray(d[k], dtype=float)
+    for k in ("d3000_pksz", "tau"):
+        if k in arrays:
+            a = arrays[k]
+            if a.dtype.kind not in "biuf" or a.shape != np.shape(g.valid) \
+                    or not np.all(np.isfinite(a.astype(float))):
+                raise InputError(f"template grid {path}: {k} must be a finite table of shape "
+                                 f"{np.shape(g.valid)} over the grid's axes, got {a.dtype} {a.shape}")
+            extra[k] = np.asarray(a, dtype=float)
     return g, dzc, extra
+
+
+def _named(path: Path, what: str, read):
+    """``read()``, its ValueError/KeyError/TypeError as one InputError naming ``path``."""
+    try:
+        return read()
+    except (ValueError, KeyError, TypeError) as exc:
+        msg = " ".join(str(exc).split())
+        raise InputError(msg if str(path) in msg else f"{what} {path}: {msg}") from None
