@@ -39,6 +39,8 @@ __all__ = ["Experiment", "EXPERIMENT_SCHEMA", "experiment_presets", "get_experim
 
 #: largest l_max + L_max/2 the shipped CMB/φφ tables and the forecast grid support
 LMAX_LIMIT = 12000
+#: largest side of the flat N0 grid [deg] (N0 does not depend on it; memory grows as side²)
+MAX_SIDE_DEG = 40.0
 DEFAULT_L_EDGES = (20.0, 40.0, 70.0, 100.0, 150.0, 200.0, 300.0, 400.0, 550.0, 700.0, 1000.0)
 
 #: sky fractions of the presets (approximate survey areas; every one is a preset value)
@@ -180,7 +182,11 @@ class Experiment:
                 cfg[k] = [float(x) for x in v]
             else:
                 raise ValueError(f"cannot change {k!r}")
-        return experiment_from_dict(cfg)
+        try:
+            return experiment_from_dict(cfg)
+        except ConfigError as exc:
+            changes = ", ".join(f"{k} = {v}" for k, v in kw.items())
+            raise ConfigError(f"experiment {self.name} with {changes}: {exc}") from None
 
 
 def _channel_from_dict(d, i: int) -> Channel:
@@ -229,6 +235,11 @@ def _check_ranges(c, edges: np.ndarray) -> None:
                           f"beyond the forecast grid's limit {LMAX_LIMIT}")
     if edges[-1] >= c.lmin:
         raise ConfigError(f"config key L_edges: the last edge ({edges[-1]:.0f}) must be < lmin")
+    side = c.grid.side_deg
+    if not (2 * 360.0 / side <= edges[-1] and side <= MAX_SIDE_DEG):
+        raise ConfigError(f"config key grid.side_deg: {side:g}° must be ≤ {MAX_SIDE_DEG:g}° (a flat patch) "
+                          f"and ≥ {2 * 360.0 / edges[-1]:.3g}° (two fundamental modes 360°/side below the "
+                          f"last L edge {edges[-1]:g})")
     for p in c.params:
         if p not in PARAM_NAMES:
             raise ConfigError(f"config key params: unknown parameter {p!r}; choose from {PARAM_NAMES}")
@@ -301,6 +312,9 @@ def load_experiment(spec) -> Experiment:
         if not p.is_file():
             raise ConfigError(f"experiment file {spec} does not exist")
         cfg = load_yaml(p)
-        return experiment_from_dict(cfg or {})
+        try:
+            return experiment_from_dict(cfg or {})
+        except ConfigError as exc:
+            raise ConfigError(f"experiment file {p}: {exc}") from None
     raise ConfigError(f"unknown experiment preset {spec!r}; choose from {preset_names()} "
                       "or give a YAML file")

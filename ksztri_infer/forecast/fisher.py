@@ -27,6 +27,7 @@ from types import MappingProxyType
 import numpy as np
 
 from .contaminants import lensing_clkk, poisson_trispectrum_clkk
+from .covariance import check_nongaussian_cov, require_positive_definite_total
 from .experiment import Experiment
 from .noise import (
     forecast_estimator,
@@ -40,7 +41,7 @@ from .noise import (
 from .sky import DETECT_LMAX, sky_components
 
 __all__ = ["derivative", "fisher_matrix", "marginalise", "schur_complement", "Forecast",
-           "FisherInputs", "run_forecast"]
+           "FisherInputs", "run_forecast", "require_finite_sigma"]
 
 #: nuisance amplitudes, marginalised with their priors (fixed without one)
 NUISANCES = ("A_late", "A_ps", "A_lens")
@@ -313,12 +314,27 @@ def summary_scenarios(fi: FisherInputs, exp: Experiment, c_reion: np.ndarray) ->
     return summ
 
 
+def require_finite_sigma(exp: Experiment, sigma: dict, summary: dict) -> None:
+    """ValueError naming the parameter (or summary scenario) whose σ is not finite: the Fisher
+    matrix is singular in that direction (``docs/forecast.md``, "Fisher matrix")."""
+    bad = [f"σ({k})" for k, v in sigma.items() if not np.isfinite(v)]
+    bad += [k for k, v in summary.items() if k.startswith("sigma_") and not np.isfinite(v)]
+    if bad:
+        raise ValueError(f"forecast of {exp.name} (l_max {exp.lmax}): {', '.join(bad)} not finite: the "
+                         "Fisher matrix is singular in that direction (a parameter neither C^KK nor a "
+                         "prior constrains, e.g. an amplitude whose contaminant is switched off: give it "
+                         "a prior or leave it out of params)")
+
+
 def run_forecast(exp: Experiment, nongaussian_cov=None, rtol: float = 0.01) -> Forecast:
     """The Fisher forecast of one experiment (``docs/forecast.md``); ``nongaussian_cov`` an
     optional (n_bins, n_bins) matrix added to the Gaussian covariance; ``rtol`` the
     convergence of the numerical derivatives."""
     t0 = time.perf_counter()
     edges = np.asarray(exp.L_edges, float)
+    if nongaussian_cov is not None:  # checked before any work
+        nongaussian_cov = check_nongaussian_cov(nongaussian_cov, edges.size - 1,
+                                                "the non-Gaussian covariance (--nongaussian-cov)")
     fid = fiducial_values(exp)
     lsky = max(exp.lmax, DETECT_LMAX)
     sky = sky_components(lsky, sky_ksz_cl(exp, fid, lsky))
@@ -332,11 +348,14 @@ def run_forecast(exp: Experiment, nongaussian_cov=None, rtol: float = 0.01) -> F
                               exp.estimator)
     nmodes = mode_counts(edges, exp.f_sky)
     cov = gaussian_covariance(var, nmodes, nongaussian_cov)
+    require_positive_definite_total(cov, f"the C^KK covariance of {exp.name} (l_max {exp.lmax})" + (
+        " with the non-Gaussian covariance (--nongaussian-cov)" if nongaussian_cov is not None else ""))
     derivs, steps = parameter_derivatives(model, fid, comps, rtol)
     grads, tau0, d30 = observables(model, exp, fid, rtol)
     fi = FisherInputs(derivs, cov, exp.priors, grads)
     F, sub_cov, sigma, nuis = free_parameters(fi, exp)
     summ = summary_scenarios(fi, exp, comps["reion"])
+    require_finite_sigma(exp, sigma, summ)
     sA = summ["sigma_A_kSZ"]
     snr = float(1.0 / sA) if np.isfinite(sA) and sA > 0 else 0.0
     details = {
