@@ -68,3 +68,22 @@ def hpd_limits(x, p, mass=0.95):
 def quantile(x, p, q):
     c = np.cumsum(p) / p.sum()
     return float(np.interp(q, c, x))
+
+
+def tiny_amplitude_run(d, seed=1, scale=1.0, steps=200):
+    """Inputs of a one-parameter analysis (amplitude A of a table, 8 bins) in folder ``d`` and
+    the argv of a short ``ksztri sample`` into ``d/run`` (8 walkers, ``steps`` steps: about a
+    second). ``scale`` multiplies the data, so two runs give different limits."""
+    d = Path(d)
+    d.mkdir(parents=True, exist_ok=True)
+    t = (L8 / 100) ** -0.7
+    C = corr_cov(0.3 * t)
+    data = scale * t + np.random.default_rng(seed).multivariate_normal(np.zeros(8), C)
+    write_measurement(d / "m.json", L8, data, C, n_sims=100, L_edges=EDGES8)
+    write_table(d / "t.txt", L8, t)
+    lik = write_yaml(d / "l.yaml", {
+        "measurement": "m.json",
+        "components": [{"name": "ksz", "template": {"table": "t.txt"}, "amplitude": "A_kSZ"}],
+        "params": {"A_kSZ": {"uniform": [0, 10]}},
+        "sampler": {"walkers": 8, "max_steps": steps, "seed": seed, "check_every": 50}})
+    return ["sample", "--likelihood", str(lik), "--out", str(d / "run"), "--quiet"]
