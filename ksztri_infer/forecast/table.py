@@ -1,7 +1,8 @@
 """What a forecast writes: its JSON form (forecast.json) and the Markdown table (forecast.md).
 
-``docs/forecast.md`` ("Outputs"). σ values that are infinite (a degenerate direction) are
-written as JSON null and shown as ∞ in the table; JSON is strict
+``docs/forecast.md`` ("Outputs"). :func:`~ksztri_infer.forecast.fisher.run_forecast`
+refuses a non-finite σ, so the σ values are finite numbers (a non-finite one would still be
+written as JSON null and shown as ∞ in the table); JSON is strict
 (:func:`ksztri_infer.outputs.to_json_value`: no NaN or Infinity tokens).
 """
 

@@ -176,7 +176,7 @@ def _from_mapping(d: dict, src: str) -> Measurement:
     extra = {k: d[k] for k in ("estimator", "fingerprint", "version", "cross_only") if k in d}
     return Measurement(centers, d["clkk"], d["cov"], L_edges=edges,
                        n_sims=None if n_sims is None else n_sims,
-                       convention=None if conv is None else str(conv), source=src, extra=extra)
+                       convention=conv, source=src, extra=extra)
 
 
 def load_measurement(path, lmin=None, lmax=None) -> Measurement:

@@ -116,7 +116,7 @@ def find_map(lik, starts=None) -> tuple[np.ndarray, float]:
         vals = [lik.logpost(c) for c in cands]
     best = int(np.argmax(vals))
     if not math.isfinite(vals[best]):
-        where = "the prior centre" + (" and at the constraints' feasible point" if fp is not None else "")
+        where = "the prior centre" + (" and at the constraints' feasible point" if space.constraints else "")
         raise ValueError(f"the posterior is zero or not finite at {where}: {lik.explain(cands[0])}")
     x0 = cands[best]
     f = _neg(lik)
