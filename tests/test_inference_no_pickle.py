@@ -132,3 +132,24 @@ def test_report_after_swapping_chain_files_gives_the_new_numbers(runs, tmp_path,
         for k in ("mean", "std", "limits_68", "limits_95", "upper_95"):
             assert swapped[n].get(k) == stats_b[n].get(k), (n, k)
     assert f"A_kSZ < {stats_b['A_kSZ']['upper_95']:.3g}" in (tmp_path / "rs.md").read_text()
+
+
+def test_no_module_loads_samples_through_getdist():
+    """The package never calls getdist's file loaders (they read and write the pickle cache)."""
+    import ast
+
+    import ksztri_infer
+
+    pkg = Path(ksztri_infer.__file__).parent
+    banned = {"loadMCSamples", "samples_for_root", "load_root_file", "loadPickle", "load", "loads"}
+    bad = []
+    for path in sorted(pkg.rglob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if not isinstance(node, ast.Call):
+                continue
+            f = node.func
+            name = f.attr if isinstance(f, ast.Attribute) else getattr(f, "id", "")
+            owner = getattr(f.value, "id", "") if isinstance(f, ast.Attribute) else ""
+            if name in banned and (name not in ("load", "loads") or owner == "pickle"):
+                bad.append(f"{path.relative_to(pkg)}:{node.lineno}: {owner + '.' if owner else ''}{name}")
+    assert not bad, bad
