@@ -226,8 +226,9 @@ SAMPLE = {
     "prior_unknown_kind": lambda d: _sample_case(d, ["params.A_kSZ", "flat"], cfg=_prior({"flat": [0, 1]})),
     "prior_lower_gt_upper": lambda d: _sample_case(d, ["params.A_kSZ", "lower < upper"],
                                                    cfg=_prior({"uniform": [5, 1]})),
-    "prior_inf": lambda d: _sample_case(d, ["params.A_kSZ"], cfg=_prior({"uniform": [0, float("inf")]})),
-    "prior_nan": lambda d: _sample_case(d, ["params.A_kSZ"], cfg=_prior({"uniform": [float("nan"), 1]})),
+    # (the config layer may refuse a non-finite number anywhere in params first: "params" and the value)
+    "prior_inf": lambda d: _sample_case(d, ["params", "inf"], cfg=_prior({"uniform": [0, float("inf")]})),
+    "prior_nan": lambda d: _sample_case(d, ["params", "nan"], cfg=_prior({"uniform": [float("nan"), 1]})),
     "prior_gauss_sigma": lambda d: _sample_case(d, ["params.A_kSZ"], cfg=_prior({"gauss": [1, -1]})),
     "prior_loguniform_zero": lambda d: _sample_case(d, ["params.A_kSZ"], cfg=_prior({"loguniform": [0, 1]})),
     "prior_string": lambda d: _sample_case(d, ["params.A_kSZ"], cfg=_prior("x")),
