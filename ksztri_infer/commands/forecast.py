@@ -11,7 +11,6 @@ on error nothing is written.
 
 from __future__ import annotations
 
-import json
 import sys
 
 
@@ -62,32 +61,10 @@ def write_ellipses(path, forecasts) -> None:
     save_figure(g.fig, path, dpi=g.fig.dpi, bbox_extra_artists=g.extra_artists, bbox_inches="tight")
 
 
-def read_matrix(path, n: int):
-    """An (n, n) symmetric, finite matrix from .npy or JSON (key 'cov'); ValueError otherwise."""
-    from pathlib import Path
-
-    import numpy as np
-
-    p = Path(path)
-    if not p.is_file():
-        raise ValueError(f"--nongaussian-cov: file {p} does not exist")
-    if p.suffix == ".npy":
-        m = np.load(p, allow_pickle=False)
-    else:
-        try:
-            m = np.asarray(json.loads(p.read_text())["cov"], dtype=float)
-        except (ValueError, KeyError, TypeError) as exc:
-            raise ValueError(f"--nongaussian-cov: {p} is not JSON with a 'cov' matrix") from exc
-    m = np.asarray(m, dtype=float)
-    if m.shape != (n, n) or not np.all(np.isfinite(m)) or not np.allclose(m, m.T):
-        raise ValueError(f"--nongaussian-cov: need a finite symmetric ({n}, {n}) matrix, "
-                         f"got shape {m.shape}")
-    return m
-
-
 def run(args) -> int:
     import numpy as np
 
+    from ksztri_infer.forecast.covariance import read_nongaussian_cov
     from ksztri_infer.forecast.experiment import LMAX_LIMIT, load_experiment
     from ksztri_infer.forecast.fisher import run_forecast
     from ksztri_infer.forecast.table import forecast_table
@@ -101,8 +78,8 @@ def run(args) -> int:
         if v <= main.lmin or v + main.L_edges[-1] / 2 > LMAX_LIMIT:
             raise ValueError(f"--lmax {v}: must be > lmin ({main.lmin}) and l_max + L_max/2 ≤ "
                              f"{LMAX_LIMIT}")
-    extra = None if args.nongaussian_cov is None else read_matrix(args.nongaussian_cov,
-                                                                   len(main.L_edges) - 1)
+    extra = None if args.nongaussian_cov is None else read_nongaussian_cov(args.nongaussian_cov,
+                                                                           len(main.L_edges) - 1)
     if extra is not None and any(len(e.L_edges) != len(main.L_edges) for e in others):
         raise ValueError("--nongaussian-cov needs every compared experiment to have the same L bins")
     variants, own = [], []
