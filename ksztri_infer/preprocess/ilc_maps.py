@@ -46,6 +46,7 @@ from .ilc import (
     deconvolve_spectra,
     measure_cross_spectra,
 )
+from .map_files import EMPTY_POWER
 from .splitmaps import find_split_maps
 
 __all__ = ["ILC_SCHEMA", "ILCResult", "load_ilc_config", "compute_ilc", "run_ilc", "load_ilc"]
@@ -190,6 +191,12 @@ def load_ilc_config(config=None):
     unknown = [v for v in cfg.variants if v not in VARIANTS]
     if unknown or not cfg.variants:
         raise ConfigError(f"config key variants: unknown {unknown}; choose from {list(VARIANTS)}")
+    for key, lowest in (("band_centers_ghz", None), ("beams_fwhm_arcmin", 0.0)):
+        for name, v in getattr(cfg, key).items():
+            ok = isinstance(v, (int, float)) and not isinstance(v, bool) and np.isfinite(v)
+            if not ok or (v <= 0 if lowest is None else v < lowest):
+                raise ConfigError(f"config key {key}.{name} must be a number "
+                                  f"{'> 0' if lowest is None else '≥ 0'}, got {v!r}")
     return cfg
 
 
@@ -210,6 +217,10 @@ def compute_ilc(split_set, config: dict | None = None, keep_maps: bool = True,
     if cfg.lmax > geometry.nyquist:
         raise ValueError(f"config key lmax = {cfg.lmax} exceeds the maps' Nyquist {geometry.nyquist:.0f}")
     channels = _channel_meta(cfg, split_set)
+    for v in cfg.variants:
+        if len(channels) < 1 + len(VARIANTS[v]):
+            raise ConfigError(f"config key variants: {v} needs at least {1 + len(VARIANTS[v])} channels, "
+                              f"the maps give {len(channels)} ({', '.join(c.name for c in channels)})")
     mask = split_set.mask()
     w2 = geometry.wn(mask, 2)
     if w2 <= 0:
@@ -234,6 +245,7 @@ def compute_ilc(split_set, config: dict | None = None, keep_maps: bool = True,
             cov_split = cov_split + measure_cross_spectra(geometry, harms, **spec) / m
             del harms
             bar.update(1)
+        _require_power(split_set, channels, coadd, geometry, cfg.lmax)
         cov_coadd = measure_cross_spectra(geometry, coadd, **spec)
         del coadd
         beams = [c.beam for c in channels]
@@ -264,6 +276,20 @@ def compute_ilc(split_set, config: dict | None = None, keep_maps: bool = True,
     finally:
         bar.close()
     return result
+
+
+def _require_power(split_set, channels, coadd, geometry, lmax) -> None:
+    """Every channel's masked coadd has finite power at 0 < ℓ ≤ ``lmax``, more than
+    ``EMPTY_POWER`` of its whole (empty or constant maps carry no information for the
+    ILC; ``docs/preprocess.md``)."""
+    kept = (geometry.lmap > 0) & (geometry.lmap <= lmax)
+    for c, h in zip(channels, coadd):
+        p2 = np.abs(h) ** 2
+        p_in, p_all = float(np.sum(p2[kept])), float(np.sum(p2))
+        if not (np.isfinite(p_all) and p_in > EMPTY_POWER * p_all):
+            what = split_set.describe(c.name) if hasattr(split_set, "describe") else f"the {c.name} maps"
+            raise ValueError(f"{what} have no power at 0 < ℓ ≤ lmax = {lmax:g} inside the mask "
+                             f"({'not finite' if not np.isfinite(p_all) else 'none'}): empty maps")
 
 
 def load_ilc(ilc_dir, maps_dir=None, variants=None) -> ILCResult:

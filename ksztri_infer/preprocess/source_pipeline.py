@@ -41,17 +41,19 @@ from pathlib import Path
 import numpy as np
 
 from ..config import ConfigError, Field, as_dict, at_least, load_yaml, positive, validate_config
-from ..flatsky import ARCMIN, read_map
+from ..flatsky import ARCMIN
 from ..instruments import get_instrument
 from ..seds import tsz_sed, uk_per_jy_sr
 from ..seeding import stream
 from .clusters import cluster_model_harm, find_clusters
 from .inpaint import hole_weight, inpaint_splits
+from .map_files import EMPTY_POWER, check_map_data, read_map_file
 from .source_output import write_sources
 from .sources import (
     FilterSettings,
     beam_grid,
     find_point_sources,
+    kept_modes,
     point_source_model_harm,
     source_table,
 )
@@ -140,10 +142,14 @@ def load_sources_config(cfg=None):
 def _channel_specs(cfg, names, cards):
     preset = None
     if cfg.instrument is not None:
-        preset = get_instrument(cfg.instrument)
+        try:
+            preset = get_instrument(cfg.instrument)
+        except (KeyError, ValueError) as exc:
+            raise ConfigError(f"config key instrument: {exc}") from exc
     unknown = set(cfg.channels) - set(names)
     if unknown:
-        raise ValueError(f"config channels {sorted(unknown)} have no maps (found {names})")
+        raise ConfigError(f"config key channels names channel(s) {sorted(unknown)} that have no maps "
+                          f"(found {names})")
     specs = {}
     for ch in names:
         spec = dict(cards.get(ch, {}))
@@ -242,6 +248,10 @@ def _plan(cfg, split_set) -> _Plan:
                               smooth_window=f.smooth_window, bin_width=f.bin_width,
                               local_noise_arcmin=f.local_noise_arcmin, periodic=f.periodic,
                               edge_arcmin=f.edge_arcmin, passes=f.passes)
+    lmax = split_set.geometry.nyquist if f.lmax is None else f.lmax
+    if not f.lmin < lmax:
+        raise ConfigError(f"config key filter.lmin = {f.lmin:g} must be below filter.lmax = {lmax:g}"
+                          + (" (the maps' Nyquist)" if f.lmax is None else ""))
     src_names = _select(names, cfg.sources.channels, "sources.channels")
     cl_names = cfg.clusters.channels
     if cl_names is None:
@@ -277,6 +287,21 @@ def _coadds(split_set, names) -> dict:
         coadd_h[c] = geom.map2harm(acc / n_splits)
         del acc
     return coadd_h
+
+
+def _require_power(split_set, geom, plan: _Plan, coadd_h) -> None:
+    """Every channel's coadd has finite, non-zero power in the filter's range (maps that
+    are empty or constant there cannot hold a detection; ``docs/preprocess.md``)."""
+    kept = kept_modes(geom, plan.settings)
+    s = plan.settings
+    for c in plan.names:
+        p2 = np.abs(coadd_h[c]) ** 2
+        p_in, p_all = float(np.sum(p2[kept])), float(np.sum(p2))
+        if not (np.isfinite(p_all) and p_in > EMPTY_POWER * p_all):
+            what = split_set.describe(c) if hasattr(split_set, "describe") else f"the {c} maps"
+            hi = "Nyquist" if s.lmax is None else f"{s.lmax:g}"
+            raise ValueError(f"{what} have no power in the filter range {s.lmin:g} ≤ ℓ ≤ {hi} "
+                             f"({'not finite' if not np.isfinite(p_all) else 'none'}): empty maps")
 
 
 def _find_point_sources(cfg, geom, plan: _Plan, coadd_h, found: _Found, valid, w2) -> None:
@@ -354,6 +379,7 @@ def find_sources(split_set, cfg=None, window: np.ndarray | None = None) -> Sourc
 
     # detection works on the split coadds
     coadd_h = _coadds(split_set, plan.names)
+    _require_power(split_set, geom, plan, coadd_h)
     found = _Found({c: np.zeros(geom.hshape, complex) for c in plan.names})
     if cfg.sources.enabled:
         _find_point_sources(cfg, geom, plan, coadd_h, found, valid, w2)
@@ -401,7 +427,8 @@ def run_sources(cfg, maps_dir, out_dir, plots: bool = False) -> dict:
     if f.mask_file is not None:
         mp = Path(f.mask_file)
         mp = mp if mp.is_absolute() else Path(maps_dir) / mp
-        mg, window = read_map(mp)
+        mg, window, _ = read_map_file(mp, "filter.mask_file")
+        check_map_data(window, mp, "filter.mask_file", constant_ok=True)
         if mg.shape != split_set.geometry.shape:
             raise ValueError(f"filter.mask_file {mp} has shape {mg.shape}, maps have "
                              f"{split_set.geometry.shape}")

@@ -2,6 +2,8 @@
 
 Layout on disk: ``DIR/maps/{channel}_split{k}.fits`` (μK_CMB, CAR), optional
 ``DIR/mask.fits``. FITS headers may carry ``FREQ`` (GHz) and ``FWHM`` (arcmin) of the channel.
+:func:`find_split_maps` opens and checks every file before any work
+(:mod:`.map_files`; ``docs/conventions.md``, "Bad input").
 
 :class:`SplitMapSet` (from :func:`find_split_maps`) reads the files one map at a time;
 :class:`ArraySplitMaps` offers the same interface (``geometry``, ``channels``,
@@ -18,7 +20,8 @@ from pathlib import Path
 import numpy as np
 
 from ..flatsky.geometry import FlatSkyGeometry
-from ..flatsky.io import read_map
+from ..readers import InputError
+from .map_files import check_map_data, check_mask, header_cards, read_map_file
 
 __all__ = ["SplitMapSet", "ArraySplitMaps", "find_split_maps"]
 
@@ -44,22 +47,22 @@ class SplitMapSet:
 
     def read(self, channel: str, k: int) -> np.ndarray:
         """One split map (ny, nx) in μK; checked against the common geometry."""
-        g, data = read_map(self.files[channel][k])
+        path = self.files[channel][k]
+        g, data, _ = read_map_file(path)
         if not _same_geometry(g, self.geometry):
-            raise ValueError(f"{self.files[channel][k]} has a different geometry from the other maps")
-        return data
+            raise InputError(f"map {path} has a different geometry from the other maps")
+        return check_map_data(data, path)
 
     def mask(self) -> np.ndarray:
-        """``DIR/mask.fits`` if present, else ones."""
+        """``DIR/mask.fits`` if present (finite, in [0, 1], not zero everywhere), else ones."""
         path = self.root / "mask.fits"
         if not path.is_file():
             return np.ones(self.geometry.shape)
-        g, m = read_map(path)
-        if g.shape != self.geometry.shape:
-            raise ValueError(f"{path} has shape {g.shape}, the maps have {self.geometry.shape}")
-        if m.min() < 0 or m.max() > 1:
-            raise ValueError(f"{path} must hold values in [0, 1]")
-        return m
+        return check_mask(path, self.geometry.shape)
+
+    def describe(self, channel: str) -> str:
+        """The files of ``channel``, for error messages."""
+        return f"the maps {self.files[channel][0].parent}/{channel}_split*.fits"
 
 
 class ArraySplitMaps:
@@ -121,6 +124,10 @@ class ArraySplitMaps:
     def mask(self) -> np.ndarray:
         return np.ones(self.geometry.shape) if self._mask is None else self._mask
 
+    def describe(self, channel: str) -> str:
+        """``channel``'s maps, for error messages."""
+        return f"the {channel} maps"
+
     def select(self, channels) -> ArraySplitMaps:
         """The same maps restricted to (and ordered as) ``channels``."""
         missing = [c for c in channels if c not in self._maps]
@@ -146,15 +153,16 @@ def _same_geometry(a: FlatSkyGeometry, b: FlatSkyGeometry) -> bool:
 def find_split_maps(directory, channels=None) -> SplitMapSet:
     """Index ``directory/maps`` (or ``directory`` itself if it holds the FITS files).
 
-    All maps must share one geometry (checked from the headers) and every channel must
-    have splits 0..m−1 with the same m; errors name the offending channel or file.
-    Nothing is read but the headers.
+    All maps must share one geometry and every channel must have splits 0..m−1 with the
+    same m. Every file is read once and checked before any work (:mod:`.map_files`: a
+    readable 2D map with a WCS, finite, not constant, FREQ/FWHM cards > 0 and the same in
+    every split of a channel), and so is ``mask.fits`` when present; errors name the
+    offending channel or file. No map is kept in memory.
     """
-    from astropy.io import fits
-
     root = Path(directory)
     if not root.is_dir():
-        raise ValueError(f"--maps: folder {root} does not exist")
+        raise ValueError(f"--maps: {root} is not a folder" if root.exists()
+                         else f"--maps: folder {root} does not exist")
     mdir = root / "maps" if (root / "maps").is_dir() else root
     found: dict = {}
     for p in sorted(mdir.glob("*_split*.fits")):
@@ -166,23 +174,11 @@ def find_split_maps(directory, channels=None) -> SplitMapSet:
     if channels is not None:
         missing = [c for c in channels if c not in found]
         if missing:
-            raise ValueError(f"channel(s) {missing} not found in {mdir}; found {sorted(found)}")
+            raise ValueError(f"config key channels: channel(s) {missing} not found in {mdir}; "
+                             f"found {sorted(found)}")
         found = {c: found[c] for c in channels}
-    headers, geometry, ref = {}, None, None
-    for ch, splits in found.items():
-        for k, path in sorted(splits.items()):
-            with fits.open(path) as hdul:
-                header = hdul[0].header.copy()
-            if k == min(splits):
-                headers[ch] = header
-            g = FlatSkyGeometry.from_header(header)
-            if geometry is None:
-                geometry, ref = g, path
-            elif not _same_geometry(g, geometry):
-                raise ValueError(
-                    f"{path.name} has geometry {g.shape} at {g.res_arcmin}', but {ref.name} has "
-                    f"{geometry.shape} at {geometry.res_arcmin}' (all maps must share one geometry)"
-                )
+    geometry, headers = _check_files({ch: [splits[k] for k in sorted(splits)]
+                                      for ch, splits in found.items()})
     for ch, splits in found.items():
         missing = sorted(set(range(max(splits) + 1)) - set(splits))
         if missing:
@@ -191,4 +187,37 @@ def find_split_maps(directory, channels=None) -> SplitMapSet:
     if len(set(counts.values())) > 1:
         raise ValueError(f"channels have different numbers of splits: {counts}")
     files = {ch: [splits[k] for k in range(len(splits))] for ch, splits in found.items()}
-    return SplitMapSet(mdir.parent if mdir != root else root, files, geometry, headers)
+    out = SplitMapSet(mdir.parent if mdir != root else root, files, geometry, headers)
+    out.mask()  # read and checked now, before any work
+    return out
+
+
+def _res(g) -> str:
+    """The pixel size in arcmin, for messages."""
+    return " × ".join(f"{r:.4g}" for r in np.broadcast_to(np.asarray(g.res_arcmin, float), (2,)))
+
+
+def _check_files(files: dict):
+    """The common geometry and each channel's first header, every file read and checked."""
+    headers, geometry, ref = {}, None, None
+    for ch, paths in files.items():
+        cards = None
+        for path in paths:
+            g, data, header = read_map_file(path)
+            if geometry is None:
+                geometry, ref = g, path
+            elif not _same_geometry(g, geometry):
+                raise InputError(
+                    f"map {path} has geometry {g.shape} at {_res(g)}′, but {ref.name} has "
+                    f"{geometry.shape} at {_res(geometry)}′ (all maps must share one geometry)"
+                )
+            check_map_data(data, path)
+            del data
+            c = header_cards(header, path)
+            if cards is None:
+                headers[ch], cards = header, c
+            for key in set(c) & set(cards):
+                if not np.isclose(c[key], cards[key], rtol=1e-9, atol=0.0):
+                    raise InputError(f"map {path}: FITS card {key} = {c[key]:g}, but {paths[0].name} "
+                                     f"has {cards[key]:g} (the splits of {ch} must agree)")
+    return geometry, headers

@@ -21,6 +21,7 @@ import numpy as np
 from scipy import ndimage
 
 from ..flatsky import FlatSkyGeometry
+from ..readers import load_npz
 from .random import gaussian_harm
 
 __all__ = ["CMBSpectra", "cmb_spectra", "lensed_cmb", "lens_map", "deflection_field"]
@@ -61,13 +62,15 @@ def _load(path: str | None) -> CMBSpectra:
         with resources.as_file(ref) as p, np.load(p, allow_pickle=False) as f:
             data = {k: f[k] for k in f.files}
     else:
-        with np.load(path, allow_pickle=False) as f:
-            data = {k: f[k] for k in f.files}
+        data = load_npz(path, "CMB spectra file", keys=CMBSpectra.KEYS)
     arrays = {}
     for k in CMBSpectra.KEYS:
         if k not in data:
             raise ValueError(f"CMB spectra file lacks array {k!r}")
         a = np.asarray(data[k], dtype=np.float64)
+        if a.ndim != 1 or a.size < 2 or not np.all(np.isfinite(a)):
+            raise ValueError(f"CMB spectra file {path}: {k} must be a finite 1D ℓ-indexed array, "
+                             f"got shape {a.shape}")
         a.setflags(write=False)
         arrays[k] = a
     return CMBSpectra(**arrays, params=str(data.get("params", "")),

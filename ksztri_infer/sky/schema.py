@@ -13,6 +13,7 @@ pieces (``positive``, ``at_least``) come from :mod:`ksztri_infer.config`. See
 from __future__ import annotations
 
 import dataclasses
+import warnings
 from collections.abc import Mapping
 from importlib import resources
 from pathlib import Path
@@ -22,6 +23,7 @@ import numpy as np
 from ..config import ConfigError, Field, as_dict, at_least, load_yaml, merge, positive, validate_config
 from ..flatsky import ARCMIN
 from ..instruments import get_instrument
+from ..readers import InputError, load_npz
 
 __all__ = ["SCHEMA", "default_config_path", "load_config", "read_cl_file"]
 
@@ -229,22 +231,48 @@ def _check_injected(sources, height: float, width: float) -> None:
 
 
 def read_cl_file(path: str, key: str) -> np.ndarray:
-    """ℓ-indexed spectrum from an npz (array ``cl`` [+ ``ell``]) or a text file (ell, cl)."""
+    """ℓ-indexed spectrum from an npz (array ``cl`` [+ ``ell``]) or a text file (ell, cl).
+
+    ``ell`` (default 0, 1, …) must be finite, ≥ 0 and increasing, ``cl`` finite and ≥ 0;
+    linear interpolation onto every integer ℓ up to ``ell.max()``, 0 below ``ell[0]``. Every
+    problem is one ConfigError naming ``key`` and the file (``docs/conventions.md``, "Bad input").
+    """
     p = Path(path)
     if not p.is_file():
         raise ConfigError(f"config key {key}: file {p} does not exist")
     if p.suffix == ".npz":
-        with np.load(p, allow_pickle=False) as f:
-            if "cl" not in f.files:
-                raise ConfigError(f"config key {key}: {p} has no array 'cl'")
-            cl = np.asarray(f["cl"], float)
-            ell = np.asarray(f["ell"], float) if "ell" in f.files else np.arange(cl.size)
+        try:
+            f = load_npz(p, "file", keys=("cl",))
+        except InputError as exc:
+            raise ConfigError(f"config key {key}: {exc}") from exc
+        cl = np.asarray(f["cl"], float)
+        ell = np.asarray(f["ell"], float) if "ell" in f else np.arange(cl.size)
     else:
-        data = np.loadtxt(p, ndmin=2)
+        data = _text_table(p, key)
         if data.shape[1] < 2:
             raise ConfigError(f"config key {key}: {p} needs two columns (ell, cl)")
         ell, cl = data[:, 0], data[:, 1]
-    if not np.all(np.isfinite(cl)) or np.any(cl < 0):
-        raise ConfigError(f"config key {key}: spectrum must be finite and ≥ 0")
+    _check_cl_table(ell, cl, p, key)
     full = np.arange(int(ell.max()) + 1)
     return np.interp(full, ell, cl, left=0.0)
+
+
+def _text_table(p: Path, key: str) -> np.ndarray:
+    """A whitespace-separated numeric table (at least 2D), or ConfigError naming the file."""
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")  # an empty file is a warning of numpy's
+            return np.loadtxt(p, ndmin=2)
+    except (OSError, ValueError, UserWarning) as exc:
+        reason = " ".join(str(exc).split())[:160]
+        raise ConfigError(f"config key {key}: {p} is not a numeric text table ({reason})") from exc
+
+
+def _check_cl_table(ell, cl, p: Path, key: str) -> None:
+    if cl.ndim != 1 or cl.size == 0 or ell.shape != cl.shape:
+        raise ConfigError(f"config key {key}: {p} must hold 1D arrays cl and ell of one length, got "
+                          f"cl {cl.shape}, ell {ell.shape}")
+    if not np.all(np.isfinite(ell)) or ell[0] < 0 or np.any(np.diff(ell) <= 0):
+        raise ConfigError(f"config key {key}: {p}: ell must be finite, ≥ 0 and increasing")
+    if not np.all(np.isfinite(cl)) or np.any(cl < 0):
+        raise ConfigError(f"config key {key}: {p}: spectrum must be finite and ≥ 0")
