@@ -24,7 +24,9 @@ import numpy as np
 
 from ..config import as_dict
 from ..estimator import HARDENING
+from ..flatsky.spectra import check_spectrum
 from ..measure.inputs import analysis_grid
+from ..readers import InputError, load_npz
 from ..theory.filters import filter_pksz
 from .residuals import ResidualBuilder, WrittenSky, sky_components
 
@@ -102,9 +104,13 @@ def open_skies(cfg, variants) -> SkySet:
         # the written sky itself: one realisation, its own models and ILC weights
         written = WrittenSky(data.sky, data.sources, data.ilc, variants)
         return SkySet(written.sim, written.mask, (written.seed,), written.seed, written)
+    from ..config import ConfigError
     from ..sky import SkySimulator
 
-    sim = SkySimulator(as_dict(cfg.sky))
+    try:
+        sim = SkySimulator(as_dict(cfg.sky))
+    except ConfigError as exc:
+        raise ConfigError(f"config section sky: {exc}") from exc
     builder = ResidualBuilder(sim, as_dict(cfg.sources), as_dict(cfg.ilc), variants,
                               subtract=cfg.subtract, detect_in_mask=cfg.detect_in_mask)
     seeds = tuple(cfg.seed + i for i in range(cfg.n_sims))
@@ -175,10 +181,18 @@ def fiducial_binned(L_edges) -> np.ndarray:
     return fiducial_template().rebin(L_edges).values
 
 
-def read_cl_tot(path, variants) -> dict:
-    """``cl_tot_<variant>`` of each variant from an npz (ValueError naming the file)."""
-    with np.load(path, allow_pickle=False) as z:
-        missing = [v for v in variants if f"cl_tot_{v}" not in z.files]
-        if missing:
-            raise ValueError(f"filter.cl_tot_file {path} has no cl_tot_{missing[0]}")
-        return {v: np.asarray(z[f"cl_tot_{v}"], float) for v in variants}
+def read_cl_tot(path, variants, lrange=None) -> dict:
+    """``cl_tot_<variant>`` of each variant from an npz (μK², ℓ-indexed; InputError naming
+    the file). With ``lrange = (lmin, lmax)``, the filter's range, each must be finite, 1D,
+    reach ``lmax`` and be > 0 there (``docs/foregrounds.md``, "Configuration")."""
+    what = "config key filter.cl_tot_file:"
+    z = load_npz(path, what, keys=tuple(f"cl_tot_{v}" for v in variants))
+    out = {v: np.asarray(z[f"cl_tot_{v}"], float) for v in variants}
+    if lrange is not None:
+        lmin, lmax = int(lrange[0]), int(lrange[1])
+        for v, cl in out.items():
+            try:
+                check_spectrum(cl, f"cl_tot_{v}", lmax=lmax, positive_range=(lmin, lmax))
+            except ValueError as exc:
+                raise InputError(f"{what} {path}: {exc}") from exc
+    return out

@@ -36,7 +36,6 @@ the ILC run, so nothing is searched for or fitted again.
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
@@ -45,7 +44,9 @@ import numpy as np
 
 from ..flatsky import spectrum_to_grid
 from ..preprocess import ArraySplitMaps, compute_ilc, find_sources
+from ..preprocess.map_files import read_json
 from ..preprocess.sources import beam_grid, point_source_model_harm
+from ..readers import InputError
 from ..seds import uk_per_jy_sr
 
 __all__ = ["FOREGROUNDS", "COMPONENT_NAMES", "Residuals", "ForegroundSky", "SubtractedModels",
@@ -130,6 +131,7 @@ class ResidualBuilder:
                              "foreground residual needs subtraction only")
         self.variants = list(dict.fromkeys(variants))
         self.ilc_cfg = {**dict(ilc_cfg or {}), "variants": self.variants}
+        _check_configs(self.sources_cfg, self.ilc_cfg)
         self.subtract = bool(subtract)
         self.mask = simulator.mask()
         #: where detections are allowed (pixels with window ≥ ``filter.mask_min``): the
@@ -181,6 +183,20 @@ class ResidualBuilder:
         return cleaned, SubtractedModels(specs, dets, models_cl)
 
 
+def _check_configs(sources_cfg: dict, ilc_cfg: dict) -> None:
+    """The ``sources`` and ``ilc`` configs of a template, validated before any sky is drawn
+    (each error names its section)."""
+    from ..config import ConfigError
+    from ..preprocess import load_ilc_config, load_sources_config
+
+    for section, load, c in (("sources", load_sources_config, sources_cfg),
+                             ("ilc", load_ilc_config, ilc_cfg)):
+        try:
+            load(c)
+        except ConfigError as exc:
+            raise ConfigError(f"config section {section}: {exc}") from exc
+
+
 class WrittenSky:
     """The residual maps of one written, processed simulated sky (module doc).
 
@@ -197,15 +213,25 @@ class WrittenSky:
         from ..sky import SkySimulator
 
         self.sky_dir, self.sources_dir, self.ilc_dir = Path(sky_dir), Path(sources_dir), Path(ilc_dir)
+        folders = {"data.sky": self.sky_dir, "data.sources": self.sources_dir, "data.ilc": self.ilc_dir}
+        for key, d in folders.items():
+            if not d.is_dir():
+                raise ValueError(f"config key {key}: folder {d} does not exist")
         path = self.sky_dir / "truth.json"
         if not path.is_file():
             raise ValueError(f"{sky_dir} is not a ksztri simulate output (no truth.json)")
-        self.truth = json.loads(path.read_text())
-        self.sim = SkySimulator(self.truth["config"])
-        self.seed = int(self.truth["seed"])
+        self.truth = read_json(path, "sky truth file", keys=("config", "seed"))
+        seed = self.truth["seed"]
+        if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+            raise InputError(f"sky truth file {path}: seed must be an integer ≥ 0, got {seed!r}")
+        try:
+            self.sim = SkySimulator(self.truth["config"])
+        except ValueError as exc:  # ConfigError: the recorded simulator config
+            raise InputError(f"sky truth file {path}: its config: {exc}") from exc
+        self.seed = int(seed)
         self.variants = list(dict.fromkeys(variants))
         self.sources = read_sources(self.sources_dir)
-        if self.sources.summary["config"]["holes"]["enabled"]:
+        if self.sources.cfg.holes.enabled:
             raise ValueError(f"{sources_dir}: holes were inpainted (not linear); the foreground "
                              "residual needs subtraction only")
         self.ilc = load_ilc(self.ilc_dir, maps_dir=self.sources_dir, variants=self.variants)
@@ -260,7 +286,7 @@ class WrittenSky:
         return {"n_point_sources": {c: int(v) for c, v in summ["n_point_sources"].items()},
                 "n_clusters_found": int(summ["n_clusters"]),
                 "sigma_mjy": {c: float(v) for c, v in summ["point_source_sigma_mjy"].items()},
-                "snr_min": float(summ["config"]["sources"]["snr_min"]),
+                "snr_min": float(self.sources.cfg.sources.snr_min),
                 "written_sky": {"sky": str(self.sky_dir), "sources": str(self.sources_dir),
                                 "ilc": str(self.ilc_dir)}}
 

@@ -96,7 +96,9 @@ def build_foreground_templates(config: dict | None = None, progress=None) -> dic
     t0 = time.time()
     cfg = validate_foreground_config(config)
     variants = leg_variants(cfg)
-    cl_file = read_cl_tot(cfg.filter.cl_tot_file, variants) if cfg.filter.cl_tot_file else None
+    cl_file = None
+    if cfg.filter.cl_tot_file:
+        cl_file = read_cl_tot(cfg.filter.cl_tot_file, variants, (cfg.lmin, cfg.lmax))
     skies = open_skies(cfg, variants)
     grid = analysis_setup(cfg, skies)
     residuals = collect_residuals(skies, grid, variants, progress)

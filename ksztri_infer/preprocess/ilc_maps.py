@@ -25,7 +25,6 @@ geometry is used through the harmonic-backend protocol (``docs/harmonic_backend.
 from __future__ import annotations
 
 import dataclasses
-import json
 import shutil
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -38,6 +37,7 @@ from ..flatsky.io import atomic_dir, write_map
 from ..flatsky.spectra import gaussian_beam
 from ..instruments import get_instrument
 from ..outputs import pyplot, save_figure, write_json
+from ..readers import InputError, load_npz, require_finite
 from .ilc import (
     VARIANTS,
     HarmonicILC,
@@ -46,7 +46,7 @@ from .ilc import (
     deconvolve_spectra,
     measure_cross_spectra,
 )
-from .map_files import EMPTY_POWER
+from .map_files import EMPTY_POWER, read_json
 from .splitmaps import find_split_maps
 
 __all__ = ["ILC_SCHEMA", "ILCResult", "load_ilc_config", "compute_ilc", "run_ilc", "load_ilc"]
@@ -305,8 +305,11 @@ def load_ilc(ilc_dir, maps_dir=None, variants=None) -> ILCResult:
     path = ilc_dir / "ilc.json"
     if not path.is_file():
         raise ValueError(f"{ilc_dir} is not a ksztri ilc output (no ilc.json)")
-    info = json.loads(path.read_text())
-    cfg = load_ilc_config(info["config"])
+    info = read_json(path, "ILC record", keys=("config", "maps_dir"))
+    try:
+        cfg = load_ilc_config(info["config"])
+    except ConfigError as exc:
+        raise InputError(f"ILC record {path}: its config: {exc}") from exc
     if variants is not None:
         missing = [v for v in variants if v not in cfg.variants]
         if missing:
@@ -315,19 +318,25 @@ def load_ilc(ilc_dir, maps_dir=None, variants=None) -> ILCResult:
     split_set = find_split_maps(maps_dir if maps_dir is not None else info["maps_dir"], cfg.channels)
     channels = _channel_meta(cfg, split_set)
     names = [c.name for c in channels]
-    with np.load(ilc_dir / "ilc_spectra.npz", allow_pickle=False) as z:
-        spectra = {k: z[k] for k in z.files}
+    cov_key = "cov_coadd" if cfg.weights_from == "coadd" else "cov_split"
+    spectra = load_npz(ilc_dir / "ilc_spectra.npz", "ILC spectra", keys=("channels", "ell", cov_key))
     if [str(c) for c in spectra["channels"]] != names:
-        raise ValueError(f"{ilc_dir}: its channels {list(spectra['channels'])} are not those of the "
-                         f"maps {names}")
-    ilc = _harmonic_ilc(cfg, channels, spectra["cov_coadd" if cfg.weights_from == "coadd" else "cov_split"])
+        raise ValueError(f"{ilc_dir}: its channels {[str(c) for c in spectra['channels']]} are not "
+                         f"those of the maps {names}")
+    cov = require_finite(spectra[cov_key], f"ILC spectra {ilc_dir / 'ilc_spectra.npz'}: {cov_key}")
+    nell = int(cfg.lmax) + 1
+    if cov.ndim != 3 or cov.shape[:2] != (len(names), len(names)) or cov.shape[2] < nell:
+        raise InputError(f"ILC spectra {ilc_dir / 'ilc_spectra.npz'}: {cov_key} has shape {cov.shape}, "
+                         f"expected ({len(names)}, {len(names)}, ≥ {nell})")
+    ilc = _harmonic_ilc(cfg, channels, spectra[cov_key])
     weights = {v: ilc.weights(v) for v in cfg.variants}
-    with np.load(ilc_dir / "ilc_weights.npz", allow_pickle=False) as z:
-        for v, w in weights.items():
-            stored = z[f"weights_{v}"]
-            if stored.shape != w.shape or not np.allclose(w, stored, rtol=1e-9, atol=1e-12):
-                raise ValueError(f"{ilc_dir}: the weights rebuilt from ilc_spectra.npz differ from "
-                                 f"ilc_weights.npz ({v})")
+    stored_all = load_npz(ilc_dir / "ilc_weights.npz", "ILC weights",
+                          keys=tuple(f"weights_{v}" for v in cfg.variants))
+    for v, w in weights.items():
+        stored = stored_all[f"weights_{v}"]
+        if stored.shape != w.shape or not np.allclose(w, stored, rtol=1e-9, atol=1e-12):
+            raise ValueError(f"{ilc_dir}: the weights rebuilt from ilc_spectra.npz differ from "
+                             f"ilc_weights.npz ({v})")
     mask = split_set.mask()
     return ILCResult(cfg, split_set.geometry, channels, split_set.n_splits, split_set.geometry.wn(mask, 2),
                      mask, ilc, weights, spectra)

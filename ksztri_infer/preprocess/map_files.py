@@ -1,24 +1,30 @@
-"""Reading and checking the FITS files of a split-map folder (``docs/preprocess.md``, "Inputs").
+"""Reading and checking the files of a split-map folder and of a run's output folder
+(``docs/preprocess.md``, "Split maps").
 
 Every failure is one :class:`~ksztri_infer.readers.InputError` naming the file
 (``docs/conventions.md``, "Bad input"): a file astropy cannot parse (truncated,
 bit-flipped, not FITS; its warnings are caught), a header without a CAR/TAN WCS, data that
 is not a 2D map of the header's shape, NaN or infinite pixels, a constant map (no power at
 ℓ > 0: an empty or zeroed file), FREQ (GHz) / FWHM (arcmin) cards that are not numbers > 0,
-a mask that is not finite, outside [0, 1] or zero everywhere. The data are those of
-:func:`ksztri_infer.flatsky.io.read_map` (float64, the same values).
+a mask that is not finite, outside [0, 1] or zero everywhere; a JSON file that does not
+parse or lacks a key; a FITS table astropy cannot read or without a column. The data are
+those of :func:`ksztri_infer.flatsky.io.read_map` (float64, the same values) and of
+``astropy.table.Table.read``.
 """
 
 from __future__ import annotations
 
+import json
 import warnings
+from pathlib import Path
 
 import numpy as np
 
 from ..flatsky.geometry import FlatSkyGeometry
 from ..readers import InputError, read_fits_hdu
 
-__all__ = ["read_map_file", "check_map_data", "header_cards", "check_mask", "CARDS", "EMPTY_POWER"]
+__all__ = ["read_map_file", "check_map_data", "header_cards", "check_mask", "read_json", "read_table",
+           "CARDS", "EMPTY_POWER"]
 
 #: maps whose power in the range a method uses is at most this fraction of their whole
 #: power (round-off of an FFT is ~1e-32) are empty there (``ksztri sources``, ``ksztri ilc``)
@@ -85,3 +91,45 @@ def check_mask(path, shape) -> np.ndarray:
     if not np.any(m):
         raise InputError(f"mask {path} is zero everywhere")
     return m
+
+
+def read_json(path, what: str, keys=()) -> dict:
+    """A JSON object from ``path`` with (at least) ``keys``; ``what`` names the file's role."""
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"{what} {path} does not exist")
+    try:
+        out = json.loads(path.read_text())
+    except (OSError, ValueError) as exc:  # JSONDecodeError, UnicodeDecodeError are ValueErrors
+        raise InputError(f"{what} {path} is not readable JSON ({' '.join(str(exc).split())[:160]})") from exc
+    if not isinstance(out, dict):
+        raise InputError(f"{what} {path} must hold a JSON object, got {type(out).__name__}")
+    missing = [k for k in keys if k not in out]
+    if missing:
+        raise InputError(f"{what} {path} lacks {', '.join(map(repr, missing))}")
+    return out
+
+
+def read_table(path, what: str, columns=()):
+    """An astropy Table from a FITS file with (at least) ``columns``, each finite where
+    numeric; astropy's warnings about a damaged file are errors here."""
+    from astropy.table import Table
+
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"{what} {path} does not exist")
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            t = Table.read(path)
+    except Exception as exc:  # astropy raises OSError, ValueError, TypeError, its own warnings
+        raise InputError(f"{what} {path} is not a readable FITS table "
+                         f"({' '.join(str(exc).split())[:160]})") from exc
+    missing = [c for c in columns if c not in t.colnames]
+    if missing:
+        raise InputError(f"{what} {path} lacks the column(s) {', '.join(missing)}")
+    for c in columns:
+        col = np.asarray(t[c])
+        if col.dtype.kind in "fc" and not np.all(np.isfinite(col)):
+            raise InputError(f"{what} {path}: column {c} has NaN or infinite values")
+    return t

@@ -8,7 +8,6 @@ detections whose models were subtracted, e.g. for the foreground template of tha
 
 from __future__ import annotations
 
-import json
 import shutil
 import time
 from dataclasses import dataclass
@@ -18,7 +17,9 @@ import numpy as np
 
 from ..flatsky import ARCMIN, atomic_dir, write_map
 from ..outputs import pyplot, save_figure, write_json
+from ..readers import InputError
 from .clusters import cluster_table
+from .map_files import read_json, read_table
 from .sources import Detections, source_table
 
 __all__ = ["write_sources", "read_sources", "WrittenSources"]
@@ -67,12 +68,14 @@ class WrittenSources:
     ``{freq_ghz, fwhm_arcmin}``, as the models used), ``point_sources`` (per channel,
     :class:`~.sources.Detections` with ``amp`` in Jy), ``clusters`` (Detections with ``amp``
     = Y in sr and ``extra["theta500"]`` in arcmin; ``None`` when cluster finding was off),
-    ``summary`` (``sources_summary.json``)."""
+    ``summary`` (``sources_summary.json``), ``cfg`` (its config, validated:
+    :func:`~.source_pipeline.load_sources_config`)."""
 
     specs: dict
     point_sources: dict
     clusters: object
     summary: dict
+    cfg: object = None
 
     def point_source_models_harm(self, geometry) -> dict:
         """Per channel the subtracted point-source models, harmonic (μK_CMB·sr,
@@ -107,18 +110,16 @@ class WrittenSources:
 def read_sources(out_dir) -> WrittenSources:
     """Read the catalogues and summary ``ksztri sources`` wrote to ``out_dir`` (the inverse
     of :func:`write_sources` for what the models need; positions and fluxes are float64
-    in the tables, so the models rebuilt are those subtracted)."""
-    from astropy.table import Table
-
+    in the tables, so the models rebuilt are those subtracted). Every file is checked: a
+    damaged or inconsistent one is one InputError naming it (:mod:`.map_files`)."""
     out_dir = Path(out_dir)
     path = out_dir / "sources_summary.json"
     if not path.is_file():
         raise ValueError(f"{out_dir} is not a ksztri sources output (no sources_summary.json)")
-    summary = json.loads(path.read_text())
-    specs = {c: {"freq_ghz": float(v["freq_ghz"]), "fwhm_arcmin": float(v["fwhm_arcmin"])}
-             for c, v in summary["channels"].items()}
+    summary = read_json(path, "sources summary", keys=_SUMMARY_KEYS)
+    specs, cfg = _summary_parts(summary, path)
     pts = {}
-    t = Table.read(out_dir / "point_sources.fits")
+    t = read_table(out_dir / "point_sources.fits", "point-source catalogue", _POINT_COLUMNS)
     chan = np.array([x.decode() if isinstance(x, bytes) else str(x) for x in t["channel"]])
     for c in summary["n_point_sources"]:
         sel = chan == c
@@ -130,8 +131,8 @@ def read_sources(out_dir) -> WrittenSources:
             raise ValueError(f"{out_dir}: point_sources.fits holds {int(sel.sum())} sources of {c}, "
                              f"the summary {summary['n_point_sources'][c]}")
     clusters = None
-    if summary["config"]["clusters"]["enabled"] and summary.get("cluster_channels"):
-        t = Table.read(out_dir / "clusters.fits")
+    if cfg.clusters.enabled and summary.get("cluster_channels"):
+        t = read_table(out_dir / "clusters.fits", "cluster catalogue", _CLUSTER_COLUMNS)
         a2 = ARCMIN**2
         clusters = Detections(np.asarray(t["y_pix"], float), np.asarray(t["x_pix"], float),
                               np.asarray(t["Y"], float) * a2, np.asarray(t["Y_err"], float) * a2,
@@ -139,7 +140,37 @@ def read_sources(out_dir) -> WrittenSources:
         if len(clusters) != int(summary["n_clusters"]):
             raise ValueError(f"{out_dir}: clusters.fits holds {len(clusters)} clusters, the summary "
                              f"{summary['n_clusters']}")
-    return WrittenSources(specs, pts, clusters, summary)
+    return WrittenSources(specs, pts, clusters, summary, cfg)
+
+
+_SUMMARY_KEYS = ("channels", "n_point_sources", "point_source_sigma_mjy", "n_clusters", "config")
+_POINT_COLUMNS = ("channel", "y_pix", "x_pix", "flux", "flux_err", "snr")
+_CLUSTER_COLUMNS = ("y_pix", "x_pix", "Y", "Y_err", "snr", "theta500")
+
+
+def _summary_parts(summary: dict, path: Path):
+    """The channel specs and the validated config of a sources summary (InputError naming
+    ``path`` when a value is not what :func:`write_sources` writes)."""
+    from ..config import ConfigError
+    from .source_pipeline import load_sources_config
+
+    try:
+        cfg = load_sources_config(summary["config"])
+    except ConfigError as exc:
+        raise InputError(f"sources summary {path}: its config: {exc}") from exc
+    try:
+        specs = {c: {"freq_ghz": float(v["freq_ghz"]), "fwhm_arcmin": float(v["fwhm_arcmin"])}
+                 for c, v in summary["channels"].items()}
+        counts = {c: int(n) for c, n in summary["n_point_sources"].items()}
+        sigma = {c: float(v) for c, v in summary["point_source_sigma_mjy"].items()}
+        n_clusters = int(summary["n_clusters"])
+    except (KeyError, TypeError, ValueError, AttributeError) as exc:
+        raise InputError(f"sources summary {path} is not what ksztri sources writes "
+                         f"({type(exc).__name__}: {exc})") from exc
+    bad = [c for c in counts if c not in specs or counts[c] < 0] + [c for c in sigma if c not in specs]
+    if bad or n_clusters < 0 or not all(np.isfinite(list(sigma.values()))):
+        raise InputError(f"sources summary {path}: inconsistent channels or counts ({bad or 'counts'})")
+    return specs, cfg
 
 
 def _write_table(path, tables, geom, kind):

@@ -21,6 +21,8 @@ from pathlib import Path
 import numpy as np
 from scipy.interpolate import CubicSpline
 
+from ..readers import InputError, load_npz
+
 __all__ = [
     "C_KM_S",
     "SIGMA_T_MPC2",
@@ -55,16 +57,18 @@ def load_linear_table(path=DEFAULT_TABLE) -> dict:
     path = Path(path)
     if not path.is_file():
         raise ValueError(f"linear table {path} does not exist (run scripts/make_theory_tables.py)")
-    with np.load(path, allow_pickle=False) as d:
-        out = {k: d[k] for k in d.files}
-    for key in ("k", "z", "pk"):
-        if key not in out:
-            raise ValueError(f"linear table {path} lacks the array {key!r}")
+    out = load_npz(path, "linear table", keys=("k", "z", "pk"))
     k, z, pk = (np.asarray(out[n], dtype=float) for n in ("k", "z", "pk"))
-    if pk.shape != (z.size, k.size) or np.any(pk <= 0) or np.any(np.diff(k) <= 0):
-        raise ValueError(f"linear table {path}: pk must be positive with shape (n_z, n_k)")
+    finite = all(np.all(np.isfinite(a)) for a in (k, z, pk))
+    if (not finite or k.ndim != 1 or z.ndim != 1 or pk.shape != (z.size, k.size) or np.any(pk <= 0)
+            or np.any(np.diff(k) <= 0) or np.any(k <= 0) or np.any(np.diff(z) <= 0)):
+        raise InputError(f"linear table {path}: k > 0 and z must increase and pk must be finite, "
+                         "positive, with shape (n_z, n_k)")
     out["k"], out["z"], out["pk"] = k, z, pk
-    out["params"] = json.loads(str(out["params"])) if "params" in out else {}
+    try:
+        out["params"] = json.loads(str(out["params"])) if "params" in out else {}
+    except ValueError as exc:
+        raise InputError(f"linear table {path}: its 'params' is not JSON ({exc})") from exc
     return out
 
 

@@ -17,7 +17,9 @@ from pathlib import Path
 import numpy as np
 
 from ..config import as_dict, validate_config
+from ..flatsky.spectra import check_spectrum
 from ..outputs import json_text
+from ..readers import InputError, load_array, load_npz
 from .calibration import scaling_from_config
 from .clkk import KFilter, clkk, clkk_binned
 from .cosmology import Cosmology, default_cosmology, load_linear_table
@@ -32,18 +34,31 @@ __all__ = ["KSZTemplateModel", "make_grid", "provenance"]
 
 
 def _read_spectrum(path) -> np.ndarray:
+    """An ℓ-indexed C^tot [μK²] from a .npy, .npz (array ``cl_tot``, ``cltot`` or ``cl``) or
+    text file; InputError naming the file (``docs/conventions.md``, "Bad input")."""
     path = Path(path)
-    if not path.is_file():
-        raise ValueError(f"filter.cltot file {path} does not exist")
-    if path.suffix == ".npy":
-        return np.load(path, allow_pickle=False)
+    what = "filter.cltot file"
     if path.suffix == ".npz":
-        with np.load(path, allow_pickle=False) as d:
-            for key in ("cl_tot", "cltot", "cl"):
-                if key in d.files:
-                    return np.asarray(d[key], dtype=float)
-        raise ValueError(f"{path} has none of the arrays cl_tot, cltot, cl")
-    return np.loadtxt(path, ndmin=1)
+        d = load_npz(path, what)
+        for key in ("cl_tot", "cltot", "cl"):
+            if key in d:
+                return np.asarray(d[key], dtype=float)
+        raise InputError(f"{what} {path} has none of the arrays cl_tot, cltot, cl")
+    return np.atleast_1d(load_array(path, what))
+
+
+def _filter_cltot(f):
+    """The configured C^tot read from its file and checked on the filter's range before
+    any work (None for the analytic ``act_dr6_like``, which needs the fiducial kSZ)."""
+    if f.cltot == "act_dr6_like":
+        return None
+    path = default_template_path(DEFAULT_CLTOT_FILE) if f.cltot == "default_sky_ilc" else Path(f.cltot)
+    cltot = _read_spectrum(path)
+    try:
+        check_spectrum(cltot, "C^tot", lmax=f.lmax, positive_range=(f.lmin, f.lmax))
+    except ValueError as exc:
+        raise InputError(f"config key filter.cltot: {path}: {exc}") from exc
+    return cltot
 
 
 class KSZTemplateModel:
@@ -62,12 +77,16 @@ class KSZTemplateModel:
             if c.linear_table is None and c.y_he == 0.2454:
                 cosmo = default_cosmology()
             else:
-                table = None if c.linear_table is None else load_linear_table(c.linear_table)
+                try:
+                    table = None if c.linear_table is None else load_linear_table(c.linear_table)
+                except ValueError as exc:
+                    raise ValueError(f"config key cosmology.linear_table: {exc}") from exc
                 cosmo = Cosmology(table=table, y_he=c.y_he)
         self.cosmo = cosmo
         f = cfg.filter
         if f.lmin >= f.lmax:
-            raise ValueError(f"filter.lmin ({f.lmin}) must be < filter.lmax ({f.lmax})")
+            raise ValueError(f"config key filter.lmin ({f.lmin}) must be < filter.lmax ({f.lmax})")
+        cltot = _filter_cltot(f)
         self.L_edges = np.asarray(cfg.L_edges, dtype=float)
         self.L_centers = 0.5 * (self.L_edges[1:] + self.L_edges[:-1])
         fid = cfg.fiducial
@@ -87,13 +106,12 @@ class KSZTemplateModel:
             lt = cfg.late
             self.late = LateKSZ(d3000=lt.d3000, alpha=lt.alpha, z_max=lt.z_max, cosmo=self.cosmo)
             cl_late[1:] = self.late.cl(ell[1:])
-        if f.cltot == "default_sky_ilc":
-            cltot = _read_spectrum(default_template_path(DEFAULT_CLTOT_FILE))
-        elif f.cltot == "act_dr6_like":
-            cltot = act_dr6_like_cltot(f.lmax, cl_ksz=cl_fid + cl_late, noise_uk_arcmin=f.noise_uk_arcmin,
-                                       beam_fwhm_arcmin=f.beam_fwhm_arcmin, cosmo=self.cosmo)
-        else:
-            cltot = _read_spectrum(f.cltot)
+        if cltot is None:  # act_dr6_like
+            try:
+                cltot = act_dr6_like_cltot(f.lmax, cl_ksz=cl_fid + cl_late, noise_uk_arcmin=f.noise_uk_arcmin,
+                                           beam_fwhm_arcmin=f.beam_fwhm_arcmin, cosmo=self.cosmo)
+            except ValueError as exc:
+                raise ValueError(f"config key filter.lmax (filter.cltot act_dr6_like): {exc}") from exc
         self.cl_pksz_fiducial = cl_fid
         self.filter = KFilter(np.sqrt(cl_fid), cltot, f.lmin, f.lmax, n0_inv=f.n0_inv)
         self._conv = self.filter.convention_factor(cfg.convention, self.L_centers)

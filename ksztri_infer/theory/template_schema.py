@@ -33,15 +33,25 @@ PKSZ_MODELS = ("amber", "spt", "visibility")
 FIDUCIAL_HISTORY = {"z_mid": 10.0, "dz": 2.1, "dz_convention": "10-90", "a_z": 1.0}
 
 
+def _number(x) -> bool:
+    return isinstance(x, (int, float)) and not isinstance(x, bool) and bool(np.isfinite(x))
+
+
 def _axis_ok(v):
     if isinstance(v, list):
         return is_increasing_edges(v)
     if isinstance(v, dict):
-        return set(v) <= {"min", "max", "n", "log"} and {"min", "max", "n"} <= set(v)
+        if not (set(v) <= {"min", "max", "n", "log"} and {"min", "max", "n"} <= set(v)):
+            return False
+        lo, hi, n = v["min"], v["max"], v["n"]
+        integral = _number(n) and float(n).is_integer()
+        return (_number(lo) and _number(hi) and 0 < lo < hi and integral and n >= 2
+                and isinstance(v.get("log", False), bool))
     return False
 
 
-_AXIS = dict(check=_axis_ok, why="must be an increasing list of > 0 values or {min, max, n[, log]}")
+_AXIS = dict(check=_axis_ok, why="must be an increasing list of > 0 values or {min, max, n[, log]} "
+                                 "with 0 < min < max, an integer n ≥ 2 and log true/false")
 
 TEMPLATE_SCHEMA = {
     "cosmology": {
