@@ -46,7 +46,7 @@ from .ilc import (
     deconvolve_spectra,
     measure_cross_spectra,
 )
-from .map_files import EMPTY_POWER, read_json
+from .map_files import read_json, require_power
 from .splitmaps import find_split_maps
 
 __all__ = ["ILC_SCHEMA", "ILCResult", "load_ilc_config", "compute_ilc", "run_ilc", "load_ilc"]
@@ -279,17 +279,11 @@ def compute_ilc(split_set, config: dict | None = None, keep_maps: bool = True,
 
 
 def _require_power(split_set, channels, coadd, geometry, lmax) -> None:
-    """Every channel's masked coadd has finite power at 0 < ℓ ≤ ``lmax``, more than
-    ``EMPTY_POWER`` of its whole (empty or constant maps carry no information for the
-    ILC; ``docs/preprocess.md``)."""
+    """Every channel's masked coadd has power at 0 < ℓ ≤ ``lmax`` (``docs/preprocess.md``,
+    "Split maps": empty maps carry no information for the ILC)."""
     kept = (geometry.lmap > 0) & (geometry.lmap <= lmax)
     for c, h in zip(channels, coadd):
-        p2 = np.abs(h) ** 2
-        p_in, p_all = float(np.sum(p2[kept])), float(np.sum(p2))
-        if not (np.isfinite(p_all) and p_in > EMPTY_POWER * p_all):
-            what = split_set.describe(c.name) if hasattr(split_set, "describe") else f"the {c.name} maps"
-            raise ValueError(f"{what} have no power at 0 < ℓ ≤ lmax = {lmax:g} inside the mask "
-                             f"({'not finite' if not np.isfinite(p_all) else 'none'}): empty maps")
+        require_power(split_set, c.name, h, kept, f"at 0 < ℓ ≤ lmax = {lmax:g} inside the mask")
 
 
 def load_ilc(ilc_dir, maps_dir=None, variants=None) -> ILCResult:

@@ -24,7 +24,7 @@ from ..flatsky.geometry import FlatSkyGeometry
 from ..readers import InputError, read_fits_hdu
 
 __all__ = ["read_map_file", "check_map_data", "header_cards", "check_mask", "read_json", "read_table",
-           "CARDS", "EMPTY_POWER"]
+           "require_power", "CARDS", "EMPTY_POWER"]
 
 #: maps whose power in the range a method uses is at most this fraction of their whole
 #: power (round-off of an FFT is ~1e-32) are empty there (``ksztri sources``, ``ksztri ilc``)
@@ -133,3 +133,15 @@ def read_table(path, what: str, columns=()):
         if col.dtype.kind in "fc" and not np.all(np.isfinite(col)):
             raise InputError(f"{what} {path}: column {c} has NaN or infinite values")
     return t
+
+
+def require_power(split_set, channel: str, harm, kept, where: str) -> None:
+    """The harmonic map ``harm`` of ``channel`` (a split coadd) has finite power on the
+    modes ``kept`` (the range a method uses, described by ``where``), more than
+    ``EMPTY_POWER`` of its whole; else InputError naming the channel's files."""
+    p2 = np.abs(harm) ** 2
+    p_in, p_all = float(np.sum(p2[kept])), float(np.sum(p2))
+    if not (np.isfinite(p_all) and p_in > EMPTY_POWER * p_all):
+        what = split_set.describe(channel) if hasattr(split_set, "describe") else f"the {channel} maps"
+        raise InputError(f"{what} have no power {where} "
+                         f"({'not finite' if not np.isfinite(p_all) else 'none'}): empty maps")

@@ -47,7 +47,7 @@ from ..seds import tsz_sed, uk_per_jy_sr
 from ..seeding import stream
 from .clusters import cluster_model_harm, find_clusters
 from .inpaint import hole_weight, inpaint_splits
-from .map_files import EMPTY_POWER, check_map_data, read_map_file
+from .map_files import check_map_data, read_map_file, require_power
 from .source_output import write_sources
 from .sources import (
     FilterSettings,
@@ -290,18 +290,12 @@ def _coadds(split_set, names) -> dict:
 
 
 def _require_power(split_set, geom, plan: _Plan, coadd_h) -> None:
-    """Every channel's coadd has finite, non-zero power in the filter's range (maps that
-    are empty or constant there cannot hold a detection; ``docs/preprocess.md``)."""
-    kept = kept_modes(geom, plan.settings)
-    s = plan.settings
+    """Every channel's coadd has power in the filter's range (``docs/preprocess.md``,
+    "Split maps": maps empty there cannot hold a detection)."""
+    kept, s = kept_modes(geom, plan.settings), plan.settings
+    where = f"in the filter range {s.lmin:g} ≤ ℓ ≤ {'Nyquist' if s.lmax is None else f'{s.lmax:g}'}"
     for c in plan.names:
-        p2 = np.abs(coadd_h[c]) ** 2
-        p_in, p_all = float(np.sum(p2[kept])), float(np.sum(p2))
-        if not (np.isfinite(p_all) and p_in > EMPTY_POWER * p_all):
-            what = split_set.describe(c) if hasattr(split_set, "describe") else f"the {c} maps"
-            hi = "Nyquist" if s.lmax is None else f"{s.lmax:g}"
-            raise ValueError(f"{what} have no power in the filter range {s.lmin:g} ≤ ℓ ≤ {hi} "
-                             f"({'not finite' if not np.isfinite(p_all) else 'none'}): empty maps")
+        require_power(split_set, c, coadd_h[c], kept, where)
 
 
 def _find_point_sources(cfg, geom, plan: _Plan, coadd_h, found: _Found, valid, w2) -> None:
