@@ -25,7 +25,6 @@ geometry is used through the harmonic-backend protocol (``docs/harmonic_backend.
 from __future__ import annotations
 
 import dataclasses
-import json
 import shutil
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -38,6 +37,7 @@ from ..flatsky.io import atomic_dir, write_map
 from ..flatsky.spectra import gaussian_beam
 from ..instruments import get_instrument
 from ..outputs import pyplot, save_figure, write_json
+from ..readers import InputError, load_npz, require_finite
 from .ilc import (
     VARIANTS,
     HarmonicILC,
@@ -46,6 +46,7 @@ from .ilc import (
     deconvolve_spectra,
     measure_cross_spectra,
 )
+from .map_files import read_json, require_power
 from .splitmaps import find_split_maps
 
 __all__ = ["ILC_SCHEMA", "ILCResult", "load_ilc_config", "compute_ilc", "run_ilc", "load_ilc"]
@@ -190,6 +191,12 @@ def load_ilc_config(config=None):
     unknown = [v for v in cfg.variants if v not in VARIANTS]
     if unknown or not cfg.variants:
         raise ConfigError(f"config key variants: unknown {unknown}; choose from {list(VARIANTS)}")
+    for key, lowest in (("band_centers_ghz", None), ("beams_fwhm_arcmin", 0.0)):
+        for name, v in getattr(cfg, key).items():
+            ok = isinstance(v, (int, float)) and not isinstance(v, bool) and np.isfinite(v)
+            if not ok or (v <= 0 if lowest is None else v < lowest):
+                raise ConfigError(f"config key {key}.{name} must be a number "
+                                  f"{'> 0' if lowest is None else '≥ 0'}, got {v!r}")
     return cfg
 
 
@@ -210,6 +217,10 @@ def compute_ilc(split_set, config: dict | None = None, keep_maps: bool = True,
     if cfg.lmax > geometry.nyquist:
         raise ValueError(f"config key lmax = {cfg.lmax} exceeds the maps' Nyquist {geometry.nyquist:.0f}")
     channels = _channel_meta(cfg, split_set)
+    for v in cfg.variants:
+        if len(channels) < 1 + len(VARIANTS[v]):
+            raise ConfigError(f"config key variants: {v} needs at least {1 + len(VARIANTS[v])} channels, "
+                              f"the maps give {len(channels)} ({', '.join(c.name for c in channels)})")
     mask = split_set.mask()
     w2 = geometry.wn(mask, 2)
     if w2 <= 0:
@@ -234,6 +245,7 @@ def compute_ilc(split_set, config: dict | None = None, keep_maps: bool = True,
             cov_split = cov_split + measure_cross_spectra(geometry, harms, **spec) / m
             del harms
             bar.update(1)
+        _require_power(split_set, channels, coadd, geometry, cfg.lmax)
         cov_coadd = measure_cross_spectra(geometry, coadd, **spec)
         del coadd
         beams = [c.beam for c in channels]
@@ -266,6 +278,14 @@ def compute_ilc(split_set, config: dict | None = None, keep_maps: bool = True,
     return result
 
 
+def _require_power(split_set, channels, coadd, geometry, lmax) -> None:
+    """Every channel's masked coadd has power at 0 < ℓ ≤ ``lmax`` (``docs/preprocess.md``,
+    "Split maps": empty maps carry no information for the ILC)."""
+    kept = (geometry.lmap > 0) & (geometry.lmap <= lmax)
+    for c, h in zip(channels, coadd):
+        require_power(split_set, c.name, h, kept, f"at 0 < ℓ ≤ lmax = {lmax:g} inside the mask")
+
+
 def load_ilc(ilc_dir, maps_dir=None, variants=None) -> ILCResult:
     """The ILC a ``ksztri ilc`` folder describes, without its maps: an :class:`ILCResult`
     whose :meth:`~ILCResult.split_maps` applies that run's weights to other maps.
@@ -279,8 +299,11 @@ def load_ilc(ilc_dir, maps_dir=None, variants=None) -> ILCResult:
     path = ilc_dir / "ilc.json"
     if not path.is_file():
         raise ValueError(f"{ilc_dir} is not a ksztri ilc output (no ilc.json)")
-    info = json.loads(path.read_text())
-    cfg = load_ilc_config(info["config"])
+    info = read_json(path, "ILC record", keys=("config", "maps_dir"))
+    try:
+        cfg = load_ilc_config(info["config"])
+    except ConfigError as exc:
+        raise InputError(f"ILC record {path}: its config: {exc}") from exc
     if variants is not None:
         missing = [v for v in variants if v not in cfg.variants]
         if missing:
@@ -289,19 +312,25 @@ def load_ilc(ilc_dir, maps_dir=None, variants=None) -> ILCResult:
     split_set = find_split_maps(maps_dir if maps_dir is not None else info["maps_dir"], cfg.channels)
     channels = _channel_meta(cfg, split_set)
     names = [c.name for c in channels]
-    with np.load(ilc_dir / "ilc_spectra.npz", allow_pickle=False) as z:
-        spectra = {k: z[k] for k in z.files}
+    cov_key = "cov_coadd" if cfg.weights_from == "coadd" else "cov_split"
+    spectra = load_npz(ilc_dir / "ilc_spectra.npz", "ILC spectra", keys=("channels", "ell", cov_key))
     if [str(c) for c in spectra["channels"]] != names:
-        raise ValueError(f"{ilc_dir}: its channels {list(spectra['channels'])} are not those of the "
-                         f"maps {names}")
-    ilc = _harmonic_ilc(cfg, channels, spectra["cov_coadd" if cfg.weights_from == "coadd" else "cov_split"])
+        raise ValueError(f"{ilc_dir}: its channels {[str(c) for c in spectra['channels']]} are not "
+                         f"those of the maps {names}")
+    cov = require_finite(spectra[cov_key], f"ILC spectra {ilc_dir / 'ilc_spectra.npz'}: {cov_key}")
+    nell = int(cfg.lmax) + 1
+    if cov.ndim != 3 or cov.shape[:2] != (len(names), len(names)) or cov.shape[2] < nell:
+        raise InputError(f"ILC spectra {ilc_dir / 'ilc_spectra.npz'}: {cov_key} has shape {cov.shape}, "
+                         f"expected ({len(names)}, {len(names)}, ≥ {nell})")
+    ilc = _harmonic_ilc(cfg, channels, spectra[cov_key])
     weights = {v: ilc.weights(v) for v in cfg.variants}
-    with np.load(ilc_dir / "ilc_weights.npz", allow_pickle=False) as z:
-        for v, w in weights.items():
-            stored = z[f"weights_{v}"]
-            if stored.shape != w.shape or not np.allclose(w, stored, rtol=1e-9, atol=1e-12):
-                raise ValueError(f"{ilc_dir}: the weights rebuilt from ilc_spectra.npz differ from "
-                                 f"ilc_weights.npz ({v})")
+    stored_all = load_npz(ilc_dir / "ilc_weights.npz", "ILC weights",
+                          keys=tuple(f"weights_{v}" for v in cfg.variants))
+    for v, w in weights.items():
+        stored = stored_all[f"weights_{v}"]
+        if stored.shape != w.shape or not np.allclose(w, stored, rtol=1e-9, atol=1e-12):
+            raise ValueError(f"{ilc_dir}: the weights rebuilt from ilc_spectra.npz differ from "
+                             f"ilc_weights.npz ({v})")
     mask = split_set.mask()
     return ILCResult(cfg, split_set.geometry, channels, split_set.n_splits, split_set.geometry.wn(mask, 2),
                      mask, ilc, weights, spectra)
