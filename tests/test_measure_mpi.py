@@ -25,6 +25,7 @@ def _mpiexec():
     return [exe, *extra], ""
 
 
+@pytest.mark.slow
 def test_two_rank_mpi_equals_serial(tmp_path):
     cmd, why = _mpiexec()
     if cmd is None:
@@ -72,6 +73,7 @@ def test_two_rank_mpi_equals_serial(tmp_path):
         np.testing.assert_allclose(results["mpi"][key], results["serial"][key], rtol=1e-9, err_msg=key)
 
 
+@pytest.mark.slow
 def test_sampler_mpi_pool_gives_the_serial_chain(tmp_path):
     """`sampler.pool: mpi` (an mpi4py.futures pool of 2 workers) gives the serial chain."""
     cmd, why = _mpiexec()

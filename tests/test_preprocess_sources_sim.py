@@ -1,12 +1,14 @@
 """`ksztri sources` on a multi-frequency simulator sky: detections are real, power goes down."""
 
 import numpy as np
+import pytest
 from astropy.table import Table
 
 from ksztri_infer.cli import main
 from ksztri_infer.flatsky import Binner, read_map
 
 
+@pytest.mark.slow
 def test_sources_on_simulator_sky(tmp_path):
     cfg = tmp_path / "sky.yaml"
     cfg.write_text("geometry: {shape: [640, 640], res_arcmin: 0.5}\n")

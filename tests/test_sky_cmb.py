@@ -126,6 +126,7 @@ def test_lens_map_small_deflection_is_gradient_term():
         lens_map(g, th, zero, order=2)
 
 
+@pytest.mark.slow
 def test_shipped_spectra_reproduced_by_the_script():
     """scripts/make_cmb_spectra.py (CAMB) regenerates the shipped table (low lmax, fast)."""
     pytest.importorskip("camb")
