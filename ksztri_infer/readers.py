@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["InputError", "load_npz", "load_array", "read_fits_hdu", "require_finite",
+__all__ = ["InputError", "load_npz", "load_array", "read_fits_hdu", "read_fits_table", "require_finite",
            "require_positive_definite"]
 
 
@@ -59,8 +59,9 @@ def load_array(path, what: str = "file") -> np.ndarray:
         raise InputError(f"{what} {path} is not a readable array ({_reason(exc)})") from exc
 
 
-def read_fits_hdu(path, hdu: int = 0, what: str = "FITS file"):
-    """(data, header) of one HDU; astropy's warnings about a damaged file are errors here."""
+def read_fits_hdu(path, hdu: int = 0, what: str = "FITS file", header_only: bool = False):
+    """(data, header) of one HDU; astropy's warnings about a damaged file are errors here.
+    ``header_only``: the data are not read (data is None), for checking many files first."""
     from astropy.io import fits
 
     path = Path(path)
@@ -72,12 +73,26 @@ def read_fits_hdu(path, hdu: int = 0, what: str = "FITS file"):
                 if hdu >= len(hdul):
                     raise InputError(f"{what} {path} has {len(hdul)} HDU(s), HDU {hdu} is missing")
                 header = hdul[hdu].header.copy()
-                data = None if hdul[hdu].data is None else np.array(hdul[hdu].data)
+                data = None if header_only or hdul[hdu].data is None else np.array(hdul[hdu].data)
     except InputError:
         raise
     except Exception as exc:  # astropy raises OSError, ValueError, TypeError, its own warnings
         raise InputError(f"{what} {path} is not a readable FITS file ({_reason(exc)})") from exc
     return data, header
+
+
+def read_fits_table(path, what: str = "FITS table"):
+    """An astropy Table from a FITS file; its warnings about a damaged file are errors here."""
+    from astropy.table import Table
+
+    path = Path(path)
+    _exists(path, what)
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            return Table.read(path)
+    except Exception as exc:  # astropy raises OSError, ValueError, TypeError, its own warnings
+        raise InputError(f"{what} {path} is not a readable FITS table ({_reason(exc)})") from exc
 
 
 def require_finite(a, what: str) -> np.ndarray:

@@ -48,22 +48,7 @@ def read_map(path, hdu: int = 0, what: str = "map file") -> tuple[FlatSkyGeometr
 def read_geometry(path, hdu: int = 0, what: str = "map file") -> FlatSkyGeometry:
     """The geometry of a 2D FITS map from its header alone (the data are not read, but a
     file shorter than its header says is refused): checks many files before any work."""
-    from astropy.io import fits
-
-    path = Path(path)
-    if not path.is_file():
-        raise InputError(f"{what} {path} does not exist")
-    try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("error")
-            with fits.open(path, memmap=False) as hdul:
-                if hdu >= len(hdul):
-                    raise InputError(f"{what} {path} has {len(hdul)} HDU(s), HDU {hdu} is missing")
-                header = hdul[hdu].header.copy()
-    except InputError:
-        raise
-    except Exception as exc:  # astropy raises OSError, ValueError, TypeError, its own warnings
-        raise InputError(f"{what} {path} is not a readable FITS file ({_reason(exc)})") from exc
+    _, header = read_fits_hdu(path, hdu, what, header_only=True)
     return header_geometry(header, path, what)
 
 

@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from ..flatsky.geometry import FlatSkyGeometry
-from ..readers import InputError, read_fits_hdu
+from ..readers import InputError, read_fits_hdu, read_fits_table
 
 __all__ = ["read_map_file", "check_map_data", "header_cards", "check_mask", "read_json", "read_table",
            "require_power", "CARDS", "EMPTY_POWER"]
@@ -113,18 +113,7 @@ def read_json(path, what: str, keys=()) -> dict:
 def read_table(path, what: str, columns=()):
     """An astropy Table from a FITS file with (at least) ``columns``, each finite where
     numeric; astropy's warnings about a damaged file are errors here."""
-    from astropy.table import Table
-
-    path = Path(path)
-    if not path.is_file():
-        raise InputError(f"{what} {path} does not exist")
-    try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("error")
-            t = Table.read(path)
-    except Exception as exc:  # astropy raises OSError, ValueError, TypeError, its own warnings
-        raise InputError(f"{what} {path} is not a readable FITS table "
-                         f"({' '.join(str(exc).split())[:160]})") from exc
+    t = read_fits_table(path, what)
     missing = [c for c in columns if c not in t.colnames]
     if missing:
         raise InputError(f"{what} {path} lacks the column(s) {', '.join(missing)}")
