@@ -19,6 +19,7 @@ import numpy as np
 import pytest
 from probes import Probe, assert_one_line_exit_2
 
+from ksztri_infer.config import merge
 from ksztri_infer.sky import simulate
 
 SKY = {"geometry": {"shape": [48, 48], "res_arcmin": 1.0}, "lmax": 8000, "seed": 2,
@@ -34,13 +35,6 @@ def base(tmp_path_factory):
     simulate(SKY, d / "sky")
     (d / "cases").mkdir()
     return d
-
-
-def _merge(a: dict, b: dict) -> dict:
-    out = dict(a)
-    for k, v in b.items():
-        out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
-    return out
 
 
 class Work:
@@ -77,13 +71,13 @@ class Work:
         return p
 
     def simulate(self, cfg) -> tuple:
-        c = self.file("sky.yaml", _merge(SKY, cfg) if isinstance(cfg, dict) else cfg)
+        c = self.file("sky.yaml", merge(SKY, cfg) if isinstance(cfg, dict) else cfg)
         return ("simulate", "--config", c, "--out", self.out, "--quiet")
 
     def _cfg(self, name: str, default: dict, cfg) -> Path:
         if cfg is None:
             cfg = default
-        return self.file(name, _merge(default, cfg) if isinstance(cfg, dict) else cfg)
+        return self.file(name, merge(default, cfg) if isinstance(cfg, dict) else cfg)
 
     def sources(self, maps=None, cfg=None) -> tuple:
         c = self._cfg("src.yaml", SRC, cfg)

@@ -21,6 +21,7 @@ import pytest
 from probes import Probe, assert_one_line_exit_2
 
 from ksztri_infer.cli import main
+from ksztri_infer.config import merge
 
 SKY = {"geometry": {"shape": [48, 48], "res_arcmin": 1.0}, "lmax": 8000, "seed": 2,
        "mask": {"apod_arcmin": 5.0}, "instrument": {"channels": ["f090", "f150", "p353"]}}
@@ -46,13 +47,6 @@ def base(tmp_path_factory):
         assert main([str(a) for a in argv]) == 0
     (d / "cases").mkdir()
     return d
-
-
-def _merge(a: dict, b: dict) -> dict:
-    out = dict(a)
-    for k, v in b.items():
-        out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
-    return out
 
 
 class Work:
@@ -89,7 +83,7 @@ class Work:
         return p
 
     def theory(self, kind: str, cfg) -> tuple:
-        c = self.file("t.yaml", _merge(KSZ, cfg) if isinstance(cfg, dict) else cfg)
+        c = self.file("t.yaml", merge(KSZ, cfg) if isinstance(cfg, dict) else cfg)
         out = self.dir / ("out.csv" if kind == "fiducial" else "out.npz")
         return ("templates", kind, "--config", c, "--out", out, "--quiet")
 
@@ -101,7 +95,7 @@ class Work:
                "filter": {"pksz": "fiducial", "cl_tot_file": str(b / "ilc" / "ilc_spectra.npz")},
                "estimators": [{"name": "mv", "legs": ["mv"] * 4, "hardening": "none"}],
                "poisson": {"enabled": False}}
-        c = self.file("fg.yaml", _merge(raw, cfg or {}) if not isinstance(cfg, str) else cfg)
+        c = self.file("fg.yaml", merge(raw, cfg or {}) if not isinstance(cfg, str) else cfg)
         return ("templates", "foreground", "--config", c, "--out", self.dir / "fg.npz", "--quiet")
 
 
