@@ -80,6 +80,7 @@ def tiny(tmp_path_factory):
     return out, run_demo(out, preset=TINY, quiet=True)
 
 
+@pytest.mark.slow
 def test_tiny_demo_builds_and_uses_the_foreground_template(tiny):
     from ksztri_infer.foregrounds.io import load_foreground_template
     from ksztri_infer.foregrounds.residuals import COMPONENT_NAMES
@@ -127,6 +128,7 @@ def test_tiny_demo_builds_and_uses_the_foreground_template(tiny):
     assert "ΔA_kSZ" in format_summary(res)
 
 
+@pytest.mark.slow
 def test_tiny_demo_resumes(tiny):
     out, _ = tiny
     fg = out / "templates_foreground"

@@ -59,6 +59,7 @@ def test_covariance_n0_config_errors_name_the_key(sky, tmp_path, capsys):
     assert not out.exists()
 
 
+@pytest.mark.slow
 def test_per_realisation_rdn0_wiring_cache_and_resume(sky, tmp_path, monkeypatch):
     """Each choice debiases the same covariance simulations (same raw spectra) with its own
     N0; only the covariance cache depends on the choice; a killed per-realisation run
