@@ -10,9 +10,12 @@ the offending file or key, no traceback, and nothing written (the folder tree un
 from __future__ import annotations
 
 import io
+import json
 from contextlib import redirect_stderr, redirect_stdout
 from dataclasses import dataclass, field
 from pathlib import Path
+
+import numpy as np
 
 from ksztri_infer.cli import main
 
@@ -69,3 +72,20 @@ def assert_one_line_exit_2(probe: Probe) -> str:
     for name in probe.names:
         assert str(name).lower() in line.lower(), f"{probe.id}: {name!r} not named in {line!r}"
     return line
+
+
+def write_input(path, content) -> Path:
+    """Write one probe input: text, bytes, ``("npz", arrays)``, ``("npy", array)`` or a
+    mapping (written as JSON, which is YAML); returns the path."""
+    p = Path(path)
+    if isinstance(content, bytes):
+        p.write_bytes(content)
+    elif isinstance(content, str):
+        p.write_text(content)
+    elif isinstance(content, tuple) and content[0] == "npz":
+        np.savez(p, **content[1])
+    elif isinstance(content, tuple) and content[0] == "npy":
+        np.save(p, content[1])
+    else:
+        p.write_text(json.dumps(content))
+    return p

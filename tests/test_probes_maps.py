@@ -11,13 +11,12 @@ damaged spectrum files of the simulator, and config values the schemas refuse.
 
 from __future__ import annotations
 
-import json
 import shutil
 from pathlib import Path
 
 import numpy as np
 import pytest
-from probes import Probe, assert_one_line_exit_2
+from probes import Probe, assert_one_line_exit_2, write_input
 
 from ksztri_infer.config import merge
 from ksztri_infer.sky import simulate
@@ -57,18 +56,7 @@ class Work:
     def file(self, name: str, content) -> Path:
         """A file in this probe's folder: text, bytes, a mapping (as JSON = YAML) or
         ``(kind, arrays)`` with kind ``npz`` / ``npy``."""
-        p = self.dir / name
-        if isinstance(content, bytes):
-            p.write_bytes(content)
-        elif isinstance(content, str):
-            p.write_text(content)
-        elif isinstance(content, tuple) and content[0] == "npz":
-            np.savez(p, **content[1])
-        elif isinstance(content, tuple) and content[0] == "npy":
-            np.save(p, content[1])
-        else:
-            p.write_text(json.dumps(content))
-        return p
+        return write_input(self.dir / name, content)
 
     def simulate(self, cfg) -> tuple:
         c = self.file("sky.yaml", merge(SKY, cfg) if isinstance(cfg, dict) else cfg)

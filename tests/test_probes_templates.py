@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from probes import Probe, assert_one_line_exit_2
+from probes import Probe, assert_one_line_exit_2, write_input
 
 from ksztri_infer.cli import main
 from ksztri_infer.config import merge
@@ -69,18 +69,7 @@ class Work:
     def file(self, name: str, content) -> Path:
         """A file here: text, bytes, ``("npz", arrays)``, ``("npy", array)`` or a mapping
         (written as JSON, which is YAML)."""
-        p = self.dir / name
-        if isinstance(content, bytes):
-            p.write_bytes(content)
-        elif isinstance(content, str):
-            p.write_text(content)
-        elif isinstance(content, tuple) and content[0] == "npz":
-            np.savez(p, **content[1])
-        elif isinstance(content, tuple) and content[0] == "npy":
-            np.save(p, content[1])
-        else:
-            p.write_text(json.dumps(content))
-        return p
+        return write_input(self.dir / name, content)
 
     def theory(self, kind: str, cfg) -> tuple:
         c = self.file("t.yaml", merge(KSZ, cfg) if isinstance(cfg, dict) else cfg)
