@@ -68,12 +68,18 @@ ONE = Factor("1")
 
 @dataclass(frozen=True, eq=False)
 class Term:
-    """``weight · L_x^lmono[0] L_y^lmono[1] · left(l₁) · right(l₂)``."""
+    """``weight · L_x^lmono[0] L_y^lmono[1] · (L²)^lcasimir · left(l₁) · right(l₂)``.
+
+    ``lcasimir`` is a power of the Casimir L² (flat: |L|²; sphere: L(L+1)). A backend
+    whose ``kernel_form`` is ``"casimir"`` (the sphere) takes isotropic factors and
+    ``lcasimir`` only; there L·l₁ is written (L² + l₁² − l₂²)/2 (``docs/harmonic_backend.md``).
+    """
 
     left: Factor
     right: Factor
     lmono: tuple[int, int] = (0, 0)
     weight: float = 1.0
+    lcasimir: int = 0
 
 
 def product(k1, k2) -> tuple[Term, ...]:
@@ -84,6 +90,7 @@ def product(k1, k2) -> tuple[Term, ...]:
             a.right * b.right,
             (a.lmono[0] + b.lmono[0], a.lmono[1] + b.lmono[1]),
             a.weight * b.weight,
+            a.lcasimir + b.lcasimir,
         )
         for a in k1
         for b in k2
@@ -92,12 +99,12 @@ def product(k1, k2) -> tuple[Term, ...]:
 
 def swapped(kernel) -> tuple[Term, ...]:
     """The kernel with its arguments exchanged, ``k(l₂, l₁)``."""
-    return tuple(Term(t.right, t.left, t.lmono, t.weight) for t in kernel)
+    return tuple(Term(t.right, t.left, t.lmono, t.weight, t.lcasimir) for t in kernel)
 
 
 def scaled(kernel, left: Factor = ONE, right: Factor = ONE) -> tuple[Term, ...]:
     """Multiply every term by ``left(l₁) right(l₂)`` (e.g. spectra in an N0 integral)."""
-    return tuple(Term(t.left * left, t.right * right, t.lmono, t.weight) for t in kernel)
+    return tuple(Term(t.left * left, t.right * right, t.lmono, t.weight, t.lcasimir) for t in kernel)
 
 
 def leg_maps(geometry, factors, field=None, cache=None) -> dict:
