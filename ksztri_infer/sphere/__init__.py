@@ -5,3 +5,18 @@ maps on the sphere (full sky or a band of declination and right ascension), with
 healpy ordering and the quadratic estimators' normalisations and N0 from the exact
 full-sky (Wigner-3j) expressions, evaluated by Gauss–Legendre quadrature.
 """
+
+from .normalisation import (
+    gaussian_n0,
+    k_n0,
+    k_normalisation,
+    lensing_normalisation,
+    quadratic_normalisation,
+    source_normalisation,
+)
+from .quadrature import kernel_integral_1d
+
+__all__ = [
+    "gaussian_n0", "k_n0", "k_normalisation", "lensing_normalisation", "quadratic_normalisation",
+    "source_normalisation", "kernel_integral_1d",
+]

@@ -21,15 +21,18 @@ Threads: env ``KSZTRI_SHT_THREADS`` (default: all cores available to the process
 
 from __future__ import annotations
 
+import hashlib
 import os
 from functools import lru_cache
 
 import ducc0
 import numpy as np
 
-__all__ = ["sht_threads", "n_nodes", "gl_nodes", "correlation", "legendre_project", "kernel_integral_1d"]
+__all__ = ["sht_threads", "n_nodes", "gl_nodes", "correlation", "legendre_project", "kernel_integral_1d",
+           "spin1_correlations", "spin1_project"]
 
 _M0 = np.zeros(1, dtype=np.uintp)  # mval = mstart = [0]: the m = 0 transforms only
+_M1 = np.ones(1, dtype=np.uintp)
 
 
 def sht_threads() -> int:
@@ -112,6 +115,11 @@ def legendre_project(g, theta, weights, Lmax: int, nthreads: int | None = None) 
     return alm[0].real * np.sqrt(4 * np.pi / (2 * ell + 1))
 
 
+def _content_key(a: np.ndarray) -> tuple:
+    """Equal arrays (content) share one synthesis."""
+    return a.size, hashlib.sha1(np.ascontiguousarray(a).tobytes()).hexdigest()
+
+
 def _factor_lmax(terms, lmax):
     sizes = [np.asarray(a).size for t in terms for a in t[2:4] if a is not None]
     if lmax is None:
@@ -140,7 +148,7 @@ def kernel_integral_1d(terms, Lmax: int, lmax: int | None = None, nthreads: int 
 
     Terms are grouped by c: the products ξ_p ξ_q of a group are summed at the nodes and
     projected once (``docs/sphere.md``, "Full-sky normalisations"); each distinct array
-    (by identity) is synthesised once. Exact up to rounding (:func:`n_nodes` nodes).
+    (by content) is synthesised once. Exact up to rounding (:func:`n_nodes` nodes).
     """
     terms = list(terms)
     Lmax = int(Lmax)
@@ -156,14 +164,15 @@ def kernel_integral_1d(terms, Lmax: int, lmax: int | None = None, nthreads: int 
             raise ValueError(f"lcasimir must be an integer ≥ 0, got {c!r}")
         keys = []
         for a in (p, q):
-            a = one if a is None else a
-            arrays.setdefault(id(a), (a, _as_spectrum(a, "p_l/q_l")))
-            keys.append(id(a))
+            a = _as_spectrum(one if a is None else a, "p_l/q_l")
+            key = _content_key(a)
+            arrays.setdefault(key, a)
+            keys.append(key)
         groups.setdefault(int(c), []).append((float(w), keys[0], keys[1]))
-    pair = max(arrays[p][1].size + arrays[q][1].size - 2 for g in groups.values() for _, p, q in g)
+    pair = max(arrays[p].size + arrays[q].size - 2 for g in groups.values() for _, p, q in g)
     theta, weights = gl_nodes(n_nodes(pair, 0, Lmax))
     nth = sht_threads() if nthreads is None else nthreads
-    xi = {k: correlation(f, theta, nth) for k, (_, f) in arrays.items()}
+    xi = {k: correlation(f, theta, nth) for k, f in arrays.items()}
     casimir = np.arange(Lmax + 1, dtype=float) * np.arange(1, Lmax + 2, dtype=float)
     out = np.zeros(Lmax + 1)
     for c in sorted(groups):
@@ -171,4 +180,48 @@ def kernel_integral_1d(terms, Lmax: int, lmax: int | None = None, nthreads: int 
         for w, p, q in groups[c]:
             g += w * xi[p] * xi[q]
         out += casimir**c * legendre_project(g, theta, weights, Lmax, nth)
+    return out
+
+
+# ------------------------------------------------- spin-1 (Wigner d^ℓ_{1s}) correlations
+def spin1_correlations(f_l, theta, nthreads: int | None = None):
+    """(ξ_10, ξ_11, ξ_1−1)(θ) = Σ_ℓ (2ℓ+1)/(4π) f_ℓ d^ℓ_{1s}(θ) for s = 0, 1, −1 (ℓ ≥ 1 terms).
+
+    Wigner small-d functions at the nodes from ducc0's spin-1 Legendre transforms: spin 1,
+    m = 0 gives ±d^ℓ_{10} (the sign is one convention for every array, so products
+    ξ_10 ξ'_10 are convention-free); spin 1, m = 1 (a gradient-only input) gives
+    −(d_11 − d_1−1)/2 and −i(d_11 + d_1−1)/2. Exact polynomial degrees ≤ ℓmax in μ
+    (times sin θ for ξ_10), so :func:`n_nodes` still suffices. ``docs/sphere.md``.
+    """
+    f = _as_spectrum(f_l, "f_l")
+    lmax = max(f.size - 1, 1)
+    ell = np.arange(lmax + 1, dtype=float)
+    alm = np.zeros((2, lmax + 1), dtype=np.complex128)
+    alm[0, : f.size] = np.sqrt((2 * ell[: f.size] + 1) / (4 * np.pi)) * f
+    theta = np.ascontiguousarray(theta, dtype=float)
+    nth = sht_threads() if nthreads is None else nthreads
+    l0 = ducc0.sht.alm2leg(alm=alm, lmax=lmax, theta=theta, spin=1, mval=_M0, mstart=_M0, nthreads=nth)
+    l1 = ducc0.sht.alm2leg(alm=alm, lmax=lmax, theta=theta, spin=1, mval=_M1, mstart=_M0, nthreads=nth)
+    a, b = l1[0, :, 0], l1[1, :, 0]
+    return l0[0, :, 0].real.copy(), -a.real - b.imag, a.real - b.imag
+
+
+def spin1_project(g11, g1m1, theta, weights, Lmax: int, nthreads: int | None = None) -> np.ndarray:
+    """J_L = Σ_i weights_i [g11_i d^L_11(θ_i) + g1m1_i d^L_1−1(θ_i)], L = 0 … Lmax (J_0 = 0).
+
+    One spin-1, m = 1 Legendre analysis (``ducc0.sht.leg2alm``): a real leg pair
+    (h0, h1) gives a_L = −(P11[h0] − P1−1[h0])/2 + i(P11[h1] + P1−1[h1])/2 times
+    sqrt((2L+1)/4π), so h0 = w(g1m1 − g11), h1 = w(g11 + g1m1) yield Re + Im = J_L.
+    """
+    Lmax = max(int(Lmax), 1)
+    w = np.asarray(weights, dtype=float)
+    leg = np.zeros((2, len(w), 1), dtype=np.complex128)
+    leg[0, :, 0] = w * (np.asarray(g1m1) - np.asarray(g11))
+    leg[1, :, 0] = w * (np.asarray(g11) + np.asarray(g1m1))
+    theta = np.ascontiguousarray(theta, dtype=float)
+    alm = ducc0.sht.leg2alm(leg=leg, lmax=Lmax, theta=theta, spin=1, mval=_M1, mstart=_M0,
+                            nthreads=sht_threads() if nthreads is None else nthreads)
+    ell = np.arange(Lmax + 1, dtype=float)
+    out = (alm[0].real + alm[0].imag) * np.sqrt(4 * np.pi / (2 * ell + 1))
+    out[0] = 0.0
     return out
