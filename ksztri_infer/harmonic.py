@@ -76,6 +76,18 @@ class HarmonicBackend(Protocol):
 
     def same_grid(self, other, rtol: float = 1e-6) -> bool: ...
 
+    @property
+    def kernel_form(self) -> str:
+        """How estimator kernels may be written for this backend: ``"cartesian"`` (flat:
+        factors and terms may carry monomials l_x^m l_y^n) or ``"casimir"`` (sphere:
+        isotropic factors only, L·l₁ = (L² + l₁² − l₂²)/2 with ``Term.lcasimir``)."""
+        ...
+
+    @property
+    def casimir(self) -> np.ndarray:
+        """The Casimir ℓ² of every harmonic element (flat: |l|²; sphere: ℓ(ℓ+1)), ``hshape``."""
+        ...
+
     # -------------------------------------------------------------- transforms
     def map2harm(self, m: np.ndarray, check: bool = True) -> np.ndarray:
         """Harmonic transform of a real map (flat: T(l) = Δ² FFT[T], μK·sr). ``check=False``

@@ -85,7 +85,9 @@ def grid_token(geometry: HarmonicBackend) -> str:
 
 def kernel_token(kernel) -> str:
     """Content of a kernel (factor names, monomials, weights), for fingerprints."""
+    # lcasimir enters only when set, so the flat estimators' fingerprints are unchanged
     parts = [f"{t.left.name}{t.left.mono}|{t.right.name}{t.right.mono}|{t.lmono}|{t.weight!r}"
+             + (f"|c{t.lcasimir}" if getattr(t, "lcasimir", 0) else "")
              for t in kernel]
     return ";".join(parts)
 

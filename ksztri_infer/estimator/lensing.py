@@ -11,6 +11,11 @@ spectrum without noise:
 Weights are the optimal ones, g = f / (2 C^A_{l₁} C^B_{l₂}) on [lmin, lmax], so for identical
 legs N = 1/R^{xx} with R^{xy} = ∫ f^x f^y / (2 C C) (the Hu–Okamoto normalisation for φ).
 The lensing estimate costs 3 inverse + 2 forward transforms for identical legs.
+
+On a backend whose ``kernel_form`` is ``"casimir"`` (the sphere) the dot products are
+written in Casimirs, L·l₁ = (L² + l₁² − l₂²)/2 (exact on the plane; on the sphere with
+ℓ² → ℓ(ℓ+1) it is the full-sky Hu–Okamoto coupling times the Gaunt factor), so every
+factor is isotropic and every term separable: ``docs/harmonic_backend.md``.
 """
 
 from __future__ import annotations
@@ -40,9 +45,16 @@ class LensingEstimator(QuadraticEstimator):
         super().__init__(geometry, cl_tot, lmin, lmax, cl_tot_b, Lmax, fourier_mask, crop)
         self._cg = self.legs.spectrum(cl_grad, "Cgrad")
 
+    @property
+    def form(self) -> str:
+        """The kernel form used: the working grid's ``kernel_form``."""
+        return self.work.kernel_form
+
     @cached_property
     def coupling_kernel(self):
         cg = self._cg
+        if self.form == "casimir":
+            return _casimir_coupling(cg, kn.Factor("casimir", self.work.casimir))
         terms = []
         for mono in _UNIT:
             cgl = kn.Factor(cg.name, cg.values, mono)
@@ -51,10 +63,29 @@ class LensingEstimator(QuadraticEstimator):
         return tuple(terms)
 
     @cached_property
+    def norm_work(self):
+        """N^φ_L; 0 at L = 0, where φ has no response (the Casimir form's integral there is
+        a cancellation to round-off, not a zero)."""
+        norm = super().norm_work
+        norm[self.work.lmap == 0] = 0.0
+        return norm
+
+    @cached_property
     def weight_kernel(self):
         ia, ib = self.legs.inv_tot("a"), self.legs.inv_tot("b")
-        return kn.scaled(tuple(kn.Term(t.left, t.right, t.lmono, 0.5 * t.weight)
+        return kn.scaled(tuple(kn.Term(t.left, t.right, t.lmono, 0.5 * t.weight, t.lcasimir)
                                for t in self.coupling_kernel), ia, ib)
+
+
+def _casimir_coupling(cg: kn.Factor, lam: kn.Factor) -> tuple:
+    """f^φ = ½[(L² + λ₁ − λ₂) C₁ + (L² + λ₂ − λ₁) C₂] as six separable terms (λ = ℓ²)."""
+    cl = cg * lam
+    return (
+        kn.Term(cg, kn.ONE, weight=0.5, lcasimir=1), kn.Term(cl, kn.ONE, weight=0.5),
+        kn.Term(cg, lam, weight=-0.5),
+        kn.Term(kn.ONE, cg, weight=0.5, lcasimir=1), kn.Term(kn.ONE, cl, weight=0.5),
+        kn.Term(lam, cg, weight=-0.5),
+    )
 
 
 class SourceEstimator(QuadraticEstimator):

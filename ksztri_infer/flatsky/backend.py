@@ -44,6 +44,14 @@ class FlatHarmonicMethods:
         return (res is not None and tuple(other.shape) == self.shape
                 and bool(np.allclose(self.res_yx, res, rtol=rtol)))
 
+    #: estimator kernels may carry Cartesian monomials (``docs/harmonic_backend.md``)
+    kernel_form = "cartesian"
+
+    @property
+    def casimir(self) -> np.ndarray:
+        """|l|² of every half-plane mode (the flat Casimir; ``Term.lcasimir`` powers of it)."""
+        return self.lmap ** 2
+
     # ------------------------------------------------------ spectra on the grid
     def spectrum_on_grid(self, cl, fill: float | None = 0.0) -> np.ndarray:
         """An ℓ-indexed spectrum at every mode's |l| (linear interpolation; ``fill`` beyond

@@ -11,7 +11,8 @@ aliasing into the output modes when the grid's Nyquist is at least lmax + Lmax/2
 factors are transformed as ``i^{m+n} l_x^m l_y^n P`` (Hermitian, so their maps are real:
 derivatives of the map of P), and the phase is divided out afterwards.
 
-Terms that share an L-monomial and a phase are summed in real space before the one
+A term's ``lcasimir`` c multiplies it by |L|^{2c} (the flat Casimir; the sphere's is
+L(L+1)). Terms that share an L-monomial, a phase and c are summed in real space before the one
 forward transform; factor maps are computed once per call (cached by factor key), so
 the number of transforms is (#distinct factors) + (#distinct L-monomial/phase groups).
 """
@@ -59,7 +60,7 @@ def _groups(kernel):
         deg = t.left.degree + t.right.degree
         # (-i)^deg = (-i)^(deg % 2) * (-1)^(deg // 2)
         sign = -1.0 if (deg // 2) % 2 else 1.0
-        groups[(t.lmono, deg % 2)].append((t, sign))
+        groups[(t.lmono, deg % 2, getattr(t, "lcasimir", 0))].append((t, sign))
     return groups
 
 
@@ -73,12 +74,14 @@ def combine(geometry: FlatSkyGeometry, kernel, maps_a: dict, maps_b: dict, modes
     if modes is not None:
         return _combine_compact(kernel, maps_a, maps_b, modes)
     out = None
-    for lmono, odd, prod in _group_products(kernel, maps_a, maps_b):
+    for (lmono, odd, cas), prod in _group_products(kernel, maps_a, maps_b):
         h = geometry.map2harm(prod, check=False)
         if odd:
             h *= -1j
         if lmono != (0, 0):
             h *= geometry.lxmap ** lmono[0] * geometry.lymap ** lmono[1]
+        if cas:
+            h *= geometry.lmap ** (2 * cas)
         if out is None:
             out = h
         else:
@@ -87,10 +90,11 @@ def combine(geometry: FlatSkyGeometry, kernel, maps_a: dict, maps_b: dict, modes
 
 
 def _group_products(kernel, maps_a: dict, maps_b: dict, scratch=None):
-    """(lmono, odd, Σ_t w_t p_t q_t) per group of terms sharing L^{lmono} and parity; with
+    """((lmono, odd, lcasimir), Σ_t w_t p_t q_t) per group of terms sharing L^{lmono}, parity
+    and the power of |L|²; with
     ``scratch`` (an array of the maps' shape) every product is written into it, so each
     must be used before the next is asked for."""
-    for (lmono, odd), items in _groups(kernel).items():
+    for key, items in _groups(kernel).items():
         prod = None
         for t, sign in items:
             w = t.weight * sign
@@ -101,7 +105,7 @@ def _group_products(kernel, maps_a: dict, maps_b: dict, scratch=None):
                     prod *= w
             else:
                 prod += (a * b) * w if w != 1.0 else a * b
-        yield lmono, odd, prod
+        yield key, prod
 
 
 _SCRATCH = threading.local()
@@ -118,12 +122,14 @@ def _scratch(shape) -> np.ndarray:
 def _combine_compact(kernel, maps_a: dict, maps_b: dict, modes) -> np.ndarray:
     out = np.zeros(modes.size, dtype=complex)
     scratch = _scratch(modes.geometry.shape)
-    for lmono, odd, prod in _group_products(kernel, maps_a, maps_b, scratch):
+    for (lmono, odd, cas), prod in _group_products(kernel, maps_a, maps_b, scratch):
         h = modes.forward(prod)
         if odd:
             h *= -1j
         if lmono != (0, 0):
             h *= modes.lx ** lmono[0] * modes.ly ** lmono[1]
+        if cas:
+            h *= (modes.lx ** 2 + modes.ly ** 2) ** cas
         out += h
     return out
 
