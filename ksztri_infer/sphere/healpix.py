@@ -45,7 +45,8 @@ def read_healpix_map(path, field: int = 0, what: str = "HEALPix map") -> tuple[n
             warnings.simplefilter("ignore")
             m = healpy.read_map(str(path), field=field, nest=False, dtype=np.float64)
     except Exception as exc:  # healpy/astropy raise OSError, ValueError, TypeError, IndexError
-        raise InputError(f"{what} {path} is not a readable HEALPix map ({type(exc).__name__}: {exc})") from exc
+        reason = f"{type(exc).__name__}: {exc}"
+        raise InputError(f"{what} {path} is not a readable HEALPix map ({reason})") from exc
     m = np.asarray(m, dtype=np.float64)
     try:
         nside = _nside(m.size)
