@@ -173,3 +173,26 @@ def test_bad_inputs():
         lensing_normalisation(cmb, ta, None, 20, 200, 0)
     with pytest.raises(ValueError, match="cl_pksz is zero"):
         k_normalisation(0 * pk, ta, None, 20, 200, 50)
+
+
+def test_lensing_n0_any_legs_matches_brute_force():
+    cmb, pk, ta, tb = _spectra()
+    tc, td = 0.9 * ta, 1.1 * tb
+    sp = {"ac": ta, "bd": tb, "ad": 0.5 * ta, "bc": 0.7 * tb}
+    got = nm.lensing_n0(cmb, (ta, tb, tc, td), LMIN, LMAX, LOUT, sp)
+
+    def cov(a, b, L):
+        f2 = _f_phi(cmb, a, b, L) ** 2
+        direct = sp["ac"][a] * sp["bd"][b] / (ta[a] * tc[a] * tb[b] * td[b])
+        cross = sp["ad"][a] * sp["bc"][b] / (ta[a] * td[a] * tb[b] * tc[b])
+        return np.where(_rng(a, b), f2 * (direct + cross) / 4, 0)
+
+    nab = lensing_normalisation(cmb, ta, tb, LMIN, LMAX, LOUT)
+    ncd = lensing_normalisation(cmb, tc, td, LMIN, LMAX, LOUT)
+    ref = nab * ncd * brute_kernel_sum(cov, LMAX, LMAX, LOUT)
+    assert got[0] == 0
+    np.testing.assert_allclose(got[1:], ref[1:], rtol=1e-6)
+    # identical legs with the filters' own spectra: N0 = N
+    same = nm.lensing_n0(cmb, (ta,) * 4, LMIN, LMAX, LOUT, dict.fromkeys(sp, ta))
+    n_same = lensing_normalisation(cmb, ta, None, LMIN, LMAX, LOUT)
+    np.testing.assert_allclose(same[1:], n_same[1:], rtol=1e-10)

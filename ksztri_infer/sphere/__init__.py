@@ -10,6 +10,8 @@ from .normalisation import (
     gaussian_n0,
     k_n0,
     k_normalisation,
+    lensing_f2_sum,
+    lensing_n0,
     lensing_normalisation,
     quadratic_normalisation,
     source_normalisation,
@@ -17,6 +19,6 @@ from .normalisation import (
 from .quadrature import kernel_integral_1d
 
 __all__ = [
-    "gaussian_n0", "k_n0", "k_normalisation", "lensing_normalisation", "quadratic_normalisation",
-    "source_normalisation", "kernel_integral_1d",
+    "gaussian_n0", "k_n0", "k_normalisation", "lensing_f2_sum", "lensing_n0", "lensing_normalisation",
+    "quadratic_normalisation", "source_normalisation", "kernel_integral_1d",
 ]

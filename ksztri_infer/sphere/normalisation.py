@@ -34,7 +34,8 @@ from .quadrature import kernel_integral_1d
 __all__ = [
     "k_kernels", "source_kernels", "lensing_kernels", "kernel_product", "kernel_swapped",
     "kernel_scaled", "kernel_integral", "quadratic_normalisation", "gaussian_n0",
-    "k_normalisation", "source_normalisation", "lensing_normalisation", "k_n0",
+    "k_normalisation", "source_normalisation", "lensing_normalisation", "k_n0", "lensing_f2_sum",
+    "lensing_n0",
 ]
 
 
@@ -208,38 +209,71 @@ def source_normalisation(cl_tot_a, cl_tot_b, lmin, lmax, Lmax) -> np.ndarray:
     return quadratic_normalisation(g, f, Lmax, int(np.floor(lmax)))
 
 
-def lensing_normalisation(cl_grad, cl_tot_a, cl_tot_b, lmin, lmax, Lmax) -> np.ndarray:
-    """Hu–Okamoto N^φ_L of the TT lensing-potential estimator (L = 0 … Lmax; N_0 = 0):
-    1/N = Σ (2ℓ₁+1)(2ℓ₂+1)/(4π) (3j)² f²/(2 C^A C^B) with f of :func:`lensing_kernels`.
+def lensing_f2_sum(cl_grad, a_l, b_l, Lmax) -> np.ndarray:
+    """Σ_{ℓ₁ℓ₂} (2ℓ₁+1)(2ℓ₂+1)/(4π) (ℓ₁ ℓ₂ L; 0 0 0)² f^φ(ℓ₁, ℓ₂, L)² a_ℓ₁ b_ℓ₂, L = 0 … Lmax.
 
-    Evaluated in spin-1 form, free of the Casimir expansion's cancellation at L ≪ ℓ
-    (``docs/sphere.md``): with ½(Λ + λ₁ − λ₂)(ℓ₁ ℓ₂ L; 0 0 0) = sqrt(Λλ₁)(ℓ₁ ℓ₂ L; 1 0 −1)
-    for even ℓ₁ + ℓ₂ + L, and p = λC²/C^X, i = 1/C^X, s = sqrt(λ) C/C^X per leg,
+    f^φ of :func:`lensing_kernels` (C = ``cl_grad``); ``a_l``, ``b_l`` ℓ-indexed 1D arrays
+    (zero outside the filter range: they set the band-limit). Spin-1 form, free of the
+    Casimir expansion's cancellation at L ≪ ℓ (``docs/sphere.md``): with
+    ½(Λ + λ₁ − λ₂)(ℓ₁ ℓ₂ L; 0 0 0) = sqrt(Λλ₁)(ℓ₁ ℓ₂ L; 1 0 −1) for even ℓ₁ + ℓ₂ + L, and
+    p = λC²a, i = a, s = sqrt(λ) C a (likewise for b),
 
-        1/N_L = Λ/4 Σ_i w_i {[ξ^{pA}_11 ξ^{iB}_00 + ξ^{iA}_00 ξ^{pB}_11 − 2 ξ^{sA}_10 ξ^{sB}_10] d^L_11
-                           + [ξ^{pA}_1−1 ξ^{iB}_00 + ξ^{iA}_00 ξ^{pB}_1−1 + 2 ξ^{sA}_10 ξ^{sB}_10] d^L_1−1}
-    (w_i = 2π × the Gauss–Legendre weights).
+        Σ = Λ/2 Σ_i w_i {[ξ^{pa}_11 ξ^{ib}_00 + ξ^{ia}_00 ξ^{pb}_11 − 2 ξ^{sa}_10 ξ^{sb}_10] d^L_11
+                       + [ξ^{pa}_1−1 ξ^{ib}_00 + ξ^{ia}_00 ξ^{pb}_1−1 + 2 ξ^{sa}_10 ξ^{sb}_10] d^L_1−1}
+
+    (w_i = 2π × the Gauss–Legendre weights, ξ^x_{1s} = Σ (2ℓ+1)/(4π) x_ℓ d^ℓ_{1s}).
     """
     from . import quadrature as q
 
     Lmax = _check_Lmax(Lmax)
-    lo, hi, ia, ib = _legs(cl_tot_a, cl_tot_b, lmin, lmax)
+    a = _spectrum(a_l, "a_l", np.asarray(a_l).size - 1)
+    b = _spectrum(b_l, "b_l", np.asarray(b_l).size - 1)
+    hi = max(a.size, b.size) - 1
     c = _spectrum(cl_grad, "cl_grad", hi)
     ell = np.arange(hi + 1, dtype=float)
     lam = ell * (ell + 1)
     theta, w = q.gl_nodes(q.n_nodes(hi, hi, Lmax))
     nth = q.sht_threads()
     legs = []
-    for inv in (ia,) if cl_tot_b is None else (ia, ib):
-        s10, _, _ = q.spin1_correlations(np.sqrt(lam) * c * inv, theta, nth)
-        _, p11, p1m1 = q.spin1_correlations(lam * c**2 * inv, theta, nth)
-        legs.append((q.correlation(inv, theta, nth), s10, p11, p1m1))
+    for x in (a,) if b is a else (a, b):
+        n = x.size
+        s10, _, _ = q.spin1_correlations(np.sqrt(lam[:n]) * c[:n] * x, theta, nth)
+        _, p11, p1m1 = q.spin1_correlations(lam[:n] * c[:n] ** 2 * x, theta, nth)
+        legs.append((q.correlation(x, theta, nth), s10, p11, p1m1))
     (i_a, s_a, p11_a, p1m1_a), (i_b, s_b, p11_b, p1m1_b) = legs[0], legs[-1]
     g11 = p11_a * i_b + i_a * p11_b - 2 * s_a * s_b
     g1m1 = p1m1_a * i_b + i_a * p1m1_b + 2 * s_a * s_b
     big_l = np.arange(Lmax + 1, dtype=float)
-    inv_n = big_l * (big_l + 1) / 4 * q.spin1_project(g11, g1m1, theta, w, Lmax, nth)
-    return _inverse(inv_n, zero_monopole=True)
+    return big_l * (big_l + 1) / 2 * q.spin1_project(g11, g1m1, theta, w, Lmax, nth)
+
+
+def lensing_normalisation(cl_grad, cl_tot_a, cl_tot_b, lmin, lmax, Lmax) -> np.ndarray:
+    """Hu–Okamoto N^φ_L of the TT lensing-potential estimator (L = 0 … Lmax; N_0 = 0):
+    1/N = Σ (2ℓ₁+1)(2ℓ₂+1)/(4π) (3j)² f²/(2 C^A C^B) with f of :func:`lensing_kernels`,
+    in the spin-1 form of :func:`lensing_f2_sum` (the Casimir-form kernels lose all
+    precision at L ≲ 5 for ℓ ~ 4000: ``docs/sphere.md``)."""
+    _, _, ia, ib = _legs(cl_tot_a, cl_tot_b, lmin, lmax)
+    return _inverse(0.5 * lensing_f2_sum(cl_grad, ia, ib, Lmax), zero_monopole=True)
+
+
+def lensing_n0(cl_grad, cl_tot, lmin, lmax, Lmax, spectra) -> np.ndarray:
+    """Gaussian N0 of ⟨φ̂^{AB} φ̂^{CD*}⟩ (L = 0 … Lmax) in the spin-1 form: with f symmetric,
+
+        N0 = N^{AB} N^{CD} Σ (...)(3j)² f² [C^{AC}_ℓ₁ C^{BD}_ℓ₂/(C^A C^C)_ℓ₁ (C^B C^D)_ℓ₂
+                                          + C^{AD}_ℓ₁ C^{BC}_ℓ₂/(C^A C^D)_ℓ₁ (C^B C^C)_ℓ₂]/4.
+
+    ``cl_tot`` = the four filters' C^tot (A, B, C, D); ``spectra`` a dict of the true
+    ``ac``, ``bd``, ``ad``, ``bc`` cross-spectra (μK²).
+    """
+    lo, hi = _ell_range(lmin, lmax)
+    inv = [_inv_tot(t, f"cl_tot[{i}]", lo, hi) for i, t in enumerate(cl_tot)]
+    s = {k: _spectrum(spectra[k], f"spectra[{k!r}]", hi) for k in ("ac", "bd", "ad", "bc")}
+    ia, ib, ic, id_ = inv
+    direct = lensing_f2_sum(cl_grad, s["ac"] * ia * ic, s["bd"] * ib * id_, Lmax)
+    cross = lensing_f2_sum(cl_grad, s["ad"] * ia * id_, s["bc"] * ib * ic, Lmax)
+    nab = _inverse(0.5 * lensing_f2_sum(cl_grad, ia, ib, Lmax), zero_monopole=True)
+    ncd = _inverse(0.5 * lensing_f2_sum(cl_grad, ic, id_, Lmax), zero_monopole=True)
+    return nab * ncd * (direct + cross) / 4
 
 
 def k_n0(cl_pksz, cl_tot, lmin, lmax, Lmax, spectra=None) -> np.ndarray:
