@@ -56,3 +56,27 @@ def test_help_lists_commands(capsys):
     with pytest.raises(SystemExit):
         main(["--help"])
     assert "bench" in capsys.readouterr().out
+
+
+def test_bench_curved_json_keys(capsys, monkeypatch):
+    """``--curved``: the SHT-unit keys next to the flat keys, in one run (tiny footprint)."""
+    pytest.importorskip("ksztri_infer.sphere.geometry")
+    from pathlib import Path
+
+    import ksztri_infer.benchmarks as bench_pkg
+
+    # the checkout's benchmarks/ (an editable install elsewhere maps the package to its own)
+    monkeypatch.setattr(bench_pkg, "__path__", [str(Path(__file__).parents[1] / "benchmarks"),
+                                                *bench_pkg.__path__])
+    rc = main(["bench", "--curved", "--grid", "128", "--res", "4.0", "--lmin", "100", "--lmax", "200",
+               "--Lmax", "100", "--footprint", "-5", "5", "-5", "5", "--norm-lmax", "300",
+               "--repeats", "1", "--json"])
+    assert rc == 0
+    res = json.loads(capsys.readouterr().out)
+    assert res["grid"] == [128, 128] and res["k_reconstruction"]["transforms"] == 2  # the flat keys
+    for key in ("sht_unit_seconds", "k_recon_sht_units", "k_split_set_sht_units", "k_norm_seconds"):
+        assert res[key] > 0 and res[key] == res["curved"][key]
+    cur = res["curved"]
+    assert cur["footprint_deg"] == {"dec": [-5.0, 5.0], "ra": [-5.0, 5.0]}
+    assert cur["norm_lmax"] == 300 and cur["Lmax"] == 100
+    assert cur["k_recon_sht_units"] == pytest.approx(cur["k_recon_seconds"] / cur["sht_unit_seconds"])
