@@ -13,6 +13,7 @@ estimator integral. A second backend (curved sky) adds its own case (e.g. all (�
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 from typing import Callable
 
 import numpy as np
@@ -22,6 +23,7 @@ from ksztri_infer.estimator import kernels as kn
 from ksztri_infer.flatsky import FlatSkyGeometry
 from ksztri_infer.harmonic import HarmonicBackend, is_backend
 from ksztri_infer.seeding import stream
+from ksztri_infer.sphere import CarGeometry
 
 
 @dataclass
@@ -34,6 +36,14 @@ class Case:
     areas (for w_n); ``fmask_full(g, lx_cut, ly_cut)``: the Fourier-mode mask on the full
     modes, in ``full_modes`` order; ``kernel_ref(work, fa, fb, xa, xb, Lmax)`` → (selected
     modes, values): ∫ d²l/(2π)² a(l) x_a(l) b(L−l) x_b(L−l) by a direct sum.
+    ``random_map(g, seed)``: a test map (flat: white noise; sphere: band-limited, so that
+    transforms round-trip); ``filter_ref(g, m, cl)``: the map filtered by ``cl`` on every
+    mode; ``integrate_norm(g)``: the denominator of ``integrate``'s mode sum (flat A, sphere
+    4π); ``check_estimator_grid(g, lmax, Lmax)``: the grid's alias-free condition;
+    ``fieldless_is_integral``: whether ``combine_legs`` of fieldless legs is the kernel
+    integral itself (flat; the sphere's pole-delta legs give √((2L+1)/4π) I_L at M = 0,
+    tested in ``tests/test_sphere_backend.py``). A backend whose ``fmask_full`` is None has
+    no Fourier-mode mask of its harmonic array (``fourier_mask`` raises ValueError).
     """
 
     name: str
@@ -44,6 +54,11 @@ class Case:
     fmask_full: Callable
     kernel_ref: Callable
     norm: Callable
+    random_map: Callable = None
+    filter_ref: Callable = None
+    integrate_norm: Callable = None
+    check_estimator_grid: Callable = None
+    fieldless_is_integral: bool = True
 
 
 # ------------------------------------------------------------------ flat oracles
@@ -94,13 +109,144 @@ def _flat_kernel_ref(work, fa, fb, xa, xb, Lmax):
     return sel, out
 
 
+def _flat_random_map(g, seed):
+    return np.random.default_rng(seed).standard_normal(g.shape)
+
+
+def _flat_filter_ref(g, m, cl):
+    ell, _ = _flat_full_modes(g, m)
+    full = np.fft.fft2(m) * np.interp(ell, np.arange(cl.size), cl, right=0.0).reshape(g.shape)
+    return np.fft.ifft2(full).real
+
+
+def _flat_check_estimator_grid(g, lmax, Lmax):
+    w = g.estimator_grid(lmax, Lmax)
+    assert w.nyquist >= lmax + 0.5 * Lmax and np.isclose(w.area, g.area, rtol=1e-12)
+    assert g.estimator_grid(lmax, Lmax, crop=False) is g
+    assert g.estimator_grid(0.9 * g.nyquist, 0.9 * g.nyquist, crop=False).nyquist >= 1.35 * g.nyquist
+
+
 FLAT = dict(full_modes=_flat_full_modes, harm_ref=_flat_harm_ref,
             pixel_weights=lambda g: np.ones(g.shape), fmask_full=_flat_fmask_full,
-            kernel_ref=_flat_kernel_ref, norm=lambda g: g.area)
+            kernel_ref=_flat_kernel_ref, norm=lambda g: g.area, random_map=_flat_random_map,
+            filter_ref=_flat_filter_ref, integrate_norm=lambda g: g.area,
+            check_estimator_grid=_flat_check_estimator_grid)
+
+
+# ---------------------------------------------------------------- sphere oracles
+def _fejer1_weights(n):
+    """Fejér's first rule on θ_k = (k + ½)π/n for ∫_{-1}^{1} f(μ) dμ (exact for degree < n)."""
+    theta = (np.arange(n) + 0.5) * np.pi / n
+    j = np.arange(1, n // 2 + 1)
+    terms = np.cos(2 * j[:, None] * theta[None, :]) / (4 * j[:, None] ** 2 - 1)
+    return 2.0 / n * (1 - 2 * np.sum(terms, axis=0))
+
+
+@lru_cache(maxsize=8)
+def _ylm(shape, dec_ra, lmax):
+    """(ℓ, m, Y_ℓm) for m ≥ 0 in healpy order at the pixel centres, (nalm, npix), by scipy."""
+    from scipy.special import sph_harm_y
+
+    dec, ra = (np.radians(np.asarray(a)) for a in dec_ra)
+    D, R = np.meshgrid(dec, ra, indexing="ij")
+    ell = np.concatenate([np.arange(m, lmax + 1) for m in range(lmax + 1)])
+    em = np.concatenate([np.full(lmax + 1 - m, m) for m in range(lmax + 1)])
+    theta, phi = (np.pi / 2 - D).ravel()[None, :], R.ravel()[None, :]
+    return ell, em, sph_harm_y(ell[:, None], em[:, None], theta, phi)
+
+
+def _sph_ylm(g, lmax=None):
+    dec, ra = g.dec_ra()
+    return _ylm(tuple(g.shape), (tuple(dec), tuple(ra)), g.lmax if lmax is None else lmax)
+
+
+def _sph_quad_weights(g):
+    """Full-sky Fejér-1 ring weights × 2π/nφ, in the map's row order (by declination)."""
+    dec, _ = g.dec_ra()
+    w = _fejer1_weights(g.shape[0]) * 2 * np.pi / g.shape[1]  # by θ, north first
+    return w[np.argsort(np.argsort(-dec))]
+
+
+def _sph_harm_ref(g, m, lmax=None):
+    _, _, y = _sph_ylm(g, lmax)
+    wm = (_sph_quad_weights(g)[:, None] * np.asarray(m)).ravel()
+    return np.conj(y) @ wm
+
+
+def _sph_synth(g, a, lmax=None):
+    _, em, y = _sph_ylm(g, lmax)
+    return ((np.where(em == 0, 1.0, 2.0) * a) @ y).real.reshape(g.shape)
+
+
+def _sph_full_modes(g, m):
+    ell, em, _ = _sph_ylm(g)
+    a = _sph_harm_ref(g, m)
+    neg = em > 0
+    return (np.concatenate([ell, ell[neg]]).astype(float),
+            np.concatenate([a, (-1.0) ** em[neg] * np.conj(a[neg])]))
+
+
+def _sph_random_map(g, seed):
+    ell, em, _ = _sph_ylm(g)
+    rng = np.random.default_rng(seed)
+    a = rng.standard_normal(ell.size) + 1j * rng.standard_normal(ell.size)
+    return _sph_synth(g, np.where(em == 0, a.real, a))
+
+
+def _sph_filter_ref(g, m, cl):
+    ell, _, _ = _sph_ylm(g)
+    return _sph_synth(g, _sph_harm_ref(g, m) * np.interp(ell, np.arange(cl.size), cl, right=0.0))
+
+
+def _sph_pixel_weights(g):
+    dec, _ = g.dec_ra()
+    dd, dra = (np.radians(abs(c)) for c in g.wcs.wcs.cdelt[::-1])
+    d = np.radians(dec)
+    ring = dra * (np.sin(np.minimum(d + dd / 2, np.pi / 2)) - np.sin(np.maximum(d - dd / 2, -np.pi / 2)))
+    return np.repeat(ring[:, None], g.shape[1], axis=1)
+
+
+def _sph_kernel_ref(work, fa, fb, xa, xb, Lmax):
+    """No fields: the brute-force Wigner-3j sum (log-gamma closed form); fields: a_LM of the
+    product of the two legs on a fine full-sky grid, by brute-force Y_ℓm sums with Fejér-1
+    weights (exact: more rows than the integrand's degree 2 lmax + Lmax)."""
+    from sphere_helpers import brute_kernel_sum
+
+    Lmax = int(Lmax)
+    sel = work.lmap <= Lmax
+    out = np.zeros(work.hshape, complex)
+    if xa is None:
+        il = brute_kernel_sum(lambda l1, l2, L: fa[l1] * fb[l2], fa.size - 1, fb.size - 1, Lmax)
+        out[sel] = il[work.lmap[sel].astype(int)]
+        return sel, out
+    fine = CarGeometry.from_footprint(10800 / (2 * work.lmax + Lmax + 2), lmax=work.lmax)
+    ell, _, _ = _sph_ylm(fine)
+    pa = np.interp(ell, np.arange(fa.size), fa, right=0.0)
+    pb = np.interp(ell, np.arange(fb.size), fb, right=0.0)
+    prod = _sph_synth(fine, pa * xa) * _sph_synth(fine, pb * xb)
+    out[sel] = _sph_harm_ref(fine, prod, Lmax)
+    return sel, out
+
+
+def _sph_check_estimator_grid(g, lmax, Lmax):
+    w = g.estimator_grid(lmax, Lmax)
+    assert w.lmax >= lmax and w.out_lmax == int(np.ceil(Lmax)) and w.pixel_nyquist >= 2 * lmax + Lmax + 1
+    assert w.fullsky and np.isclose(w.footprint_area_sr, g.footprint_area_sr, rtol=1e-12)
+    assert g.estimator_grid(lmax, Lmax, crop=False) is g
+    big = g.estimator_grid(0.9 * g.nyquist, 0.9 * g.nyquist, crop=False)
+    assert big is not g and big.pixel_nyquist >= 2.7 * g.nyquist + 1 and big.out_lmax >= 0.9 * g.nyquist
+
+
+SPHERE = dict(full_modes=_sph_full_modes, harm_ref=_sph_harm_ref, pixel_weights=_sph_pixel_weights,
+              fmask_full=None, kernel_ref=_sph_kernel_ref, norm=lambda g: 1.0,
+              random_map=_sph_random_map, filter_ref=_sph_filter_ref,
+              integrate_norm=lambda g: 4 * np.pi, check_estimator_grid=_sph_check_estimator_grid,
+              fieldless_is_integral=False)
 
 CASES = [
     Case("flat-square-pixels", lambda: FlatSkyGeometry((36, 40), 4.0), **FLAT),
     Case("flat-odd-nx-rect-pixels", lambda: FlatSkyGeometry((30, 27), (3.0, 4.5)), **FLAT),
+    Case("sphere-car-fullsky", lambda: CarGeometry.from_footprint(10800 / 50, lmax=24), **SPHERE),
 ]
 
 
@@ -114,10 +260,6 @@ def _cl(lmax, slope=2.0, knee=800.0):
     cl = 1e-3 * (1 + (knee / np.maximum(ell, 1.0)) ** slope)
     cl[0] = 0.0
     return cl
-
-
-def _random_map(g, seed):
-    return np.random.default_rng(seed).standard_normal(g.shape)
 
 
 def _edges(g, n=6):
@@ -149,7 +291,7 @@ def test_the_backend_implements_the_protocol(case):
 
 def test_transforms_against_the_direct_transform(case):
     g = case.make()
-    m = _random_map(g, 1)
+    m = case.random_map(g, 1)
     h = g.map2harm(m)
     assert h.shape == tuple(g.hshape)
     assert np.allclose(h, case.harm_ref(g, m), rtol=1e-12, atol=1e-12 * np.abs(h).max())
@@ -180,18 +322,16 @@ def test_spectrum_on_grid_and_filtering_against_explicit_multiplication(case):
     gauss = g.spectrum_on_grid(lambda ell: np.exp(-0.5 * (ell / 900.0) ** 2))
     assert np.array_equal(gauss, np.exp(-0.5 * (g.lmap / 900.0) ** 2))
     # filtering by a 1D spectrum = multiplying every full-plane mode by it
-    m = _random_map(g, 2)
+    m = case.random_map(g, 2)
     got = g.harm2map(g.filter_harm(g.map2harm(m), cl))
-    ell, _ = case.full_modes(g, m)
-    full = np.fft.fft2(m) * np.interp(ell, np.arange(cl.size), cl, right=0.0).reshape(g.shape)
-    assert np.allclose(got, np.fft.ifft2(full).real, rtol=0, atol=1e-12 * np.abs(got).max())
+    assert np.allclose(got, case.filter_ref(g, m, cl), rtol=0, atol=1e-12 * np.abs(got).max())
     h = g.map2harm(m)
     assert np.array_equal(g.filter_harm(h, cl), h * on)
 
 
 def test_binned_cross_power_and_mode_counts_against_brute_force(case):
     g = case.make()
-    ma, mb = _random_map(g, 3), _random_map(g, 4)
+    ma, mb = case.random_map(g, 3), case.random_map(g, 4)
     edges = _edges(g)
     ell, a = case.full_modes(g, ma)
     _, b = case.full_modes(g, mb)
@@ -213,17 +353,21 @@ def test_integrate_against_a_direct_sum(case):
     g = case.make()
     cl = _cl(int(0.8 * g.lmap.max()))
     ell, _ = case.full_modes(g, np.zeros(g.shape))
-    direct = np.sum(np.interp(ell, np.arange(cl.size), cl, right=0.0)) / case.norm(g)
+    direct = np.sum(np.interp(ell, np.arange(cl.size), cl, right=0.0)) / case.integrate_norm(g)
     assert np.isclose(g.integrate(g.spectrum_on_grid(cl)), direct, rtol=1e-12)
 
 
 def test_fourier_mask_against_the_stripes_of_the_full_plane(case):
     g = case.make()
+    if case.fmask_full is None:  # a map-space operation on this backend
+        with pytest.raises(ValueError, match="apply_fourier_mask"):
+            g.fourier_mask()
+        return
     lx_cut, ly_cut = 1.5 * g.fundamental[1], 2.5 * g.fundamental[0]
     fm = g.fourier_mask(lx_cut, ly_cut)
     assert fm.dtype == bool and fm.shape == tuple(g.hshape) and fm.any() and not fm.all()
     edges = _edges(g)
-    ma = _random_map(g, 5)
+    ma = case.random_map(g, 5)
     ell, a = case.full_modes(g, ma)
     keep = case.fmask_full(g, lx_cut, ly_cut)
     counts, sums = _brute_binned(ell, np.abs(a) ** 2 / case.norm(g), edges, keep)
@@ -302,11 +446,7 @@ def test_resampling_keeps_the_modes_it_can_hold(case):
 
 def test_estimator_grid_is_alias_free(case):
     g = case.make()
-    lmax, Lmax = 0.4 * g.nyquist, 0.3 * g.nyquist
-    w = g.estimator_grid(lmax, Lmax)
-    assert w.nyquist >= lmax + 0.5 * Lmax and np.isclose(w.area, g.area, rtol=1e-12)
-    assert g.estimator_grid(lmax, Lmax, crop=False) is g
-    assert g.estimator_grid(0.9 * g.nyquist, 0.9 * g.nyquist, crop=False).nyquist >= 1.35 * g.nyquist
+    case.check_estimator_grid(g, 0.4 * g.nyquist, 0.3 * g.nyquist)
 
 
 def _factors(work, lmax):
@@ -331,8 +471,8 @@ def test_leg_maps_and_combine_legs_against_a_direct_sum(case):
     lmax, Lmax = 0.35 * g.nyquist, 0.25 * g.nyquist
     work = g.estimator_grid(lmax, Lmax)
     fa, fb, pa, pb = _factors(work, lmax)
-    x = work.map2harm(_random_map(work, 7))
-    y = work.map2harm(_random_map(work, 8))
+    x = work.map2harm(case.random_map(work, 7))
+    y = work.map2harm(case.random_map(work, 8))
     maps_a = work.leg_maps([pa], x)
     maps_b = work.leg_maps([pb], y)
     assert np.allclose(maps_a[pa.key], work.harm2map(pa.values * x), rtol=0, atol=1e-13)
@@ -343,8 +483,9 @@ def test_leg_maps_and_combine_legs_against_a_direct_sum(case):
     # without fields the combination is the kernel's integral; a cache is filled, not rebuilt
     cache = work.leg_maps([pa])
     assert work.leg_maps([pa], cache=cache) is cache
-    assert np.allclose(work.combine_legs(kernel, cache, work.leg_maps([pb])).real,
-                       work.kernel_integral(kernel), rtol=0, atol=1e-14)
+    if case.fieldless_is_integral:
+        assert np.allclose(work.combine_legs(kernel, cache, work.leg_maps([pb])).real,
+                           work.kernel_integral(kernel), rtol=0, atol=1e-14)
     # compact outputs: the same modes
     modes = work.compact_modes(Lmax)
     low = work.lmap <= Lmax
@@ -360,13 +501,13 @@ def test_binning_of_compact_vectors(case):
     modes = g.compact_modes(l_cut)
     edges = np.linspace(1.5 * max(g.fundamental), l_cut, 5)
     b = g.binner(edges)
-    p = g.power(g.map2harm(_random_map(g, 9)))
+    p = g.power(g.map2harm(case.random_map(g, 9)))
     assert np.allclose(b.on_modes(modes).bin(modes.take(p)), b.bin(p), rtol=1e-13)
 
 
 def test_smooth_power_keeps_constants_and_sigma_zero(case):
     g = case.make()
-    p = g.power(g.map2harm(_random_map(g, 10)))
+    p = g.power(g.map2harm(case.random_map(g, 10)))
     assert np.allclose(g.smooth_power(np.full(g.hshape, 3.0), 2.0), 3.0, rtol=1e-13)
     assert np.allclose(g.smooth_power(p, 0.0), p)
     s = g.smooth_power(p, 2.0)

@@ -5,3 +5,7 @@ maps on the sphere (full sky or a band of declination and right ascension), with
 healpy ordering and the quadratic estimators' normalisations and N0 from the exact
 full-sky (Wigner-3j) expressions, evaluated by Gauss–Legendre quadrature.
 """
+
+from .geometry import CarGeometry
+
+__all__ = ["CarGeometry"]

@@ -1,0 +1,121 @@
+"""ℓ binning and compact low-ℓ mode vectors of alm arrays (``docs/sphere.md``, "Backend").
+
+The protocol's :class:`~ksztri_infer.harmonic.LBinner`, ``CompactBinning`` and
+``ModeSubset`` for alms in healpy ordering: every alm is weighted by its multiplicity (1
+for m = 0, 2 for m > 0), so a bin's mean is over all 2ℓ+1 values of m and its count is
+Σ_ℓ (2ℓ+1) over the bin.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from . import alm as almlib
+
+__all__ = ["AlmBinner", "CompactAlmBinning", "AlmModes"]
+
+
+@dataclass(frozen=True, eq=False)
+class AlmBinner:
+    """Means of real alm-grid fields in ``edges[i] ≤ ℓ < edges[i+1]`` (``mode_mask``: a
+    boolean alm array; False leaves the mode out of every bin)."""
+
+    geometry: Any
+    edges: np.ndarray
+    mode_mask: np.ndarray | None = None
+
+    def __post_init__(self):
+        edges = np.asarray(self.edges, dtype=float)
+        if edges.ndim != 1 or edges.size < 2 or np.any(np.diff(edges) <= 0):
+            raise ValueError(f"bin edges must be a strictly increasing 1D array, got {self.edges!r}")
+        object.__setattr__(self, "edges", edges)
+        lmap = self.geometry.lmap
+        idx = np.digitize(lmap, edges) - 1
+        sel = (lmap >= edges[0]) & (lmap < edges[-1])
+        if self.mode_mask is not None:
+            mm = np.asarray(self.mode_mask, dtype=bool)
+            if mm.shape != tuple(self.geometry.hshape):
+                raise ValueError(f"mode_mask has shape {mm.shape}, expected {tuple(self.geometry.hshape)}")
+            sel &= mm
+        w = self.geometry.multiplicity[sel]
+        object.__setattr__(self, "_sel", sel)
+        object.__setattr__(self, "_idx", idx[sel])
+        object.__setattr__(self, "_w", w)
+        counts = np.bincount(idx[sel], weights=w, minlength=edges.size - 1)
+        object.__setattr__(self, "counts", counts)
+        lsum = np.bincount(idx[sel], weights=w * lmap[sel], minlength=edges.size - 1)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            object.__setattr__(self, "mode_centers", lsum / counts)
+
+    @property
+    def centers(self) -> np.ndarray:
+        """Arithmetic bin centres."""
+        return 0.5 * (self.edges[1:] + self.edges[:-1])
+
+    @property
+    def nbins(self) -> int:
+        return self.edges.size - 1
+
+    def bin(self, field: np.ndarray) -> np.ndarray:
+        """Multiplicity-weighted mean of a real alm-grid field per bin (NaN when empty)."""
+        s = np.bincount(self._idx, weights=self._w * np.asarray(field)[self._sel], minlength=self.nbins)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return s / self.counts
+
+    def spectrum(self, ha: np.ndarray, hb: np.ndarray | None = None) -> np.ndarray:
+        """Binned cross-power Re[a b*]."""
+        return self.bin(self.geometry.power(ha, hb))
+
+    def on_modes(self, modes: AlmModes) -> CompactAlmBinning:
+        """This binning for compact vectors of ``modes`` (modes outside it are in no bin)."""
+        n = self.geometry.hshape[0]
+        idx_full = np.full(n, -1)
+        idx_full[self._sel] = self._idx
+        w_full = np.zeros(n)
+        w_full[self._sel] = self._w
+        idx, w = modes.take(idx_full), modes.take(w_full)
+        sel = idx >= 0
+        return CompactAlmBinning(sel, idx[sel], w[sel], self.counts)
+
+
+@dataclass(frozen=True, eq=False)
+class CompactAlmBinning:
+    """:meth:`AlmBinner.bin` for compact vectors (the full binner's counts normalise)."""
+
+    sel: np.ndarray
+    idx: np.ndarray
+    w: np.ndarray
+    counts: np.ndarray
+
+    def bin(self, values: np.ndarray) -> np.ndarray:
+        s = np.bincount(self.idx, weights=self.w * np.asarray(values)[self.sel], minlength=self.counts.size)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return s / self.counts
+
+
+class AlmModes:
+    """The alms with ℓ ≤ ``l_cut`` of a geometry, in healpy order: the compact vector *is*
+    the alm array of band-limit ``lmax_out`` = ⌊l_cut⌋ (``combine_legs`` computes it with
+    one map2alm at that band-limit)."""
+
+    def __init__(self, geometry, l_cut: float):
+        self.geometry = geometry
+        self.l_cut = float(l_cut)
+        self.lmax_out = min(int(np.floor(self.l_cut + 1e-9)), int(geometry.lmax))
+        if self.lmax_out < 0:
+            raise ValueError(f"no alm has ℓ ≤ {l_cut}")
+        self.index = almlib.transfer_index(self.lmax_out, geometry.lmax)[0]
+        self.size = int(self.index.size)
+
+    def take(self, harm: np.ndarray) -> np.ndarray:
+        """The compact modes of an alm-grid array."""
+        return np.asarray(harm)[self.index]
+
+    def expand(self, compact: np.ndarray) -> np.ndarray:
+        """A compact vector on the full alm grid (zero elsewhere)."""
+        out = np.zeros(self.geometry.hshape, dtype=np.result_type(compact, complex))
+        out[self.index] = compact
+        return out
