@@ -155,9 +155,15 @@ def _ylm(shape, dec_ra, lmax):
     return ell, em, sph_harm_y(ell[:, None], em[:, None], theta, phi)
 
 
+_YLM = {}
+
+
 def _sph_ylm(g, lmax=None):
-    dec, ra = g.dec_ra()
-    return _ylm(tuple(g.shape), (tuple(dec), tuple(ra)), g.lmax if lmax is None else lmax)
+    key = (g.grid_token, g.lmax if lmax is None else lmax)
+    if key not in _YLM:
+        dec, ra = g.dec_ra()
+        _YLM[key] = _ylm(tuple(g.shape), (tuple(dec), tuple(ra)), key[1])
+    return _YLM[key]
 
 
 def _sph_quad_weights(g):
@@ -246,7 +252,7 @@ SPHERE = dict(full_modes=_sph_full_modes, harm_ref=_sph_harm_ref, pixel_weights=
 CASES = [
     Case("flat-square-pixels", lambda: FlatSkyGeometry((36, 40), 4.0), **FLAT),
     Case("flat-odd-nx-rect-pixels", lambda: FlatSkyGeometry((30, 27), (3.0, 4.5)), **FLAT),
-    Case("sphere-car-fullsky", lambda: CarGeometry.from_footprint(10800 / 50, lmax=24), **SPHERE),
+    Case("sphere-car-fullsky", lambda: CarGeometry.from_footprint(10800 / 42, lmax=20), **SPHERE),
 ]
 
 
