@@ -108,6 +108,13 @@ def test_geometry_from_a_map_and_bad_inputs():
     m = enmap.zeros(g.shape, g.wcs)
     assert CarGeometry.from_map(m).same_grid(g) and CarGeometry(m.shape, m.wcs).grid_key == g.grid_key
     assert "lmax=359" in g.grid_token and CarGeometry(g.shape, g.wcs, 100).grid_key != g.grid_key
+    # a Clenshaw–Curtis full-sky map from elsewhere (pole rows) is full sky too: exact 2d transforms
+    shape, wcs = enmap.fullsky_geometry(res=np.pi / 40, variant="cc")
+    cc = CarGeometry(shape, wcs)
+    assert cc.fullsky and cc.lmax == 39 and cc.footprint_area_sr == pytest.approx(4 * np.pi, rel=1e-12)
+    h = cc.gaussian_harm(np.ones(40), stream(2, "cc"))
+    assert np.abs(cc.map2harm(cc.harm2map(h)) - h).max() < 1e-12
+    assert cc.resampled(20).fullsky
     with pytest.raises(ValueError, match="whole number of rows"):
         CarGeometry.from_footprint(7.0)
     with pytest.raises(ValueError, match="exceeds"):

@@ -38,12 +38,11 @@ def alm_index(ell, m, lmax: int) -> np.ndarray:
 @lru_cache(maxsize=16)
 def _lm(lmax: int):
     lmax = int(lmax)
-    n = nalm(lmax)
-    # block m starts at index(m, m) and holds ℓ = m … lmax: the m of every index by searchsorted
-    starts = alm_index(np.arange(lmax + 1), np.arange(lmax + 1), lmax) - np.arange(lmax + 1)
-    idx = np.arange(n)
-    m = np.searchsorted(starts + np.arange(lmax + 1), idx, side="right") - 1
-    ell = idx - starts[m]
+    # block m holds ℓ = m … lmax (lmax + 1 − m entries) and starts at index(m, m)
+    ms = np.arange(lmax + 1)
+    counts = lmax + 1 - ms
+    m = np.repeat(ms, counts)
+    ell = np.arange(nalm(lmax)) - np.repeat(alm_index(ms, ms, lmax) - ms, counts)
     for a in (ell, m):
         a.setflags(write=False)
     return ell, m
@@ -54,18 +53,24 @@ def lm_arrays(lmax: int) -> tuple[np.ndarray, np.ndarray]:
     return _lm(int(lmax))
 
 
+@lru_cache(maxsize=16)
 def multiplicity(lmax: int) -> np.ndarray:
-    """Modes each alm stands for: 1 for m = 0, 2 for m > 0 (m and −m); float, read-only."""
+    """Modes each alm stands for: 1 for m = 0, 2 for m > 0 (m and −m); float, read-only, cached."""
     out = np.where(lm_arrays(lmax)[1] == 0, 1.0, 2.0)
     out.setflags(write=False)
     return out
 
 
+@lru_cache(maxsize=16)
 def transfer_index(lmax_from: int, lmax_to: int) -> tuple[np.ndarray, np.ndarray]:
-    """(target indices, source indices) of the (ℓ, m) both band-limits hold (ℓ ≤ min)."""
-    ell, m = lm_arrays(lmax_to)
+    """(target indices, source indices) of the (ℓ, m) both band-limits hold (ℓ ≤ min);
+    read-only, cached."""
+    ell, m = lm_arrays(int(lmax_to))
     keep = np.nonzero(ell <= int(lmax_from))[0]
-    return keep, alm_index(ell[keep], m[keep], lmax_from)
+    src = alm_index(ell[keep], m[keep], int(lmax_from))
+    for a in (keep, src):
+        a.setflags(write=False)
+    return keep, src
 
 
 def transfer(alm: np.ndarray, lmax_from: int, lmax_to: int) -> np.ndarray:

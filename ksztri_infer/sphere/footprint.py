@@ -109,9 +109,16 @@ def footprint_geometry(nrows: int, dec_range=None, ra_range=None):
 
 
 def is_fullsky(shape, wcs) -> bool:
-    """Whether the rows span 180° of declination and the columns 360° of RA."""
+    """Whether the rows span 180° of declination (Fejer-1: N rows of side 180°/N; or a
+    Clenshaw–Curtis map from elsewhere: N + 1 rows with centres at the poles) and the
+    columns 360° of RA."""
     dy, dx = (abs(float(c)) for c in wcs.wcs.cdelt[::-1])
-    return bool(abs(shape[0] * dy - 180.0) < 1e-6 * dy and abs(shape[1] * dx - 360.0) < 1e-6 * dx)
+    if abs(shape[1] * dx - 360.0) >= 1e-6 * dx:
+        return False
+    if abs(shape[0] * dy - 180.0) < 1e-6 * dy:
+        return True
+    dec = pixel_centres(shape, wcs)[0]
+    return bool(abs((shape[0] - 1) * dy - 180.0) < 1e-6 * dy and abs(abs(dec[0]) - 90.0) < 1e-6 * dy)
 
 
 def footprint_of(shape, wcs):
