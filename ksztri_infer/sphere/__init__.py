@@ -6,6 +6,7 @@ healpy ordering and the quadratic estimators' normalisations and N0 from the exa
 full-sky (Wigner-3j) expressions, evaluated by Gauss–Legendre quadrature.
 """
 
+from .geometry import CarGeometry
 from .normalisation import (
     gaussian_n0,
     k_n0,
@@ -19,6 +20,6 @@ from .normalisation import (
 from .quadrature import kernel_integral_1d
 
 __all__ = [
-    "gaussian_n0", "k_n0", "k_normalisation", "lensing_f2_sum", "lensing_n0", "lensing_normalisation",
-    "quadratic_normalisation", "source_normalisation", "kernel_integral_1d",
+    "CarGeometry", "gaussian_n0", "k_n0", "k_normalisation", "lensing_f2_sum", "lensing_n0",
+    "lensing_normalisation", "quadratic_normalisation", "source_normalisation", "kernel_integral_1d",
 ]
