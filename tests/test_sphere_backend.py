@@ -193,6 +193,18 @@ def test_estimator_grid_products_are_exact_and_the_flat_rule_is_not():
     sel = w.lmap <= Lmax
     np.testing.assert_allclose(got[sel], ref, rtol=0, atol=1e-12 * np.abs(ref).max())
     assert not got[~sel].any()
+    # a band footprint keeps its footprint on the estimator grid (pseudo-alms of the product)
+    band = CarGeometry.from_footprint(10800 / 64, [-30, 30], [330, 30], lmax=30)
+    wb = band.estimator_grid(lmax, Lmax)
+    (d0, d1), (b0, b1) = (lambda d, r: ((d.min(), d.max()), (r.min(), r.max())))(*band.dec_ra())
+    dec_w, ra_w = wb.dec_ra()
+    assert not wb.fullsky and wb.out_lmax == Lmax
+    assert d0 - 2 <= dec_w.min() and dec_w.max() <= d1 + 2 and b0 - 2 <= ra_w.min() and ra_w.max() <= b1 + 2
+    oneb = kn.Factor("1", np.ones(wb.hshape))
+    la, lb = wb.leg_maps([oneb], g.transfer_harm(x, wb)), wb.leg_maps([oneb], g.transfer_harm(y, wb))
+    got_b = wb.combine_legs((kn.Term(oneb, oneb),), la, lb)
+    want_b = _brute_alm(wb, la[oneb.key] * lb[oneb.key], Lmax)
+    np.testing.assert_allclose(got_b[wb.lmap <= Lmax], want_b, rtol=0, atol=1e-12 * np.abs(want_b).max())
     # the flat rule's grid (pixel Nyquist lmax + Lmax/2 + 1) aliases the product
     bad = CarGeometry.from_footprint(10800 / (lmax + Lmax // 2 + 1), lmax=lmax)
     prod = bad.harm2map(g.transfer_harm(x, bad)) * bad.harm2map(g.transfer_harm(y, bad))
