@@ -176,7 +176,7 @@ def _sph_quad_weights(g):
 def _sph_harm_ref(g, m, lmax=None):
     _, _, y = _sph_ylm(g, lmax)
     wm = (_sph_quad_weights(g)[:, None] * np.asarray(m)).ravel()
-    return np.conj(y) @ wm
+    return np.conj(y @ wm)  # wm real: Σ Y* w m without a conjugated copy of Y
 
 
 def _sph_synth(g, a, lmax=None):

@@ -31,7 +31,7 @@ def _brute_alm(g, m, lmax):
     D, R = np.meshgrid(dec, ra, indexing="ij")
     ell, em = almlib.lm_arrays(lmax)
     y = sph_harm_y(ell[:, None], em[:, None], (np.pi / 2 - D).ravel()[None, :], R.ravel()[None, :])
-    return np.conj(y) @ (np.asarray(g.pixel_areas()) * np.asarray(m)).ravel()
+    return np.conj(y @ (np.asarray(g.pixel_areas()) * np.asarray(m)).ravel())
 
 
 # ----------------------------------------------------------------- indexing
