@@ -7,5 +7,19 @@ full-sky (Wigner-3j) expressions, evaluated by Gauss–Legendre quadrature.
 """
 
 from .geometry import CarGeometry
+from .normalisation import (
+    gaussian_n0,
+    k_n0,
+    k_normalisation,
+    lensing_f2_sum,
+    lensing_n0,
+    lensing_normalisation,
+    quadratic_normalisation,
+    source_normalisation,
+)
+from .quadrature import kernel_integral_1d
 
-__all__ = ["CarGeometry"]
+__all__ = [
+    "CarGeometry", "gaussian_n0", "k_n0", "k_normalisation", "lensing_f2_sum", "lensing_n0",
+    "lensing_normalisation", "quadratic_normalisation", "source_normalisation", "kernel_integral_1d",
+]
