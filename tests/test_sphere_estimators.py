@@ -111,9 +111,12 @@ def _tau_spectrum(amp=2e-5, lcut=40.0, lmax=3000):
 
 @pytest.mark.slow
 def test_full_sky_injected_modulation_recovered_with_unit_response():
-    """T = g sqrt(1 + τ) on the full sky: ⟨K̂ τ*⟩/⟨τ τ*⟩ = 1 within 3% (issue 21)."""
+    """T = g sqrt(1 + τ) on the full sky: ⟨K̂ τ*⟩/⟨τ τ*⟩ = 1 within 3% (issue 21).
+
+    K̂ of the same sky unmodulated is subtracted: its mean field and most of its Gaussian
+    noise cancel, so two skies measure the response to well under 1%."""
     lmin, lmax, lout = 1000.0, 1500.0, 100
-    g = CarGeometry.from_footprint(6.9, lmax=int(lmax))
+    g = CarGeometry.from_footprint(6.75, lmax=int(lmax))  # Nyquist 1600
     pk = flat_dl(30.0)
     ctau = _tau_spectrum()
     k = KEstimator(g, pk, pk + white(3.0), lmin, lmax, Lmax=lout)
@@ -125,8 +128,9 @@ def test_full_sky_injected_modulation_recovered_with_unit_response():
         tau_h = g.gaussian_harm(ctau, rng)
         tau = g.harm2map(tau_h)
         assert tau.min() > -1
-        t = g.map2harm(t_map * np.sqrt(1 + tau)) + g.gaussian_harm(white(3.0), rng)
-        kh = k.reconstruct(t)
+        noise = g.gaussian_harm(white(3.0), rng)
+        t = g.map2harm(t_map * np.sqrt(1 + tau)) + noise
+        kh = k.reconstruct(t) - k.reconstruct(g.map2harm(t_map) + noise)
         cross.append(b.spectrum(kh, tau_h))
         auto.append(b.spectrum(tau_h))
     ratio = np.sum(cross, axis=0) / np.sum(auto, axis=0)

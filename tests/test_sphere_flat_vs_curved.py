@@ -43,7 +43,12 @@ def test_n0_flat_patch_equals_full_sky_for_L_from_40():
 @pytest.mark.slow
 def test_injected_modulation_same_response_flat_and_curved():
     """The same CAR patch maps T = g sqrt(1 + τ): K̂×τ / τ×τ agree within 2% between the
-    flat reconstruction (the pixel array as a flat periodic patch) and the curved one."""
+    flat reconstruction (the pixel array as a flat periodic patch) and the curved one.
+
+    K̂ of the unmodulated map is subtracted (the same g and noise): that removes the mean
+    field, which on the sphere is the patch's mask times a constant and leaks into low L
+    through the mask's harmonics (on the periodic flat patch it is a pure monopole), and
+    most of the Gaussian reconstruction noise; what is left is the response to τ."""
     lmin, lmax, lout = 1500.0, 2500.0, 250
     res = 2.0
     car = sphere.CarGeometry.from_footprint(res, dec_range_deg=[-5, 5], ra_range_deg=[-5, 5],
@@ -64,11 +69,12 @@ def test_injected_modulation_same_response_flat_and_curved():
         tau = car.harm2map(car.gaussian_harm(ctau, rng))
         nm = car.harm2map(car.gaussian_harm(white(3.0), rng))
         t = np.asarray(gm * np.sqrt(1 + tau) + nm)
+        t0 = np.asarray(gm + nm)
         tau = np.asarray(tau)
         for key, geo, est, b in (("c", car, k_c, bc), ("f", flat, k_f, bf)):
-            th = geo.map2harm(t)
+            dk = est.reconstruct(geo.map2harm(t)) - est.reconstruct(geo.map2harm(t0))
             tau_h = geo.map2harm(tau)
-            acc[key][0].append(b.spectrum(est.reconstruct(th), tau_h))
+            acc[key][0].append(b.spectrum(dk, tau_h))
             acc[key][1].append(b.spectrum(tau_h))
     ratio = {key: np.sum(v[0], axis=0) / np.sum(v[1], axis=0) for key, v in acc.items()}
     np.testing.assert_allclose(ratio["c"], ratio["f"], rtol=0.02)

@@ -25,7 +25,8 @@ def sky(tmp_path_factory):
     alm = car.gaussian_harm(cl, stream(0, "test", "healpix"))
     m = healpy.alm2map(alm, NSIDE, lmax=LMAX)
     path = tmp_path_factory.mktemp("hp") / "sky.fits"
-    healpy.write_map(str(path), m, nest=True, overwrite=True, dtype=np.float64)
+    # stored in NESTED order: the reader must reorder it to RING
+    healpy.write_map(str(path), healpy.reorder(m, r2n=True), nest=True, overwrite=True, dtype=np.float64)
     return car, alm, m, path
 
 

@@ -88,6 +88,7 @@ def kernel_token(kernel) -> str:
     # lcasimir enters only when set, so the flat estimators' fingerprints are unchanged
     parts = [f"{t.left.name}{t.left.mono}|{t.right.name}{t.right.mono}|{t.lmono}|{t.weight!r}"
              + (f"|c{t.lcasimir}" if getattr(t, "lcasimir", 0) else "")
+             + (f"|d{t.dot}" if getattr(t, "dot", (0, 0)) != (0, 0) else "")
              for t in kernel]
     return ";".join(parts)
 
@@ -229,6 +230,13 @@ class QuadraticEstimator:
     def coupling_kernel(self) -> tuple:  # pragma: no cover - abstract
         raise NotImplementedError
 
+    @property
+    def recon_kernel(self) -> tuple:
+        """The weight kernel as the leg maps are multiplied (default :attr:`weight_kernel`;
+        where that has symbolic ``dot`` powers, their Casimir expansion: map products carry
+        no cancellation worth a spin-1 transform, ``docs/harmonic_backend.md``)."""
+        return self.weight_kernel
+
     # ------------------------------------------------------- normalisation
     def _unit(self, integral: np.ndarray) -> np.ndarray:
         out = np.zeros_like(integral)
@@ -239,7 +247,7 @@ class QuadraticEstimator:
     @cached_property
     def norm_work(self) -> np.ndarray:
         """N^x_L = 1/∫ g^x f^x on the working grid (0 where undefined or L > Lmax)."""
-        return self._unit(self.work.kernel_integral(kn.product(self.weight_kernel, self.coupling_kernel)))
+        return self._unit(kn.integrate(self.work, kn.product(self.weight_kernel, self.coupling_kernel)))
 
     @property
     def norm(self) -> np.ndarray:
@@ -249,7 +257,7 @@ class QuadraticEstimator:
     def response_work(self, coupling) -> np.ndarray:
         """Response of the unit-normalised estimator to a field with mode coupling ``coupling``:
         N^x ∫ g^x f^y, on the working grid."""
-        return self.norm_work * self.work.kernel_integral(kn.product(self.weight_kernel, coupling))
+        return self.norm_work * kn.integrate(self.work, kn.product(self.weight_kernel, coupling))
 
     def response(self, other) -> np.ndarray:
         """Response to another estimator's field (its coupling kernel), on the input grid."""
@@ -266,7 +274,7 @@ class QuadraticEstimator:
     # ------------------------------------------------------- reconstruction
     def leg_factors(self, leg: str):
         """Distinct factors that multiply the map of leg ``'a'`` or ``'b'``."""
-        kernel = self.weight_kernel
+        kernel = self.recon_kernel
         return [t.left for t in kernel] if leg == "a" else [t.right for t in kernel]
 
     def filter_leg(self, t_harm: np.ndarray, leg: str = "a", name: str = "map", cache=None) -> dict:
@@ -281,7 +289,7 @@ class QuadraticEstimator:
         """Unit-response estimate on the working grid from filtered leg maps (0 beyond Lmax:
         the normalisation vanishes there); with ``modes`` (``work.compact_modes(l_cut)``)
         only those modes, as a compact vector (flat: by pruned transforms)."""
-        out = self.work.combine_legs(self.weight_kernel, maps_a, maps_b, modes)
+        out = self.work.combine_legs(self.recon_kernel, maps_a, maps_b, modes)
         out *= self.norm_work if modes is None else modes.take(self.norm_work)
         return out
 
@@ -309,7 +317,7 @@ class QuadraticEstimator:
         s = {k: lg.spectrum(v, f"C{k.upper()}") for k, v in spectra.items()}
         direct = kn.product(self.weight_kernel, kn.scaled(other.weight_kernel, s["ac"], s["bd"]))
         cross = kn.product(self.weight_kernel, kn.scaled(kn.swapped(other.weight_kernel), s["ad"], s["bc"]))
-        return self.work.kernel_integral(direct + cross)
+        return kn.integrate(self.work, direct + cross)
 
     def fingerprint(self) -> str:
         """Hash of everything that defines the estimate (see :class:`Estimator`)."""

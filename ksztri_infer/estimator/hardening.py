@@ -183,7 +183,7 @@ class HardenedEstimator:
                     r[i, j] = r[j, i]
                     continue
                 kern = kn.scaled(kn.product(ei.coupling_kernel, ej.coupling_kernel), ia, ib)
-                r[i, j] = 0.5 * self.work.kernel_integral(kern)
+                r[i, j] = 0.5 * kn.integrate(self.work, kern)
         r = np.moveaxis(r, (0, 1), (-2, -1))
         ok = self._all_defined
         out = np.zeros(self.work.hshape)

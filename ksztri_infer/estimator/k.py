@@ -104,7 +104,7 @@ class KEstimator(QuadraticEstimator):
         if convention == "unit":
             return np.where(norm != 0, 1.0, 0.0)
         if convention == "filter":
-            f = self.work.kernel_integral(self.weight_kernel)
+            f = kn.integrate(self.work, self.weight_kernel)
             f = self.legs.to_input(f).real
             denom = norm * f
         else:

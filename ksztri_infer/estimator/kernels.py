@@ -25,8 +25,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["Factor", "Term", "ONE", "product", "swapped", "scaled", "integrate", "apply", "leg_maps",
-           "combine"]
+__all__ = ["Factor", "Term", "ONE", "product", "swapped", "scaled", "expand_dots", "integrate", "apply",
+           "leg_maps", "combine"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -68,11 +68,15 @@ ONE = Factor("1")
 
 @dataclass(frozen=True, eq=False)
 class Term:
-    """``weight · L_x^lmono[0] L_y^lmono[1] · (L²)^lcasimir · left(l₁) · right(l₂)``.
+    """``weight · L_x^lmono[0] L_y^lmono[1] · (L²)^lcasimir · (L·l₁)^a (L·l₂)^b · left(l₁) right(l₂)``
+    with ``dot = (a, b)``.
 
-    ``lcasimir`` is a power of the Casimir L² (flat: |L|²; sphere: L(L+1)). A backend
-    whose ``kernel_form`` is ``"casimir"`` (the sphere) takes isotropic factors and
-    ``lcasimir`` only; there L·l₁ is written (L² + l₁² − l₂²)/2 (``docs/harmonic_backend.md``).
+    ``lcasimir`` is a power of the Casimir L² (flat: |L|²; sphere: L(L+1)); ``dot`` holds
+    powers of the rotation-invariant dot products, kept symbolic so that a backend can
+    evaluate them without cancellation (the sphere: spin-1 Wigner functions). A backend
+    whose ``kernel_form`` is ``"casimir"`` (the sphere) takes isotropic factors, ``lcasimir``
+    and ``dot`` only; :func:`expand_dots` writes L·l₁ = (L² + l₁² − l₂²)/2
+    (``docs/harmonic_backend.md``, "Kernel forms").
     """
 
     left: Factor
@@ -80,6 +84,7 @@ class Term:
     lmono: tuple[int, int] = (0, 0)
     weight: float = 1.0
     lcasimir: int = 0
+    dot: tuple[int, int] = (0, 0)
 
 
 def product(k1, k2) -> tuple[Term, ...]:
@@ -91,6 +96,7 @@ def product(k1, k2) -> tuple[Term, ...]:
             (a.lmono[0] + b.lmono[0], a.lmono[1] + b.lmono[1]),
             a.weight * b.weight,
             a.lcasimir + b.lcasimir,
+            (a.dot[0] + b.dot[0], a.dot[1] + b.dot[1]),
         )
         for a in k1
         for b in k2
@@ -99,12 +105,37 @@ def product(k1, k2) -> tuple[Term, ...]:
 
 def swapped(kernel) -> tuple[Term, ...]:
     """The kernel with its arguments exchanged, ``k(l₂, l₁)``."""
-    return tuple(Term(t.right, t.left, t.lmono, t.weight, t.lcasimir) for t in kernel)
+    return tuple(Term(t.right, t.left, t.lmono, t.weight, t.lcasimir, t.dot[::-1]) for t in kernel)
 
 
 def scaled(kernel, left: Factor = ONE, right: Factor = ONE) -> tuple[Term, ...]:
     """Multiply every term by ``left(l₁) right(l₂)`` (e.g. spectra in an N0 integral)."""
-    return tuple(Term(t.left * left, t.right * right, t.lmono, t.weight, t.lcasimir) for t in kernel)
+    return tuple(Term(t.left * left, t.right * right, t.lmono, t.weight, t.lcasimir, t.dot)
+                 for t in kernel)
+
+
+def expand_dots(kernel, lam: Factor) -> tuple[Term, ...]:
+    """The kernel with every (L·l₁)^a (L·l₂)^b written in Casimirs, exactly:
+    L·l₁ = (L² + λ₁ − λ₂)/2, L·l₂ = (L² + λ₂ − λ₁)/2, with ``lam`` the factor λ(l) = l²
+    (flat |l|², sphere ℓ(ℓ+1)). The result has ``dot = (0, 0)`` everywhere."""
+    # one dot product as its three Casimir monomials: (weight, L² power, λ₁ power, λ₂ power)
+    one = {0: ((0.5, 1, 0, 0), (0.5, 0, 1, 0), (-0.5, 0, 0, 1)),
+           1: ((0.5, 1, 0, 0), (0.5, 0, 0, 1), (-0.5, 0, 1, 0))}
+    out = []
+    for t in kernel:
+        monos = [(1.0, 0, 0, 0)]
+        for side, power in enumerate(t.dot):
+            for _ in range(power):
+                monos = [(w * v, c + dc, p + dp, q + dq) for (w, c, p, q) in monos
+                         for (v, dc, dp, dq) in one[side]]
+        for w, c, p, q in monos:
+            left, right = t.left, t.right
+            for _ in range(p):
+                left = left * lam
+            for _ in range(q):
+                right = right * lam
+            out.append(Term(left, right, t.lmono, t.weight * w, t.lcasimir + c))
+    return tuple(out)
 
 
 def leg_maps(geometry, factors, field=None, cache=None) -> dict:
@@ -132,5 +163,10 @@ def apply(geometry, kernel, field_a=None, field_b=None) -> np.ndarray:
 
 
 def integrate(geometry, kernel) -> np.ndarray:
-    """Real part of ``∫ d²l/(2π)² k(l, L−l)`` on the harmonic grid: ``geometry.kernel_integral``."""
+    """Real part of ``∫ d²l/(2π)² k(l, L−l)`` on the harmonic grid: ``geometry.kernel_integral``.
+
+    A Casimir-form backend (the sphere) evaluates ``dot`` powers itself (without the
+    cancellation of the expansion); for the others they are expanded here first."""
+    if getattr(geometry, "kernel_form", "cartesian") != "casimir" and any(t.dot != (0, 0) for t in kernel):
+        kernel = expand_dots(kernel, Factor("casimir", geometry.casimir))
     return geometry.kernel_integral(kernel)

@@ -12,10 +12,12 @@ Weights are the optimal ones, g = f / (2 C^A_{l₁} C^B_{l₂}) on [lmin, lmax],
 legs N = 1/R^{xx} with R^{xy} = ∫ f^x f^y / (2 C C) (the Hu–Okamoto normalisation for φ).
 The lensing estimate costs 3 inverse + 2 forward transforms for identical legs.
 
-On a backend whose ``kernel_form`` is ``"casimir"`` (the sphere) the dot products are
-written in Casimirs, L·l₁ = (L² + l₁² − l₂²)/2 (exact on the plane; on the sphere with
-ℓ² → ℓ(ℓ+1) it is the full-sky Hu–Okamoto coupling times the Gaunt factor), so every
-factor is isotropic and every term separable: ``docs/harmonic_backend.md``.
+On a backend whose ``kernel_form`` is ``"casimir"`` (the sphere) the coupling is written
+with symbolic dot products, f^φ = (L·l₁) C_{l₁} + (L·l₂) C_{l₂} (``Term.dot``): the
+backend integrates them (the sphere: spin-1 Wigner functions, free of cancellation), and
+the leg maps use their Casimir expansion L·l₁ = (L² + l₁² − l₂²)/2 (exact on the plane; on
+the sphere, with ℓ² → ℓ(ℓ+1), the full-sky Hu–Okamoto coupling times the Gaunt factor):
+``docs/harmonic_backend.md``, "Kernel forms".
 """
 
 from __future__ import annotations
@@ -54,7 +56,7 @@ class LensingEstimator(QuadraticEstimator):
     def coupling_kernel(self):
         cg = self._cg
         if self.form == "casimir":
-            return _casimir_coupling(cg, kn.Factor("casimir", self.work.casimir))
+            return (kn.Term(cg, kn.ONE, dot=(1, 0)), kn.Term(kn.ONE, cg, dot=(0, 1)))
         terms = []
         for mono in _UNIT:
             cgl = kn.Factor(cg.name, cg.values, mono)
@@ -73,19 +75,15 @@ class LensingEstimator(QuadraticEstimator):
     @cached_property
     def weight_kernel(self):
         ia, ib = self.legs.inv_tot("a"), self.legs.inv_tot("b")
-        return kn.scaled(tuple(kn.Term(t.left, t.right, t.lmono, 0.5 * t.weight, t.lcasimir)
+        return kn.scaled(tuple(kn.Term(t.left, t.right, t.lmono, 0.5 * t.weight, t.lcasimir, t.dot)
                                for t in self.coupling_kernel), ia, ib)
 
-
-def _casimir_coupling(cg: kn.Factor, lam: kn.Factor) -> tuple:
-    """f^φ = ½[(L² + λ₁ − λ₂) C₁ + (L² + λ₂ − λ₁) C₂] as six separable terms (λ = ℓ²)."""
-    cl = cg * lam
-    return (
-        kn.Term(cg, kn.ONE, weight=0.5, lcasimir=1), kn.Term(cl, kn.ONE, weight=0.5),
-        kn.Term(cg, lam, weight=-0.5),
-        kn.Term(kn.ONE, cg, weight=0.5, lcasimir=1), kn.Term(kn.ONE, cl, weight=0.5),
-        kn.Term(lam, cg, weight=-0.5),
-    )
+    @cached_property
+    def recon_kernel(self):
+        """The weight kernel with its dot products in Casimirs (the Casimir form's maps)."""
+        if self.form != "casimir":
+            return self.weight_kernel
+        return kn.expand_dots(self.weight_kernel, kn.Factor("casimir", self.work.casimir))
 
 
 class SourceEstimator(QuadraticEstimator):

@@ -170,6 +170,11 @@ class CarGeometry(SphereHarmonicMethods):
         """``"casimir"``: isotropic factors, L-dependence through powers of L(L+1)."""
         return "casimir"
 
+    @property
+    def casimir(self) -> np.ndarray:
+        """ℓ(ℓ+1) of every alm: the eigenvalue of −∇² (``Term.lcasimir`` powers of it)."""
+        return self.lmap * (self.lmap + 1.0)
+
     def pixel_areas(self):
         """Pixel areas in sr (pixell ``pixsizemap``: Δα (sin δ₊ − sin δ₋)), an ndmap."""
         from pixell import enmap

@@ -17,7 +17,9 @@ depends on ℓ only, or None = 1), every term ``lmono == (0, 0)`` and a Casimir 
   :meth:`CarGeometry.estimator_grid`, whose N > 2 lmax + Lmax rows integrate Y*_LM p q
   exactly; pixell's default 2d analysis would treat the product as band-limited to L).
 * ``kernel_integral``: the exact Wigner-3j sum by Gauss–Legendre quadrature
-  (:func:`.quadrature.kernel_integral_1d`), spread to every m (0 beyond ``out_lmax``).
+  (:func:`.quadrature.kernel_integral_1d`; terms with dot products ``Term.dot`` through
+  :func:`.dots.dot_kernel_integral_1d`, spin-1 where the Casimir expansion would cancel),
+  spread to every m (0 beyond ``out_lmax``).
 """
 
 from __future__ import annotations
@@ -25,6 +27,7 @@ from __future__ import annotations
 import numpy as np
 
 from . import alm as almlib
+from .dots import dot_kernel_integral_1d
 from .quadrature import kernel_integral_1d
 
 __all__ = ["leg_maps", "combine_legs", "kernel_integral", "isotropic_values"]
@@ -62,6 +65,9 @@ def _groups(kernel, maps_a, maps_b) -> dict:
     """{c: Σ_t w_t p_t(n̂) q_t(n̂)} over the terms of Casimir power c."""
     groups = {}
     for t in kernel:
+        if tuple(getattr(t, "dot", (0, 0))) != (0, 0):
+            raise ValueError("leg maps multiply the Casimir expansion of dot products "
+                             "(estimator recon_kernel), not symbolic Term.dot powers")
         if tuple(t.lmono) != (0, 0):
             raise ValueError(f"term with L-monomial {tuple(t.lmono)}: the sphere backend takes lmono (0, 0) "
                              "and Casimir powers (Term.lcasimir) only")
@@ -131,8 +137,12 @@ def kernel_integral(geometry, kernel) -> np.ndarray:
             if id(f.values) not in seen:
                 seen[id(f.values)] = isotropic_values(geometry, f.values, f"factor {f.name!r}")
             pq.append(seen[id(f.values)])
-        terms.append((float(t.weight), int(getattr(t, "lcasimir", 0)), pq[0], pq[1]))
-    il = kernel_integral_1d(terms, lout, lmax=geometry.lmax)
+        terms.append((float(t.weight), int(getattr(t, "lcasimir", 0)), tuple(getattr(t, "dot", (0, 0))),
+                      pq[0], pq[1]))
+    if any(t[2] != (0, 0) for t in terms):
+        il = dot_kernel_integral_1d(terms, lout, geometry.lmax)
+    else:
+        il = kernel_integral_1d([(w, c, p, q) for w, c, _, p, q in terms], lout, lmax=geometry.lmax)
     out = np.zeros(geometry.hshape)
     sel = geometry.lmap <= lout
     out[sel] = il[geometry.lmap[sel].astype(np.int64)]
