@@ -21,13 +21,13 @@ sphere = pytest.importorskip("ksztri_infer.sphere.geometry")
 from ksztri_infer.sphere import k_normalisation, lensing_normalisation  # noqa: E402
 
 CarGeometry = sphere.CarGeometry
-LMIN, LMAX, LOUT = 300.0, 600.0, 120
+LMIN, LMAX, LOUT = 150.0, 300.0, 60
 
 
 @pytest.fixture(scope="module")
 def full():
-    """Full sky, pixels with Nyquist ≥ lmax + Lmax/2 (≈ 15′), alms to ℓ = 600."""
-    return CarGeometry.from_footprint(15.0, lmax=int(LMAX))
+    """Full sky at 30′ (360 rows), alms to ℓ = 300; the estimators work on their own grid."""
+    return CarGeometry.from_footprint(30.0, lmax=int(LMAX))
 
 
 def _spectra():
@@ -64,7 +64,7 @@ def test_mc_n0_and_hardened_n0_on_the_full_sky(full):
     pk, ct = _spectra()
     k = KEstimator(full, pk, ct, LMIN, LMAX, Lmax=LOUT)
     h = harden_k(k, ("lensing",), cl_grad=cmb_like())
-    b = full.binner([10, 40, 80, 120])
+    b = full.binner([5, 20, 40, 60])
     rng = stream(0, "test", "sphere-n0")
     raw, bh = [], []
     for _ in range(6):
