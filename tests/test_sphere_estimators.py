@@ -135,3 +135,24 @@ def test_full_sky_injected_modulation_recovered_with_unit_response():
         auto.append(b.spectrum(tau_h))
     ratio = np.sum(cross, axis=0) / np.sum(auto, axis=0)
     np.testing.assert_allclose(ratio, 1.0, atol=0.03)
+
+
+def test_filter_and_r24_conventions_on_the_sphere(full):
+    """c_L of the ``filter`` convention is 1/(N_L F_L), F_L = Σ (3j)² W^A W^B (the full-sky
+    sum, by the backend-free quadrature); ``r24_spt`` divides by ∫ ℓ dℓ/2π W² (a number)."""
+    from ksztri_infer.sphere import kernel_integral_1d
+
+    pk, ct = _spectra()
+    k = KEstimator(full, pk, ct, LMIN, LMAX, Lmax=LOUT)
+    ell = np.arange(int(LMAX) + 1.0)
+    w = np.where((ell >= LMIN) & (ell <= LMAX), np.sqrt(pk[: ell.size]) / ct[: ell.size], 0.0)
+    f = kernel_integral_1d([(1.0, 0, w, w)], LOUT)
+    n = k_normalisation(pk, ct, None, LMIN, LMAX, LOUT)
+    got = _m0(full, k.convention_factor("filter"))[: LOUT + 1]
+    np.testing.assert_allclose(got[1:], 1.0 / (n[1:] * f[1:]), rtol=1e-9)
+    spt = _m0(full, k.convention_factor("r24_spt"))[: LOUT + 1]
+    ratio = spt[1:] * n[1:]
+    np.testing.assert_allclose(ratio, ratio[0], rtol=1e-12)
+    sel = (ell >= LMIN) & (ell <= LMAX)
+    fbar = np.trapezoid((w**2 * ell / (2 * np.pi))[sel], ell[sel])
+    np.testing.assert_allclose(ratio[0], 1.0 / fbar, rtol=1e-12)
