@@ -21,13 +21,13 @@ sphere = pytest.importorskip("ksztri_infer.sphere.geometry")
 from ksztri_infer.sphere import k_normalisation, lensing_normalisation  # noqa: E402
 
 CarGeometry = sphere.CarGeometry
-LMIN, LMAX, LOUT = 300.0, 600.0, 120
+LMIN, LMAX, LOUT = 150.0, 300.0, 60
 
 
 @pytest.fixture(scope="module")
 def full():
-    """Full sky, pixels with Nyquist ≥ lmax + Lmax/2 (≈ 15′), alms to ℓ = 600."""
-    return CarGeometry.from_footprint(15.0, lmax=int(LMAX))
+    """Full sky at 30′ (360 rows), alms to ℓ = 300; the estimators work on their own grid."""
+    return CarGeometry.from_footprint(30.0, lmax=int(LMAX))
 
 
 def _spectra():
@@ -64,7 +64,7 @@ def test_mc_n0_and_hardened_n0_on_the_full_sky(full):
     pk, ct = _spectra()
     k = KEstimator(full, pk, ct, LMIN, LMAX, Lmax=LOUT)
     h = harden_k(k, ("lensing",), cl_grad=cmb_like())
-    b = full.binner([10, 40, 80, 120])
+    b = full.binner([5, 20, 40, 60])
     rng = stream(0, "test", "sphere-n0")
     raw, bh = [], []
     for _ in range(6):
@@ -111,9 +111,12 @@ def _tau_spectrum(amp=2e-5, lcut=40.0, lmax=3000):
 
 @pytest.mark.slow
 def test_full_sky_injected_modulation_recovered_with_unit_response():
-    """T = g sqrt(1 + τ) on the full sky: ⟨K̂ τ*⟩/⟨τ τ*⟩ = 1 within 3% (issue 21)."""
+    """T = g sqrt(1 + τ) on the full sky: ⟨K̂ τ*⟩/⟨τ τ*⟩ = 1 within 3% (issue 21).
+
+    K̂ of the same sky unmodulated is subtracted: its mean field and most of its Gaussian
+    noise cancel, so two skies measure the response to well under 1%."""
     lmin, lmax, lout = 1000.0, 1500.0, 100
-    g = CarGeometry.from_footprint(6.9, lmax=int(lmax))
+    g = CarGeometry.from_footprint(6.75, lmax=int(lmax))  # Nyquist 1600
     pk = flat_dl(30.0)
     ctau = _tau_spectrum()
     k = KEstimator(g, pk, pk + white(3.0), lmin, lmax, Lmax=lout)
@@ -125,9 +128,31 @@ def test_full_sky_injected_modulation_recovered_with_unit_response():
         tau_h = g.gaussian_harm(ctau, rng)
         tau = g.harm2map(tau_h)
         assert tau.min() > -1
-        t = g.map2harm(t_map * np.sqrt(1 + tau)) + g.gaussian_harm(white(3.0), rng)
-        kh = k.reconstruct(t)
+        noise = g.gaussian_harm(white(3.0), rng)
+        t = g.map2harm(t_map * np.sqrt(1 + tau)) + noise
+        kh = k.reconstruct(t) - k.reconstruct(g.map2harm(t_map) + noise)
         cross.append(b.spectrum(kh, tau_h))
         auto.append(b.spectrum(tau_h))
     ratio = np.sum(cross, axis=0) / np.sum(auto, axis=0)
     np.testing.assert_allclose(ratio, 1.0, atol=0.03)
+
+
+def test_filter_and_r24_conventions_on_the_sphere(full):
+    """c_L of the ``filter`` convention is 1/(N_L F_L), F_L = Σ (3j)² W^A W^B (the full-sky
+    sum, by the backend-free quadrature); ``r24_spt`` divides by ∫ ℓ dℓ/2π W² (a number)."""
+    from ksztri_infer.sphere import kernel_integral_1d
+
+    pk, ct = _spectra()
+    k = KEstimator(full, pk, ct, LMIN, LMAX, Lmax=LOUT)
+    ell = np.arange(int(LMAX) + 1.0)
+    w = np.where((ell >= LMIN) & (ell <= LMAX), np.sqrt(pk[: ell.size]) / ct[: ell.size], 0.0)
+    f = kernel_integral_1d([(1.0, 0, w, w)], LOUT)
+    n = k_normalisation(pk, ct, None, LMIN, LMAX, LOUT)
+    got = _m0(full, k.convention_factor("filter"))[: LOUT + 1]
+    np.testing.assert_allclose(got[1:], 1.0 / (n[1:] * f[1:]), rtol=1e-9)
+    spt = _m0(full, k.convention_factor("r24_spt"))[: LOUT + 1]
+    ratio = spt[1:] * n[1:]
+    np.testing.assert_allclose(ratio, ratio[0], rtol=1e-12)
+    sel = (ell >= LMIN) & (ell <= LMAX)
+    fbar = np.trapezoid((w**2 * ell / (2 * np.pi))[sel], ell[sel])
+    np.testing.assert_allclose(ratio[0], 1.0 / fbar, rtol=1e-12)
