@@ -11,7 +11,7 @@ timed in the same run. Operations, each the median of ``repeats`` after a warm-u
   the 6 symmetric pair products, each one map2alm at L_max, and the binned C^×
   (target ≤ 10 units);
 * ``k_norm_seconds``: the normalisation and analytic N0 of one K at ``norm_lmax``
-  (default 5000), through the package's :class:`KEstimator` on a :class:`CarGeometry`
+  (default 5000), through the package's K estimator (``build_k_estimator``) on a :class:`CarGeometry`
   (filters on the alm grid + Gauss–Legendre quadrature; target ≤ 1 s on 2 cores), and
   ``k_norm_1d_seconds``, the same with the 1D functions of ``sphere.normalisation``.
 """
@@ -22,7 +22,7 @@ import time
 
 import numpy as np
 
-from ksztri_infer.estimator import KEstimator, SplitKSet, cross_split_spectrum
+from ksztri_infer.estimator import EstimatorSpec, SplitKSet, build_k_estimator, cross_split_spectrum
 
 __all__ = ["run_curved_bench", "DEFAULT_FOOTPRINT"]
 
@@ -50,6 +50,13 @@ def _geometry(lmax: int, footprint):
     return CarGeometry.from_footprint(1.0, dec, ra, lmax=lmax)
 
 
+def _k(geom, spectra, lmin, lmax, Lmax):
+    """The plain K estimator of the measurement's builder (``docs/estimator.md``)."""
+    cmb, pksz, ctot = spectra
+    spec = EstimatorSpec(lmin, lmax, Lmax, "none", crop=True)
+    return build_k_estimator(geom, spec, pksz, ctot, cl_grad=cmb)
+
+
 def _norm_seconds(geom_for, spectra, lmin, lmax, Lmax, repeats):
     from ksztri_infer.sphere import normalisation as nm
 
@@ -57,7 +64,7 @@ def _norm_seconds(geom_for, spectra, lmin, lmax, Lmax, repeats):
     g = geom_for(lmax)
 
     def via_estimator():
-        k = KEstimator(g, pksz, ctot, lmin, lmax, Lmax=Lmax)
+        k = _k(g, spectra, lmin, lmax, Lmax)
         return k.norm_work, k.n0_work()
 
     def via_1d():
@@ -82,7 +89,7 @@ def run_curved_bench(lmin: float = 3000, lmax: float = 4000, Lmax: float | None 
         raise ValueError(f"splits must be ≥ 4 for the cross-split estimator, got {splits}")
     spectra = default_spectra()
     geom = _geometry(lmax_i, footprint)
-    k = KEstimator(geom, spectra[1], spectra[2], lmin, lmax, Lmax=Lmax)
+    k = _k(geom, spectra, lmin, lmax, Lmax)
     _ = k.norm_work
     work = k.work
     rng = np.random.default_rng(seed)
