@@ -84,8 +84,23 @@ class HarmonicBackend(Protocol):
         ...
 
     @property
+    def factor_lmap(self) -> np.ndarray:
+        """ℓ of every element of the *factor grid*, where estimator kernel factors' values
+        live (flat: the harmonic grid itself, ``lmap``; sphere: ℓ = 0 … lmax, since its
+        factors are isotropic: an ℓ-indexed array instead of one value per alm)."""
+        ...
+
+    @property
     def casimir(self) -> np.ndarray:
-        """The Casimir ℓ² of every harmonic element (flat: |l|²; sphere: ℓ(ℓ+1)), ``hshape``."""
+        """The Casimir ℓ² on the factor grid (flat: |l|² per mode; sphere: ℓ(ℓ+1) per ℓ)."""
+        ...
+
+    def spectrum_on_factors(self, cl, fill: float | None = 0.0) -> np.ndarray:
+        """An ℓ-indexed spectrum (or a callable of ℓ) on the factor grid."""
+        ...
+
+    def factors_on_grid(self, values: np.ndarray) -> np.ndarray:
+        """Factor-grid values on the harmonic grid (``hshape``; flat: the same array)."""
         ...
 
     # -------------------------------------------------------------- transforms

@@ -108,7 +108,8 @@ def test_geometry_from_a_map_and_bad_inputs():
     m = enmap.zeros(g.shape, g.wcs)
     assert CarGeometry.from_map(m).same_grid(g) and CarGeometry(m.shape, m.wcs).grid_key == g.grid_key
     ell = np.array([0, 5, 359, 359])
-    assert np.array_equal(g.casimir[almlib.alm_index(ell, [0, 3, 0, 359], 359)], ell * (ell + 1.0))
+    casimir_alm = g.factors_on_grid(g.casimir)  # ℓ(ℓ+1) on the factor grid, spread to the alms
+    assert np.array_equal(casimir_alm[almlib.alm_index(ell, [0, 3, 0, 359], 359)], ell * (ell + 1.0))
     assert "lmax=359" in g.grid_token and CarGeometry(g.shape, g.wcs, 100).grid_key != g.grid_key
     # a Clenshaw–Curtis full-sky map from elsewhere (pole rows) is full sky too: exact 2d transforms
     shape, wcs = enmap.fullsky_geometry(res=np.pi / 40, variant="cc")

@@ -128,7 +128,7 @@ class Legs:
         )
         self.work = geometry.estimator_grid(lmax, Lmax, crop)
         if fourier_mask is None:
-            fm = np.ones(self.work.hshape, dtype=bool)
+            fm = np.ones(self.work.factor_lmap.shape, dtype=bool)
             fm_token = "none"
         else:
             fourier_mask = np.asarray(fourier_mask)
@@ -141,20 +141,25 @@ class Legs:
         self.fourier_mask = fm
         self.fourier_mask_input = None if fourier_mask is None else fourier_mask.astype(bool)
         self.crop = bool(crop)
-        lw = self.work.lmap
+        lw = self.work.factor_lmap
         self.in_range = (lw >= lmin) & (lw <= lmax) & fm
         self.out_mask = self.work.lmap <= Lmax
         base = f"{self.lmin:g}-{self.lmax:g}-{fm_token}"
         self.tok_a = array_token(self.cl_tot_a[: int(np.ceil(lmax)) + 1]) + base
         self.tok_b = self.tok_a if self.same else array_token(self.cl_tot_b[: int(np.ceil(lmax)) + 1]) + base
+        self._factors = {}
 
     def inv_tot(self, leg: str) -> kn.Factor:
-        """Factor χ(l)/C^tot(l) of a leg ('a' or 'b'): inverse-variance filter in range."""
-        cl, tok = (self.cl_tot_a, self.tok_a) if leg == "a" else (self.cl_tot_b, self.tok_b)
-        vals = np.zeros(self.work.hshape)
-        sel = self.in_range
-        vals[sel] = 1.0 / self.work.spectrum_on_grid(cl)[sel]
-        return kn.Factor(f"1/C[{tok}]", vals)
+        """Factor χ(l)/C^tot(l) of a leg ('a' or 'b'): inverse-variance filter in range
+        (computed once per distinct leg; the values are shared and never modified)."""
+        key = "a" if leg == "a" or self.same else "b"
+        if key not in self._factors:
+            cl, tok = (self.cl_tot_a, self.tok_a) if key == "a" else (self.cl_tot_b, self.tok_b)
+            vals = np.zeros(self.in_range.shape)
+            sel = self.in_range
+            vals[sel] = 1.0 / self.work.spectrum_on_factors(cl)[sel]
+            self._factors[key] = kn.Factor(f"1/C[{tok}]", vals)
+        return self._factors[key]
 
     def spectrum(self, cl, name: str, lmax: float | None = None) -> kn.Factor:
         """A named isotropic factor from an ℓ-indexed spectrum (or a 2D input-grid array)."""
@@ -167,7 +172,10 @@ class Legs:
             vals = self.geometry.transfer_harm(arr, self.work)
         else:
             arr = check_spectrum(arr, name, self.lmax if lmax is None else lmax)
-            vals = self.work.spectrum_on_grid(arr)
+            key = ("C", array_token(arr))
+            if key not in self._factors:  # equal spectra (the four of an N0) evaluated once
+                self._factors[key] = kn.Factor(f"C[{key[1]}]", self.work.spectrum_on_factors(arr))
+            return self._factors[key]
         # named by content only, so equal spectra given under different roles share maps
         return kn.Factor(f"C[{array_token(arr)}]", vals)
 

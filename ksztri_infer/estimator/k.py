@@ -62,7 +62,7 @@ class KEstimator(QuadraticEstimator):
             raise ValueError(f"cl_pksz is zero everywhere in [{lmin}, {lmax}]")
         self.cl_pksz = cl_pksz
         lg = self.legs
-        u = np.sqrt(lg.work.spectrum_on_grid(cl_pksz))
+        u = np.sqrt(lg.work.spectrum_on_factors(cl_pksz))
         tok = array_token(cl_pksz[: int(np.ceil(lmax)) + 1])
         self._u = kn.Factor(f"u[{tok}]", u)
         inv_a, inv_b = lg.inv_tot("a"), lg.inv_tot("b")
@@ -82,12 +82,12 @@ class KEstimator(QuadraticEstimator):
     @property
     def filter_a(self) -> np.ndarray:
         """W^A on the input grid's half plane (1/μK)."""
-        return self.work.transfer_harm(self._wa.values, self.geometry)
+        return self.work.transfer_harm(self.work.factors_on_grid(self._wa.values), self.geometry)
 
     @property
     def filter_b(self) -> np.ndarray:
         """W^B on the input grid's half plane (1/μK)."""
-        return self.work.transfer_harm(self._wb.values, self.geometry)
+        return self.work.transfer_harm(self.work.factors_on_grid(self._wb.values), self.geometry)
 
     # ------------------------------------------------------------ conventions
     def convention_factor(self, convention: str = "unit", beam=None, f_ell=None) -> np.ndarray:

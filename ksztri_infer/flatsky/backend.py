@@ -52,6 +52,19 @@ class FlatHarmonicMethods:
         """|l|² of every half-plane mode (the flat Casimir; ``Term.lcasimir`` powers of it)."""
         return self.lmap ** 2
 
+    @property
+    def factor_lmap(self) -> np.ndarray:
+        """Kernel factors live on the half plane itself (they may be anisotropic): ``lmap``."""
+        return self.lmap
+
+    def spectrum_on_factors(self, cl, fill: float | None = 0.0) -> np.ndarray:
+        """An ℓ-indexed spectrum on the factor grid: :meth:`spectrum_on_grid`."""
+        return self.spectrum_on_grid(cl, fill)
+
+    def factors_on_grid(self, values: np.ndarray) -> np.ndarray:
+        """Factor-grid values on the harmonic grid: the same array."""
+        return values
+
     # ------------------------------------------------------ spectra on the grid
     def spectrum_on_grid(self, cl, fill: float | None = 0.0) -> np.ndarray:
         """An ℓ-indexed spectrum at every mode's |l| (linear interpolation; ``fill`` beyond

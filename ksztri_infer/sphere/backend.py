@@ -2,8 +2,8 @@
 
 :class:`SphereHarmonicMethods` is the part of the protocol
 :class:`ksztri_infer.harmonic.HarmonicBackend` beyond the grids and transforms of
-``geometry.py`` (``docs/harmonic_backend.md``; conventions: ``docs/sphere.md``, "Backend
-(CarGeometry)"): spectra on the alm grid, power and integrals, binning (:mod:`.binning`),
+``geometry.py`` (``docs/harmonic_backend.md``; conventions: ``docs/sphere.md``,
+"Backend (CarGeometry)"): spectra on the alm grid, power and integrals, binning (:mod:`.binning`),
 mask moments, Gaussian fields (:mod:`.random`) and the estimators' legs and kernel
 integrals (:mod:`.legs`). 1D spectra are ℓ-indexed arrays (``cl[ell]``, μK²).
 """
@@ -23,11 +23,11 @@ def on_alms(cl, ell: np.ndarray, fill: float | None = 0.0) -> np.ndarray:
     cl = np.asarray(cl, dtype=float)
     if cl.ndim != 1 or cl.size == 0:
         raise ValueError(f"an ℓ-indexed spectrum must be a non-empty 1D array, got shape {cl.shape}")
-    idx = ell.astype(np.int64)
-    inside = idx < cl.size
-    out = np.full(idx.shape, cl[-1] if fill is None else float(fill))
-    out[inside] = cl[idx[inside]]
-    return out
+    idx = ell if ell.dtype == np.int64 else ell.astype(np.int64)
+    top = int(idx.max(initial=0))
+    if cl.size <= top:  # extend by the fill value: one gather for every alm
+        cl = np.concatenate([cl, np.full(top + 1 - cl.size, cl[-1] if fill is None else float(fill))])
+    return np.take(cl, idx)
 
 
 class SphereHarmonicMethods:
@@ -40,7 +40,7 @@ class SphereHarmonicMethods:
         beyond its last multipole, None: its last value), or a callable of ℓ evaluated there."""
         if callable(cl):
             return cl(self.lmap)
-        return on_alms(cl, self.lmap, fill)
+        return on_alms(cl, self.lmap_int, fill)
 
     def filter_harm(self, h: np.ndarray, fl) -> np.ndarray:
         """``h · F_ℓ`` (a new array) for an ℓ-indexed ``fl`` (0 beyond its end) or a callable."""

@@ -28,7 +28,7 @@ import numpy as np
 
 from . import alm as almlib
 from . import footprint as fp
-from .backend import SphereHarmonicMethods
+from .backend import SphereHarmonicMethods, on_alms
 from .quadrature import sht_threads
 
 __all__ = ["CarGeometry", "friendly_rows"]
@@ -156,6 +156,11 @@ class CarGeometry(SphereHarmonicMethods):
         return cache
 
     @property
+    def lmap_int(self) -> np.ndarray:
+        """ℓ of every alm as int64 (read-only, shared): the index of ℓ-indexed spectra."""
+        return almlib.lm_arrays(self.lmax)[0]
+
+    @property
     def mmap(self) -> np.ndarray:
         """m of every alm (int64, read-only)."""
         return almlib.lm_arrays(self.lmax)[1]
@@ -171,9 +176,25 @@ class CarGeometry(SphereHarmonicMethods):
         return "casimir"
 
     @property
+    def factor_lmap(self) -> np.ndarray:
+        """ℓ = 0 … lmax: kernel factors are isotropic, so they live on ℓ alone (the factor grid)."""
+        return np.arange(self.lmax + 1, dtype=float)
+
+    @property
     def casimir(self) -> np.ndarray:
-        """ℓ(ℓ+1) of every alm: the eigenvalue of −∇² (``Term.lcasimir`` powers of it)."""
-        return self.lmap * (self.lmap + 1.0)
+        """ℓ(ℓ+1) on the factor grid: the eigenvalue of −∇² (``Term.lcasimir`` powers of it)."""
+        ell = self.factor_lmap
+        return ell * (ell + 1.0)
+
+    def spectrum_on_factors(self, cl, fill: float | None = 0.0) -> np.ndarray:
+        """An ℓ-indexed spectrum on the factor grid (its values at ℓ = 0 … lmax)."""
+        if callable(cl):
+            return cl(self.factor_lmap)
+        return on_alms(cl, np.arange(self.lmax + 1, dtype=np.int64), fill)
+
+    def factors_on_grid(self, values: np.ndarray) -> np.ndarray:
+        """Factor-grid values at every alm (``values[ℓ]``)."""
+        return np.take(np.asarray(values), self.lmap_int)
 
     def pixel_areas(self):
         """Pixel areas in sr (pixell ``pixsizemap``: Δα (sin δ₊ − sin δ₋)), an ndmap."""

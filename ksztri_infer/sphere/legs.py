@@ -30,7 +30,7 @@ from . import alm as almlib
 from .dots import dot_kernel_integral_1d
 from .quadrature import kernel_integral_1d
 
-__all__ = ["leg_maps", "combine_legs", "kernel_integral", "isotropic_values"]
+__all__ = ["leg_maps", "combine_legs", "kernel_integral", "isotropic_values", "factor_values"]
 
 
 def _check_factor(factor):
@@ -48,17 +48,27 @@ def leg_maps(geometry, factors, field=None, cache=None) -> dict:
         if f.key in cache:
             continue
         _check_factor(f)
-        values = np.ones(geometry.hshape) if f.values is None else np.asarray(f.values)
-        if values.shape != tuple(geometry.hshape):
-            raise ValueError(f"factor {f.name!r} has shape {values.shape}, expected {tuple(geometry.hshape)}")
+        values = factor_values(geometry, f)
         if field is None:
             h = np.zeros(geometry.hshape, dtype=np.complex128)
             ell = np.arange(lmax + 1)
             h[: lmax + 1] = values[: lmax + 1] * np.sqrt((2 * ell + 1) / (4 * np.pi))
         else:
-            h = values * field
+            h = (np.take(values, geometry.lmap_int) if values.size == lmax + 1 else values) * field
         cache[f.key] = geometry.harm2map(h, check=False)
     return cache
+
+
+def factor_values(geometry, f) -> np.ndarray:
+    """A factor's values: on the factor grid (ℓ = 0 … lmax, ``geometry.factor_lmap``), or an
+    alm-grid array (``hshape``); None = 1 on the factor grid."""
+    if f.values is None:
+        return np.ones(geometry.lmax + 1)
+    values = np.asarray(f.values)
+    if values.shape not in ((geometry.lmax + 1,), tuple(geometry.hshape)):
+        raise ValueError(f"factor {f.name!r} has shape {values.shape}, expected ({geometry.lmax + 1},) "
+                         f"(the factor grid) or {tuple(geometry.hshape)} (the alms)")
+    return values
 
 
 def _groups(kernel, maps_a, maps_b) -> dict:
@@ -135,7 +145,9 @@ def kernel_integral(geometry, kernel) -> np.ndarray:
                 pq.append(None)
                 continue
             if id(f.values) not in seen:
-                seen[id(f.values)] = isotropic_values(geometry, f.values, f"factor {f.name!r}")
+                values = factor_values(geometry, f)
+                seen[id(f.values)] = (values if values.size == geometry.lmax + 1
+                                      else isotropic_values(geometry, values, f"factor {f.name!r}"))
             pq.append(seen[id(f.values)])
         terms.append((float(t.weight), int(getattr(t, "lcasimir", 0)), tuple(getattr(t, "dot", (0, 0))),
                       pq[0], pq[1]))
@@ -143,7 +155,6 @@ def kernel_integral(geometry, kernel) -> np.ndarray:
         il = dot_kernel_integral_1d(terms, lout, geometry.lmax)
     else:
         il = kernel_integral_1d([(w, c, p, q) for w, c, _, p, q in terms], lout, lmax=geometry.lmax)
-    out = np.zeros(geometry.hshape)
-    sel = geometry.lmap <= lout
-    out[sel] = il[geometry.lmap[sel].astype(np.int64)]
-    return out
+    full = np.zeros(geometry.lmax + 1)
+    full[: min(lout, geometry.lmax) + 1] = il[: geometry.lmax + 1]
+    return np.take(full, geometry.lmap_int)
