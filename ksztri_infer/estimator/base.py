@@ -247,10 +247,8 @@ class QuadraticEstimator:
 
     # ------------------------------------------------------- normalisation
     def _unit(self, integral: np.ndarray) -> np.ndarray:
-        out = np.zeros_like(integral)
-        ok = self.legs.out_mask & (np.abs(integral) > 0)
-        out[ok] = 1.0 / integral[ok]
-        return out
+        ok = self.legs.out_mask & (integral != 0)
+        return np.divide(1.0, integral, out=np.zeros_like(integral), where=ok)
 
     @cached_property
     def norm_work(self) -> np.ndarray:
