@@ -7,12 +7,11 @@ Sky model (all maps in μK_CMB, band centres, Gaussian beams):
                             + radio_ν + dusty_ν + injected_ν ] + noise_{ν,k}
 
 * every component is drawn on the periodic grid of the patch and band-limited to
-  |l| ≤ ``lmax``; noise is white to the pixel scale;
-* splits: independent noise per split for ground-based channels (each split has the
-  coadd level × sqrt(n_splits)); one map repeated in every split for Planck channels
-  (``shared_splits``); the sky is common to all splits;
-* the Fourier-mode mask of the preset is *not* applied to the maps by default (the data
-  maps are delivered unfiltered; the analysis applies it): ``output.apply_fourier_mask``.
+  |l| ≤ ``lmax``; noise is white to the pixel scale (``geometry.kind: car``: the same
+  sky on the sphere, :mod:`.sphere_draw`);
+* splits: independent noise per split for ground-based channels (coadd level ×
+  sqrt(n_splits)); one map in every split for Planck channels (``shared_splits``);
+* the Fourier-mode mask is applied only with ``output.apply_fourier_mask``.
 
 Randomness: ``stream(seed, *names)`` per component / channel / split (``cmb unlensed``,
 ``cmb phi``, ``patchy_ksz g``, ``patchy_ksz tau``, ``late_ksz``, ``tsz``, ``cib_clustered``,
@@ -36,7 +35,7 @@ from .noise import hit_map, noise_grid, noise_map
 from .populations import build_populations
 from .random import gaussian_harm, stream
 from .realization import COMPONENTS, SkyFields, SkyRealization
-from .schema import load_config, read_cl_file
+from .schema import geometry_kind, load_config, read_cl_file
 from .sources import paint_point_sources
 from .tsz import paint_y
 
@@ -51,12 +50,23 @@ class SkySimulator:
     draws one sky and writes it (:func:`ksztri_infer.sky.writer.write_sky`).
     """
 
+    #: the backend of the maps (FITS card ``KSZBACK``): ``geometry.kind`` of the config
+    backend = "flat"
+
+    def __new__(cls, cfg=None):
+        """``SkySimulator(cfg)`` with ``geometry.kind: car`` builds the simulator on the
+        sphere (:class:`~ksztri_infer.sky.sphere_draw.SphereSkySimulator`)."""
+        if cls is SkySimulator and geometry_kind(cfg) == "car":
+            from .sphere_draw import SphereSkySimulator
+
+            return super().__new__(SphereSkySimulator)
+        return super().__new__(cls)
+
     def __init__(self, cfg=None):
         #: the validated config (a frozen ``SkyConfig``, :func:`~ksztri_infer.sky.schema.load_config`)
         self.cfg = load_config(cfg)
         c = self.cfg
-        g = c.geometry
-        self.geometry = FlatSkyGeometry(tuple(g.shape), g.res_arcmin)
+        self.geometry = self._make_geometry()
         self.lmax = int(c.lmax)
         inst = get_instrument(c.instrument.preset)
         if c.instrument.channels is not None:
@@ -94,12 +104,33 @@ class SkySimulator:
         self.populations = pops
         self.clusters, self.radio, self.dusty = pops.clusters, pops.radio, pops.dusty
         for name, pop in (("radio", self.radio), ("dusty", self.dusty)):
-            if getattr(comp, name).enabled and pop.mean_number(self.geometry.area) > 3e7:
+            if getattr(comp, name).enabled and pop.mean_number(self.sky_area_sr) > 3e7:
                 raise ConfigError(f"config key components.{name}.s_min_mjy: "
-                                  f"{pop.mean_number(self.geometry.area):.3g} sources expected")
+                                  f"{pop.mean_number(self.sky_area_sr):.3g} sources expected")
         self.cl_cib = pops.cib.cl(self.lmax)
 
     # ------------------------------------------------------------------ helpers
+    def _make_geometry(self):
+        return FlatSkyGeometry(tuple(self.cfg.geometry.shape), self.cfg.geometry.res_arcmin)
+
+    @property
+    def sky_area_sr(self) -> float:
+        """Solid angle (sr) the sources are drawn on: the patch (flat), the footprint (sphere)."""
+        return self.geometry.area
+
+    def map_wcs(self):
+        """The WCS written into the FITS headers (flat: CAR centred on ra0/dec0)."""
+        return self.geometry.make_wcs(self.cfg.geometry.ra0_deg, self.cfg.geometry.dec0_deg)
+
+    def geometry_truth(self) -> dict:
+        """The ``geometry`` block of ``truth.json``."""
+        g, c = self.geometry, self.cfg.geometry
+        return {"kind": "flat", "shape": list(g.shape), "res_arcmin": g.res_arcmin, "area_sr": g.area,
+                "lmax": self.lmax, "ra0_deg": c.ra0_deg, "dec0_deg": c.dec0_deg, "projection": "CAR"}
+
+    def measured_scale(self, name: str) -> float:
+        return 1.0  # the factor of truth.json's measured spectrum of component ``name``
+
     def cl_y_ell(self) -> np.ndarray:
         """Expected Poisson C_ℓ^yy of the cluster population, ℓ-indexed (cached)."""
         if getattr(self, "_cl_y", None) is None:
@@ -134,8 +165,8 @@ class SkySimulator:
         else:
             on = set(names)
         for name, pop in (("radio", self.radio), ("dusty", self.dusty)):
-            if name in on and not self.enabled(name) and pop.mean_number(self.geometry.area) > 3e7:
-                raise ValueError(f"components.{name}: {pop.mean_number(self.geometry.area):.3g} "
+            if name in on and not self.enabled(name) and pop.mean_number(self.sky_area_sr) > 3e7:
+                raise ValueError(f"components.{name}: {pop.mean_number(self.sky_area_sr):.3g} "
                                  "sources expected")
         return frozenset(on)
 
@@ -232,9 +263,7 @@ class SkySimulator:
         if getattr(self, "_written_geometry", None) is None:
             from astropy.io import fits
 
-            g = self.cfg.geometry
-            wcs = self.geometry.make_wcs(g.ra0_deg, g.dec0_deg)
-            header = fits.PrimaryHDU(np.zeros((1, 1), np.float32), header=wcs.to_header()).header
+            header = fits.PrimaryHDU(np.zeros((1, 1), np.float32), header=self.map_wcs().to_header()).header
             header["NAXIS1"], header["NAXIS2"] = self.geometry.shape[1], self.geometry.shape[0]
             self._written_geometry = FlatSkyGeometry.from_header(
                 fits.Header.fromstring(header.tostring()))
@@ -292,11 +321,8 @@ class SkySimulator:
         return SkyFields(bb=bb, parts=parts, info=info, **kw)
 
     def draw_common(self, seed: int, keep_aux: bool = False) -> dict:
-        """:meth:`draw_fields` with the config's components, as a dict (older interface).
-
-        Keys ``bb``, ``parts`` (the blackbody components when ``keep_aux``), ``info`` and,
-        for what was drawn, ``y``, ``cib``, ``radio``, ``dusty``, ``clusters``, ``tau``.
-        """
+        """:meth:`draw_fields` with the config's components, as a dict (older interface;
+        keys: :meth:`SkyFields.as_dict`, ``parts`` filled when ``keep_aux``)."""
         return self.draw_fields(seed, keep_parts=keep_aux).as_dict()
 
     def injected_fluxes(self, nu_ghz: float):
@@ -323,10 +349,8 @@ class SkySimulator:
         """
         f = SkyFields.from_dict(common) if isinstance(common, dict) else common
         on = self.active_components() if active is None else active
-        g = self.geometry
         nu = channel.freq_ghz
         comp = self.cfg.components
-        band = g.lmap <= self.lmax
         sky = f.bb.copy()
         if f.y is not None:
             h = f.y * (T_CMB * 1e6 * float(tsz_sed(nu)))
@@ -341,14 +365,24 @@ class SkySimulator:
         for name, pop in (("radio", self.radio), ("dusty", self.dusty)):
             cat = getattr(f, name)
             if cat is not None:
-                h = paint_point_sources(g, cat.pix, pop.flux(cat, nu), nu) * band
+                h = self.paint_sources(cat, pop.flux(cat, nu), nu)
                 sky += h
                 if parts is not None:
                     parts[name] = h
         if "point_sources" in on and comp.point_sources:
-            pix, flux = self.injected_fluxes(nu)
-            sky += paint_point_sources(g, pix, flux, nu) * band
+            sky += self.paint_injected(nu)
         return sky
+
+    def paint_sources(self, cat, flux_jy: np.ndarray, nu_ghz: float) -> np.ndarray:
+        """Unbeamed harmonic map (μK·sr, band-limited) of catalogue ``cat`` at these fluxes."""
+        g = self.geometry
+        return paint_point_sources(g, cat.pix, flux_jy, nu_ghz) * (g.lmap <= self.lmax)
+
+    def paint_injected(self, nu_ghz: float) -> np.ndarray:
+        """Unbeamed harmonic map of the injected ``components.point_sources`` at ``nu_ghz``."""
+        g = self.geometry
+        pix, flux = self.injected_fluxes(nu_ghz)
+        return paint_point_sources(g, pix, flux, nu_ghz) * (g.lmap <= self.lmax)
 
     def channel_maps(self, fields: SkyFields, channel, seed: int, hits=None, fmask=None,
                      active=None, parts: dict | None = None) -> list:

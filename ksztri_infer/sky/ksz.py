@@ -24,7 +24,6 @@ from __future__ import annotations
 import numpy as np
 
 from ..flatsky import FlatSkyGeometry
-from .random import gaussian_harm
 
 __all__ = [
     "d_to_cl",
@@ -101,13 +100,13 @@ def modulate(g_map: np.ndarray, tau_map: np.ndarray) -> np.ndarray:
 
 def patchy_ksz(geometry: FlatSkyGeometry, cl_pksz, cl_tautau, rng_g: np.random.Generator,
                rng_tau: np.random.Generator):
-    """Modulated kSZ field T = g sqrt(1 + τ).
+    """Modulated kSZ field T = g sqrt(1 + τ) on any harmonic backend (flat grid or sphere).
 
     Returns ``(t_harm, tau_harm, clipped_fraction)``: the harmonic kSZ field (μK · sr), the
     harmonic τ field (sr) and the fraction of pixels where 1 + τ < 0 was clipped.
     """
-    g = geometry.harm2map(gaussian_harm(geometry, cl_pksz, rng_g, "cl_pksz"))
-    tau_harm = gaussian_harm(geometry, cl_tautau, rng_tau, "cl_tautau")
+    g = geometry.harm2map(geometry.gaussian_harm(cl_pksz, rng_g, "cl_pksz"))
+    tau_harm = geometry.gaussian_harm(cl_tautau, rng_tau, "cl_tautau")
     tau = geometry.harm2map(tau_harm)
     clipped = float(np.mean(1.0 + tau < 0))
     return geometry.map2harm(modulate(g, tau)), tau_harm, clipped

@@ -25,18 +25,25 @@ from ..flatsky import ARCMIN
 from ..instruments import get_instrument
 from ..readers import InputError, load_npz
 
-__all__ = ["SCHEMA", "default_config_path", "load_config", "read_cl_file"]
+__all__ = ["SCHEMA", "default_config_path", "load_config", "read_cl_file", "geometry_kind"]
 
 
 SCHEMA = {
     "seed": at_least(0, int),
     "geometry": {
+        "kind": Field(str, choices=("flat", "car"), default="flat"),
         "shape": Field(list, check=lambda v: len(v) == 2 and all(
             isinstance(n, int) and not isinstance(n, bool) and n >= 16 for n in v),
             why="must be two integers ≥ 16 (ny, nx)"),
         "res_arcmin": positive(float),
         "ra0_deg": Field(float),
         "dec0_deg": Field(float, check=lambda v: -90 < v < 90, why="must be in (−90, 90)"),
+        "dec_range_deg": Field(list, nullable=True, default=None, check=lambda v: _pair(v) and (
+            -90 <= v[0] < v[1] <= 90), why="must be [dec0, dec1] with −90 ≤ dec0 < dec1 ≤ 90"),
+        "ra_range_deg": Field(list, nullable=True, default=None, check=lambda v: _pair(v) and (
+            -360 <= min(v) and max(v) <= 720 and 0 < ra_width(v) <= 360),
+            why="must be [ra0, ra1] in degrees (eastward from ra0 to ra1, wrapping through 0° "
+                "when ra1 < ra0), ra1 ≠ ra0"),
     },
     "lmax": positive(int),
     "instrument": {
@@ -95,6 +102,8 @@ SCHEMA = {
     "mask": {
         "apod_arcmin": at_least(0, float), "edge_arcmin": at_least(0, float),
         "holes": Field(list),
+        "galactic_cut_deg": Field(float, nullable=True, default=None,
+                                  check=lambda v: 0 <= v < 90, why="must be in [0, 90)"),
     },
     "output": {
         "dtype": Field(str, choices=("float32", "float64")),
@@ -112,6 +121,19 @@ _OVERRIDABLE = {"freq_ghz": positive(float), "fwhm_arcmin": positive(float),
                 "alpha": Field(float, check=lambda v: v <= 0, why="must be ≤ 0")}
 _INJECT_KEYS = {"y_arcmin", "x_arcmin", "flux_mjy", "nu_ref_ghz", "sed", "alpha", "beta",
                 "t_dust"}
+
+
+def _pair(v) -> bool:
+    return len(v) == 2 and all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in v)
+
+
+def ra_width(ra_range) -> float:
+    """Width (deg) of ``geometry.ra_range_deg`` = [a0, a1], eastward from a0 to a1:
+    a1 − a0 when a1 > a0, else a1 − a0 + 360 (the footprint wraps through 0°; [350, 10] is
+    20° wide); a span of 360° or more is the whole ring (360)."""
+    a0, a1 = float(ra_range[0]), float(ra_range[1])
+    w = a1 - a0 if a1 > a0 else a1 - a0 + 360.0
+    return min(w, 360.0)
 
 
 def default_config_path() -> Path:
@@ -144,20 +166,33 @@ def load_config(cfg=None):
     return out
 
 
+def geometry_kind(cfg) -> str:
+    """``geometry.kind`` of an unvalidated config (a path, mapping, ``SkyConfig`` or None);
+    anything unreadable is left to :func:`load_config` to report."""
+    try:
+        if isinstance(cfg, (str, Path)):
+            cfg = load_yaml(cfg)
+        geo = cfg.get("geometry") if isinstance(cfg, Mapping) else getattr(cfg, "geometry", None)
+        kind = geo.get("kind") if isinstance(geo, Mapping) else getattr(geo, "kind", None)
+    except (ConfigError, AttributeError):
+        return "flat"
+    return kind if isinstance(kind, str) else "flat"
+
+
 def _num(v):
     return isinstance(v, (int, float)) and not isinstance(v, bool) and np.isfinite(v)
 
 
 def _check_semantics(cfg) -> None:
     """Cross-key checks (before any work): resolution vs lmax, beams vs patch, overrides."""
-    ny, nx = cfg.geometry.shape
     res = cfg.geometry.res_arcmin
     nyquist = np.pi / (res * ARCMIN)
     if cfg.lmax > nyquist:
         raise ConfigError(
             f"config key lmax = {cfg.lmax} exceeds the grid Nyquist multipole "
             f"{nyquist:.0f} of geometry.res_arcmin = {res}; use finer pixels or a lower lmax")
-    side = min(ny, nx) * res
+    height, width = _extent_arcmin(cfg)
+    side = min(height, width)
     _check_instrument(cfg.instrument, side)
     comp = cfg.components
     for name, c in (("radio", comp.radio), ("dusty", comp.dusty)):
@@ -170,12 +205,39 @@ def _check_semantics(cfg) -> None:
         raise ConfigError("config key components.radio.s_break_mjy must be > s_min_mjy")
     if comp.tsz.y_min_arcmin2 >= comp.tsz.y_max_arcmin2:
         raise ConfigError("config key components.tsz.y_min_arcmin2 must be < y_max_arcmin2")
-    _check_injected(comp.point_sources, ny * res, nx * res)
+    _check_injected(comp.point_sources, height, width)
     for i, h in enumerate(cfg.mask.holes):
         if not (isinstance(h, tuple) and len(h) == 3 and all(_num(v) for v in h) and h[2] > 0):
             raise ConfigError(f"config key mask.holes[{i}] must be [y_arcmin, x_arcmin, r > 0]")
+    if cfg.geometry.kind != "car" and cfg.mask.galactic_cut_deg is not None:
+        raise ConfigError("config key mask.galactic_cut_deg needs geometry.kind: car")
+    if cfg.geometry.kind == "car" and cfg.output.apply_fourier_mask:
+        raise ConfigError("config key output.apply_fourier_mask: not available for geometry.kind: "
+                          "car (the analysis applies the Fourier-mode mask)")
     if cfg.mask.apod_arcmin + cfg.mask.edge_arcmin >= side / 2:
         raise ConfigError("config key mask.apod_arcmin: apodization + edge exceed half the patch")
+
+
+def _extent_arcmin(cfg) -> tuple:
+    """(height, width) of the map in arcmin: the flat patch, or the CAR footprint (its dec
+    and RA extents; full sky without ranges). On ``car`` also checks that 180° is a whole
+    number of pixels (the CAR grid of the backend)."""
+    g = cfg.geometry
+    if g.kind != "car":
+        for key in ("dec_range_deg", "ra_range_deg"):
+            if getattr(g, key) is not None:
+                raise ConfigError(f"config key geometry.{key} needs geometry.kind: car")
+        return g.shape[0] * g.res_arcmin, g.shape[1] * g.res_arcmin
+    n = 10800.0 / g.res_arcmin
+    if abs(n - round(n)) > 1e-6 * n:
+        raise ConfigError(f"config key geometry.res_arcmin = {g.res_arcmin}: 180° must be a whole "
+                          f"number of pixels on geometry.kind: car (10800 / res = {n:.6g})")
+    d0, d1 = g.dec_range_deg if g.dec_range_deg is not None else (-90.0, 90.0)
+    w = ra_width(g.ra_range_deg) if g.ra_range_deg is not None else 360.0
+    if min(d1 - d0, w) * 60.0 < 2 * g.res_arcmin:
+        key = "dec_range_deg" if d1 - d0 <= w else "ra_range_deg"
+        raise ConfigError(f"config key geometry.{key}: the footprint is narrower than two pixels")
+    return (d1 - d0) * 60.0, w * 60.0
 
 
 def _check_instrument(inst, side: float) -> None:

@@ -210,8 +210,13 @@ class _Population:
             )
         n = int(rng.poisson(lam))
         y, x, pix = uniform_positions(geometry, n, rng)
+        return SourceCatalog(y, x, pix, *self.draw_fluxes(n, rng))
+
+    def draw_fluxes(self, n: int, rng: np.random.Generator):
+        """(reference fluxes in Jy, SED parameters) of ``n`` sources (the draws after the
+        positions, on any geometry)."""
         s = self.counts.ppf(rng.uniform(size=n))
-        return SourceCatalog(y, x, pix, s, self._draw_params(n, rng))
+        return s, self._draw_params(n, rng)
 
     def power_jy(self, nu_a: float, nu_b: float | None = None, s_cut: float | None = None):
         """Expected Poisson cross power (Jy²/sr) of sources with S_ref < ``s_cut``."""

@@ -144,9 +144,14 @@ class ClusterPopulation:
             raise ValueError(f"{lam:.3g} clusters expected on the patch; raise y_min")
         n = int(rng.poisson(lam))
         y, x, pix = uniform_positions(geometry, n, rng)
+        return ClusterCatalog(y, x, pix, *self.draw_properties(n, rng))
+
+    def draw_properties(self, n: int, rng: np.random.Generator):
+        """(Y in arcmin², θ500 in arcmin) of ``n`` clusters: Y from its distribution, then θ500
+        with its log-normal scatter (the draws after the positions, on any geometry)."""
         y_int = np.exp(np.interp(rng.uniform(size=n), self._cdf, self._lny))
         theta = self.theta_median(y_int) * np.exp(self.theta_scatter * rng.standard_normal(n))
-        return ClusterCatalog(y, x, pix, y_int, theta)
+        return y_int, theta
 
 
 def paint_y(geometry: FlatSkyGeometry, cat: ClusterCatalog, bin_width: float = 0.2):

@@ -29,7 +29,7 @@ from typing import Any
 import numpy as np
 
 from ..config import as_dict
-from ..flatsky import Binner, atomic_dir, atomic_path, write_map
+from ..flatsky import atomic_dir, atomic_path, write_map
 from ..outputs import write_json
 
 __all__ = ["write_sky"]
@@ -43,7 +43,7 @@ class _WritePlan:
 
     seed: int
     active: Any
-    binner: Binner
+    binner: Any
     wcs: Any
     dtype: np.dtype
     fmask: Any
@@ -61,12 +61,12 @@ def write_sky(sim, out_dir, seed: int | None = None, preview: bool = False,
     seed = sim._check_seed(seed)
     out_dir = Path(out_dir)
     g = sim.geometry
-    wcs = g.make_wcs(sim.cfg.geometry.ra0_deg, sim.cfg.geometry.dec0_deg)
+    wcs = sim.map_wcs()
     dtype = np.dtype(sim.cfg.output.dtype)
     fmask = sim.fourier_mask()
     edges = np.unique(np.concatenate([np.arange(0, 2000, 100), np.arange(2000, 10001, 250)]))
     edges = edges[(edges >= 2 * max(g.fundamental)) & (edges <= min(sim.lmax, g.nyquist))]
-    binner = Binner(g, edges)
+    binner = g.binner(edges)
     active = sim.active_components()
     plan = _WritePlan(seed, active, binner, wcs, dtype, fmask, preview, t0)
     with atomic_dir(out_dir) as tmp:
@@ -87,20 +87,23 @@ def _write_all(sim, out_dir, plan: _WritePlan, bar):
     fields = sim.draw_fields(seed, plan.active, keep_parts=True)
     measured = {"ell_centers": binner.mode_centers.tolist(), "bb": {}, "channels": {}}
     for name, h in fields.parts.items():
-        measured["bb"][name] = binner.spectrum(h).tolist()
+        measured["bb"][name] = _measured(sim, binner, name, h)
+    back = {"KSZBACK": sim.backend}
     if fields.tau is not None and sim.cfg.output.write_tau:
-        write_map(out_dir / "tau.fits", g.harm2map(fields.tau), g, dtype=dtype, wcs=wcs,
-                  unit="", header_cards={"CONTENT": "patchy-kSZ modulation tau", "SEED": seed})
+        write_map(out_dir / "tau.fits", g.harm2map(fields.tau), g, dtype=dtype, wcs=wcs, unit="",
+                  header_cards={"CONTENT": "patchy-kSZ modulation tau", "SEED": seed, **back})
     if sim.cfg.output.write_patchy_ksz and "patchy_ksz" in fields.parts:
         write_map(out_dir / "patchy_ksz.fits", g.harm2map(fields.parts["patchy_ksz"]), g,
                   dtype=dtype, wcs=wcs, header_cards={"CONTENT": "patchy kSZ, unbeamed",
-                                                      "SEED": seed})
+                                                      "SEED": seed, **back})
     fields.parts.clear()  # the blackbody components are no longer needed
     bar.update(1)
     hits = sim.hits(seed)
     if hits is not None:
-        write_map(out_dir / "hits.fits", hits, g, unit="relative hits", dtype=np.float32, wcs=wcs)
-    write_map(out_dir / "mask.fits", sim.mask(), g, unit="", dtype=np.float32, wcs=wcs)
+        write_map(out_dir / "hits.fits", hits, g, unit="relative hits", dtype=np.float32, wcs=wcs,
+                  header_cards=back)
+    write_map(out_dir / "mask.fits", sim.mask(), g, unit="", dtype=np.float32, wcs=wcs,
+              header_cards=back)
     bar.update(1)
     written, coadds = _write_channels(sim, out_dir, plan, fields, hits, measured, bar)
     _write_catalog(sim, out_dir / "catalog.npz", fields)
@@ -130,7 +133,7 @@ def _write_channels(sim, out_dir, plan: _WritePlan, fields, hits, measured, bar)
     for ch in sim.instrument.channels:
         parts = {}
         maps = sim.channel_maps(fields, ch, plan.seed, hits, plan.fmask, plan.active, parts)
-        measured["channels"][ch.name] = {k: plan.binner.spectrum(v).tolist() for k, v in parts.items()}
+        measured["channels"][ch.name] = {k: _measured(sim, plan.binner, k, v) for k, v in parts.items()}
         del parts
         coadd = np.zeros(g.shape) if plan.preview else None
         first = None
@@ -141,7 +144,8 @@ def _write_channels(sim, out_dir, plan: _WritePlan, fields, hits, measured, bar)
             else:
                 write_map(path, m, g, dtype=plan.dtype, wcs=plan.wcs,
                           header_cards={"CHANNEL": ch.name, "SPLIT": k, "FREQ": ch.freq_ghz,
-                                        "FWHM": ch.fwhm_arcmin, "SEED": plan.seed})
+                                        "FWHM": ch.fwhm_arcmin, "SEED": plan.seed,
+                                        "KSZBACK": sim.backend})
                 if coadd is not None:
                     coadd += m if not ch.shared_splits else m * sim.n_splits
                 first = path
@@ -174,6 +178,7 @@ def _write_catalog(sim, path, fields) -> None:
         out[f"{name}_nu_ref_ghz"] = np.array(pop.nu_ref)
         for k, v in cat.params.items():
             out[f"{name}_{k}"] = v[sel]
+        _positions_deg(out, name, cat, sel)
         for ch in sim.instrument.channels:
             out[f"{name}_flux_{ch.name}_jy"] = pop.flux(cat, ch.freq_ghz)[sel]
     if fields.clusters is not None:
@@ -183,13 +188,13 @@ def _write_catalog(sim, path, fields) -> None:
         out["clusters_x_arcmin"] = cat.x_arcmin[sel]
         out["clusters_y_arcmin2"] = cat.y_int[sel]
         out["clusters_theta500_arcmin"] = cat.theta500[sel]
+        _positions_deg(out, "clusters", cat, sel)
     with atomic_path(path) as tmp:
         with open(tmp, "wb") as f:
             np.savez(f, **out)
 
 
 def _truth(sim, seed, info, measured, written, elapsed) -> dict:
-    g = sim.geometry
     comp = sim.cfg.components
     step = 20
     ell_s = sim.ell[::step]
@@ -218,10 +223,7 @@ def _truth(sim, seed, info, measured, written, elapsed) -> dict:
         "seed": seed,
         "streams": {"generator": "numpy PCG64 from SeedSequence(seed, spawn_key=keys(names))",
                     "names": streams},
-        "geometry": {"shape": list(g.shape), "res_arcmin": g.res_arcmin,
-                     "area_sr": g.area, "lmax": sim.lmax,
-                     "ra0_deg": sim.cfg.geometry.ra0_deg,
-                     "dec0_deg": sim.cfg.geometry.dec0_deg, "projection": "CAR"},
+        "geometry": sim.geometry_truth(),
         "instrument": {"preset": sim.instrument.name, "n_splits": sim.n_splits,
                        "fourier_mask": sim.instrument.fourier_mask,
                        "fourier_mask_applied": bool(sim.cfg.output.apply_fourier_mask),
@@ -243,6 +245,21 @@ def _truth(sim, seed, info, measured, written, elapsed) -> dict:
         "config": as_dict(sim.cfg),
         "elapsed_s": elapsed,
     }
+
+
+def _measured(sim, binner, name: str, h) -> list:
+    """Binned spectrum of component ``name``'s harmonic field for ``truth.json`` (× the
+    simulator's :meth:`measured_scale`: 1/f_sky for components built in pixels on the sphere)."""
+    cl = binner.spectrum(h)
+    scale = sim.measured_scale(name)
+    return (cl if scale == 1.0 else cl * scale).tolist()
+
+
+def _positions_deg(out: dict, name: str, cat, sel) -> None:
+    """The exact positions ``{name}_dec_deg`` / ``{name}_ra_deg`` of a catalogue on the sphere."""
+    for key in ("dec_deg", "ra_deg"):
+        if getattr(cat, key, None) is not None:
+            out[f"{name}_{key}"] = getattr(cat, key)[sel]
 
 
 class _progress:

@@ -3,10 +3,13 @@
 seed: 0
 
 geometry:
-  shape: [2400, 2400]      # (ny, nx) pixels: 20 deg x 20 deg at 0.5 arcmin
+  kind: flat               # flat: a periodic flat patch; car: CAR maps on the sphere (docs/sphere.md)
+  shape: [2400, 2400]      # (ny, nx) pixels: 20 deg x 20 deg at 0.5 arcmin (flat only)
   res_arcmin: 0.5
-  ra0_deg: 0.0             # CAR WCS centre
+  ra0_deg: 0.0             # CAR WCS centre (flat only)
   dec0_deg: 0.0
+  dec_range_deg: null      # car only: [dec0, dec1]; null = pole to pole
+  ra_range_deg: null       # car only: [ra0, ra1] eastward, [350, 10] wraps through 0; null = all RA
 
 lmax: 20000                # sky components are band-limited to |l| <= lmax (<= grid Nyquist)
 
@@ -92,6 +95,7 @@ mask:
   apod_arcmin: 60.0
   edge_arcmin: 0.0
   holes: []                # [[y_arcmin, x_arcmin, radius_arcmin], ...]
+  galactic_cut_deg: null   # car only: also mask Galactic |b| < this (apodized like the edges)
 
 output:
   dtype: float32           # float32 or float64 FITS data
