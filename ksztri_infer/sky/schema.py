@@ -41,7 +41,7 @@ SCHEMA = {
         "dec_range_deg": Field(list, nullable=True, default=None, check=lambda v: _pair(v) and (
             -90 <= v[0] < v[1] <= 90), why="must be [dec0, dec1] with −90 ≤ dec0 < dec1 ≤ 90"),
         "ra_range_deg": Field(list, nullable=True, default=None, check=lambda v: _pair(v) and (
-            -360 <= min(v) and max(v) <= 720 and 0 < ra_width(v) <= 360),
+            -360 <= min(v) and max(v) <= 720 and v[0] != v[1]),
             why="must be [ra0, ra1] in degrees (eastward from ra0 to ra1, wrapping through 0° "
                 "when ra1 < ra0), ra1 ≠ ra0"),
     },
