@@ -16,9 +16,9 @@ import pytest
 from ksztri_infer.config import ConfigError
 from ksztri_infer.profiles import gnfw_fourier_profile
 from ksztri_infer.seds import T_CMB, tsz_sed, uk_per_jy_sr
+from ksztri_infer.seeding import stream
 from ksztri_infer.sky import SkySimulator, load_config
 from ksztri_infer.sky.ksz import modulate
-from ksztri_infer.seeding import stream
 
 pytest.importorskip("pixell")
 
@@ -126,8 +126,9 @@ def test_point_transform_is_the_conjugate_spherical_harmonic_sum():
     dec, ra, w = np.arcsin(rng.uniform(-1, 1, 5)), rng.uniform(0, 2 * np.pi, 5), rng.normal(size=5)
     lmax = 12
     alm = point_alm(dec, ra, w, lmax)
-    from scipy.special import lpmv
     from math import factorial
+
+    from scipy.special import lpmv
 
     for ell, m in ((0, 0), (3, 0), (5, 2), (12, 7), (12, 12)):
         norm = np.sqrt((2 * ell + 1) / (4 * np.pi) * factorial(ell - m) / factorial(ell + m))
