@@ -61,24 +61,29 @@ def zscores(measured, expected, extra_var=0.0):
 
 
 @pytest.fixture(scope="module")
+def patch():
+    return SkySimulator(PATCH)
+
+
+@pytest.fixture(scope="module")
 def full():
     sim = SkySimulator(FULL)
     return sim, sim.draw(keep_components=True)
 
 
-def test_car_config_builds_the_sphere_simulator_with_its_footprint():
-    sim = SkySimulator(PATCH)
+def test_car_config_builds_the_sphere_simulator_with_its_footprint(patch):
+    sim = patch
     assert type(sim).__name__ == "SphereSkySimulator" and sim.backend == "car"
     g = sim.geometry
-    assert tuple(g.shape) == (40, 40) and g.lmax == LMAX
+    assert tuple(g.shape) == (40, 41) and g.lmax == LMAX  # the pixel centres in the closed ranges
     from ksztri_infer.sphere.simtools import car_axes, footprint_box
 
     dec, ra = car_axes(g.shape, g.wcs)
     ra = np.mod(np.rad2deg(ra) + 180, 360) - 180  # wraps through 0°: within ±10° (to a pixel)
     assert np.all(np.abs(ra) <= 10.5) and np.all(np.abs(np.rad2deg(dec)) <= 10.5)
-    assert np.ptp(ra) == pytest.approx(20.0 - 0.5) and np.ptp(np.rad2deg(dec)) == pytest.approx(20.0 - 0.5)
+    assert np.ptp(ra) == pytest.approx(20.0) and np.ptp(np.rad2deg(dec)) == pytest.approx(20.0 - 0.5)
     box = footprint_box(g.shape, g.wcs)  # the region the positions are drawn on
-    exact = np.deg2rad(20.0) * 2 * np.sin(np.deg2rad(10.0))
+    exact = np.deg2rad(20.5) * 2 * np.sin(np.deg2rad(10.0))
     assert box["area_sr"] == pytest.approx(exact, rel=1e-9)
     assert g.footprint_area_sr == pytest.approx(box["area_sr"], rel=1e-6)
     assert sim.sky_area_sr == g.footprint_area_sr
@@ -87,6 +92,7 @@ def test_car_config_builds_the_sphere_simulator_with_its_footprint():
 @pytest.mark.parametrize("geometry, key", [
     ({"kind": "sphere"}, "geometry.kind"),
     ({"kind": "car", "res_arcmin": 7.0}, "geometry.res_arcmin"),
+    ({"kind": "car", "res_arcmin": 36.0}, "lmax"),
     ({"kind": "car", "dec_range_deg": [10.0, -10.0]}, "geometry.dec_range_deg"),
     ({"kind": "car", "dec_range_deg": [-95.0, 10.0]}, "geometry.dec_range_deg"),
     ({"kind": "car", "dec_range_deg": [0.0]}, "geometry.dec_range_deg"),
@@ -237,14 +243,13 @@ def test_tau_field_and_modulation_are_known():
     assert icpt == pytest.approx(sigma2, rel=0.05)
 
 
-def test_sources_are_uniform_on_the_sphere_with_counts_from_the_footprint(full):
+def test_sources_are_uniform_on_the_sphere_with_counts_from_the_footprint(full, patch):
     sim, r = full
     cat = r.catalog["dusty"]
     lam = sim.dusty.mean_number(4 * np.pi)
     assert abs(len(cat) - lam) < 5 * np.sqrt(lam)
     frac = np.mean(np.abs(cat.dec_deg) < 30.0)  # sin(30°) = ½ of the sphere
     assert frac == pytest.approx(0.5, abs=5 * np.sqrt(0.25 / len(cat)))
-    patch = SkySimulator(PATCH)
     rp = patch.draw(channels=["f150"], components=["dusty"])
     lam_p = patch.dusty.mean_number(patch.geometry.footprint_area_sr)
     cp = rp.catalog["dusty"]
@@ -252,27 +257,26 @@ def test_sources_are_uniform_on_the_sphere_with_counts_from_the_footprint(full):
     assert np.all(np.abs(cp.dec_deg) <= 10.5) and np.all(np.abs(np.mod(cp.ra_deg + 180, 360) - 180) <= 10.5)
 
 
-def test_same_seed_same_maps_and_streams_by_name():
-    a = SkySimulator(PATCH).draw(seed=4)
-    b = SkySimulator(PATCH).draw(seed=4)
-    c = SkySimulator(PATCH).draw(seed=5)
-    for ch in a.maps:
-        for k in range(4):
-            assert np.array_equal(a.maps[ch][k], b.maps[ch][k])
+def test_same_seed_same_maps_and_streams_by_name(patch):
+    sim = patch
+    a = sim.draw(seed=4, channels=["f150"], keep_components=True)
+    b = SkySimulator(PATCH).draw(seed=4, channels=["f150"])
+    c = sim.draw(seed=5, channels=["f150"], components=["cmb", "noise"])
+    for k in range(4):
+        assert np.array_equal(a.maps["f150"][k], b.maps["f150"][k])
     assert not np.allclose(a.maps["f150"][0], c.maps["f150"][0])
-    sim = SkySimulator(PATCH)
     one = sim.draw(seed=4, channels=["f150"], components={"tsz": False}, keep_components=True)
-    two = sim.draw(seed=4, channels=["f150"], keep_components=True)
+    two = a
     for name in ("cmb", "late_ksz", "radio"):
         assert np.array_equal(one.channel_components["f150"][name],
                               two.channel_components["f150"][name])
 
 
-def test_written_car_maps_are_read_by_pixell_with_the_backend_card(tmp_path):
+def test_written_car_maps_are_read_by_pixell_with_the_backend_card(tmp_path, patch):
     from astropy.io import fits
     from pixell import enmap, wcsutils
 
-    sim = SkySimulator(PATCH)
+    sim = patch
     truth = sim.run(tmp_path / "out")
     out = tmp_path / "out"
     g = sim.geometry
@@ -312,7 +316,7 @@ def test_flat_maps_carry_the_flat_backend_card(tmp_path):
         assert fits.getheader(tmp_path / "flat" / name)["KSZBACK"] == "flat"
 
 
-def test_mask_footprint_taper_holes_and_galactic_cut():
+def test_mask_footprint_taper_holes_and_galactic_cut(patch):
     from astropy import units as u
     from astropy.coordinates import SkyCoord
 
@@ -331,7 +335,6 @@ def test_mask_footprint_taper_holes_and_galactic_cut():
     assert np.all((m[iy, ix][mid] > 0) & (m[iy, ix][mid] < 1))
     kept = g.wn((m > 0).astype(float), 1)  # Σ a_i m_i / (4π): the kept fraction of the sphere
     assert kept == pytest.approx(1 - np.sin(np.deg2rad(20.0)), abs=0.01)
-    patch = SkySimulator(PATCH)
     mp = patch.mask()  # edges (apod 120′ = 4 pixels) and a 60′ hole at the centre
     assert np.all(mp[0] < 0.05) and np.all(mp[:, -1] < 0.05)
     assert mp[20, 20] == 0.0 and mp[20, 8] == 1.0 and 0 < mp[20, 17] < 1
@@ -341,12 +344,12 @@ def test_mask_footprint_taper_holes_and_galactic_cut():
 def test_lensed_cmb_on_the_sphere_matches_the_lensed_spectrum_not_the_unlensed():
     """Full sky at 7.2′, ℓ ≤ 1500: the lensed spectrum within cosmic variance, and the
     unlensed one excluded (lensing smooths the acoustic peaks by several per cent)."""
-    cfg = {"seed": 3, "geometry": {"kind": "car", "res_arcmin": 7.2}, "lmax": 1500,
+    cfg = {"seed": 3, "geometry": {"kind": "car", "res_arcmin": 7.2}, "lmax": 1499,
            "instrument": {"channels": ["f150"]}, "components": COMP}
     sim = SkySimulator(cfg)
     r = sim.draw(components=["cmb"], keep_components=True)
     alm = r.channel_components["f150"]["cmb"]
-    lmax = 1500
+    lmax = 1499
     cl = cl_of(alm, lmax=lmax)
     edges = np.arange(100, 1301, 50)
     ell = np.arange(lmax + 1)

@@ -232,6 +232,9 @@ def _extent_arcmin(cfg) -> tuple:
     if abs(n - round(n)) > 1e-6 * n:
         raise ConfigError(f"config key geometry.res_arcmin = {g.res_arcmin}: 180° must be a whole "
                           f"number of pixels on geometry.kind: car (10800 / res = {n:.6g})")
+    if g.dec_range_deg is None and g.ra_range_deg is None and cfg.lmax > round(n) - 1:
+        raise ConfigError(f"config key lmax = {cfg.lmax} exceeds {round(n) - 1}, the band-limit the "
+                          f"full-sky CAR grid of geometry.res_arcmin = {g.res_arcmin} transforms exactly")
     d0, d1 = g.dec_range_deg if g.dec_range_deg is not None else (-90.0, 90.0)
     w = ra_width(g.ra_range_deg) if g.ra_range_deg is not None else 360.0
     if min(d1 - d0, w) * 60.0 < 2 * g.res_arcmin:

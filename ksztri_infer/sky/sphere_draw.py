@@ -30,7 +30,6 @@ from .draw import SkySimulator
 from .ksz import patchy_ksz
 from .random import stream
 from .realization import SkyFields
-from .schema import ra_width
 
 __all__ = ["SphereSkySimulator"]
 
@@ -45,18 +44,18 @@ class SphereSkySimulator(SkySimulator):
     backend = "car"
 
     def _make_geometry(self):
+        """The backend's footprint (``CarGeometry.from_footprint``: the pixels of the full-sky
+        Fejer-1 grid whose centres lie in the ranges; RA wraps through 0° when ra1 < ra0)."""
+        from ..config import ConfigError
         from ..sphere import CarGeometry
 
         g = self.cfg.geometry
-        ra = None
-        if g.ra_range_deg is not None:  # eastward from a0: [a0, a0 + width] (a wrap → a0 − 360)
-            a0 = float(g.ra_range_deg[0])
-            ra = [a0, a0 + ra_width(g.ra_range_deg)]
-            if ra[1] > 360.0:
-                ra = [a0 - 360.0, ra[1] - 360.0]
-        dec = None if g.dec_range_deg is None else [float(v) for v in g.dec_range_deg]
-        return CarGeometry.from_footprint(g.res_arcmin, dec_range_deg=dec, ra_range_deg=ra,
-                                          lmax=int(self.cfg.lmax))
+        rng = {k: None if getattr(g, k) is None else [float(v) for v in getattr(g, k)]
+               for k in ("dec_range_deg", "ra_range_deg")}
+        try:
+            return CarGeometry.from_footprint(g.res_arcmin, lmax=int(self.cfg.lmax), **rng)
+        except ValueError as exc:
+            raise ConfigError(f"config key geometry: {exc}") from exc
 
     @property
     def sky_area_sr(self) -> float:
