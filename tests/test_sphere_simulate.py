@@ -143,6 +143,26 @@ def test_point_transform_is_the_conjugate_spherical_harmonic_sum():
         assert alm[m * (2 * lmax + 1 - m) // 2 + ell] == pytest.approx(ref, rel=1e-8, abs=1e-10)
 
 
+def test_cluster_painting_matches_each_clusters_exact_profile(full):
+    """Binned in ln θ500 with the Taylor term: within 1e-3 of Σ_i Y_i u(ℓ θ_i) Y*_ℓm(n̂_i)
+    (without the Taylor term the error would be ~10%)."""
+    from ksztri_infer.sky.sphere_fields import SphereClusterCatalog, paint_y
+    from ksztri_infer.sphere.simtools import point_alm
+
+    sim, _ = full
+    g = sim.geometry
+    theta = np.array([1.0, 1.3, 2.2, 4.0, 7.5])
+    y = np.array([1e-4, 3e-4, 1e-3, 2e-3, 5e-3])
+    dec, ra = np.array([-40.0, -5.0, 0.0, 20.0, 70.0]), np.array([10.0, 100.0, 200.0, 300.0, 350.0])
+    cat = SphereClusterCatalog(np.zeros(5), np.zeros(5), np.zeros(5, int), y, theta, dec_deg=dec, ra_deg=ra)
+    got = paint_y(g, cat, bin_width=0.2)
+    ell = np.arange(LMAX + 1)
+    m, ells = np.triu_indices(LMAX + 1)
+    ref = sum(y[i] * ARCMIN**2 * gnfw_fourier_profile(ell * theta[i] * ARCMIN)[ells]
+              * point_alm(np.deg2rad(dec[i:i + 1]), np.deg2rad(ra[i:i + 1]), [1.0], LMAX) for i in range(5))
+    assert np.max(np.abs(got - ref)) < 1e-3 * np.max(np.abs(ref))
+
+
 def test_every_component_spectrum_matches_its_input_full_sky(full):
     """Gaussian components: |z| < 4.5 per bin with σ² = 2C²/N; Poisson ones (tSZ, radio,
     dusty) also carry the trispectrum Σ_i s_i(ℓ)⁴/(4π)² of the drawn catalogue. A 10%
@@ -207,11 +227,16 @@ def test_inhomogeneous_white_noise_follows_the_hit_map():
     assert np.mean(x) == pytest.approx(1.0, abs=5 * np.sqrt(2 / x.size))
     lo, hi = h < np.median(h), h >= np.median(h)  # and not merely on average
     assert np.mean(x[lo]) == pytest.approx(np.mean(x[hi]), abs=0.02)
+    dec = np.broadcast_to(np.abs(g.dec_ra()[0])[:, None], g.shape)  # nor only at one pixel size
+    assert np.mean(x[dec < 30]) == pytest.approx(1.0, abs=0.02)
+    assert np.mean(x[dec > 60]) == pytest.approx(1.0, abs=0.02)
     assert np.mean((m**2 * a)[lo]) > 1.3 * np.mean((m**2 * a)[hi])
 
 
-def test_beamed_map_spectrum(full):
-    sim, _ = full
+def test_beamed_map_spectrum():
+    """A 30′ beam (B_ℓ² = 0.3 at ℓ = 300) so that a missing or wrong beam fails."""
+    sim = SkySimulator({**FULL, "instrument": {"channels": ["f150"],
+                                               "overrides": {"f150": {"fwhm_arcmin": 30.0}}}})
     r = sim.draw(channels=["f150"], components=["late_ksz"])
     g = sim.geometry
     ch = sim.instrument.channel("f150")
