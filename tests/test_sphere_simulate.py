@@ -125,41 +125,49 @@ def test_cli_bad_geometry_exits_2_with_one_line(tmp_path, capsys):
     assert not (tmp_path / "out").exists()
 
 
-def test_point_transform_is_the_conjugate_spherical_harmonic_sum():
-    from ksztri_infer.sphere.simtools import point_alm
-
-    rng = np.random.default_rng(1)
-    dec, ra, w = np.arcsin(rng.uniform(-1, 1, 5)), rng.uniform(0, 2 * np.pi, 5), rng.normal(size=5)
-    lmax = 12
-    alm = point_alm(dec, ra, w, lmax)
+@pytest.mark.parametrize("ranges", [{}, {"dec_range_deg": [-30.0, 50.0], "ra_range_deg": [300.0, 40.0]}])
+def test_point_transform_is_the_conjugate_spherical_harmonic_sum(ranges):
+    """Σ_i w_i Y*_ℓm(n̂_p(i)) at the pixel centres, against associated Legendre functions
+    (full sky and an RA-wrapping band)."""
     from math import factorial
 
     from scipy.special import lpmv
 
+    from ksztri_infer.sphere import CarGeometry
+    from ksztri_infer.sphere.simtools import car_axes, pixel_delta_alm
+
+    lmax = 12
+    g = CarGeometry.from_footprint(180.0 / 32, lmax=lmax, **ranges)
+    rng = np.random.default_rng(1)
+    pix = rng.integers(0, g.shape[0] * g.shape[1], 6)
+    w = rng.normal(size=6)
+    alm = pixel_delta_alm(g.shape, g.wcs, pix, w, lmax)
+    dec_ax, ra_ax = car_axes(g.shape, g.wcs)
+    dec, ra = dec_ax[pix // g.shape[1]], ra_ax[pix % g.shape[1]]
     for ell, m in ((0, 0), (3, 0), (5, 2), (12, 7), (12, 12)):
         norm = np.sqrt((2 * ell + 1) / (4 * np.pi) * factorial(ell - m) / factorial(ell + m))
         ylm = norm * lpmv(m, ell, np.sin(dec)) * np.exp(1j * m * ra)
         ref = np.sum(w * np.conj(ylm))
-        assert alm[m * (2 * lmax + 1 - m) // 2 + ell] == pytest.approx(ref, rel=1e-8, abs=1e-10)
+        assert alm[m * (2 * lmax + 1 - m) // 2 + ell] == pytest.approx(ref, rel=1e-9, abs=1e-11)
 
 
 def test_cluster_painting_matches_each_clusters_exact_profile(full):
     """Binned in ln θ500 with the Taylor term: within 1e-3 of Σ_i Y_i u(ℓ θ_i) Y*_ℓm(n̂_i)
     (without the Taylor term the error would be ~10%)."""
     from ksztri_infer.sky.sphere_fields import SphereClusterCatalog, paint_y
-    from ksztri_infer.sphere.simtools import point_alm
+    from ksztri_infer.sphere.simtools import pixel_delta_alm
 
     sim, _ = full
     g = sim.geometry
     theta = np.array([1.0, 1.3, 2.2, 4.0, 7.5])
     y = np.array([1e-4, 3e-4, 1e-3, 2e-3, 5e-3])
-    dec, ra = np.array([-40.0, -5.0, 0.0, 20.0, 70.0]), np.array([10.0, 100.0, 200.0, 300.0, 350.0])
-    cat = SphereClusterCatalog(np.zeros(5), np.zeros(5), np.zeros(5, int), y, theta, dec_deg=dec, ra_deg=ra)
+    pix = np.array([1000, 50000, 90000, 150000, 250000])
+    cat = SphereClusterCatalog(np.zeros(5), np.zeros(5), pix, y, theta)
     got = paint_y(g, cat, bin_width=0.2)
     ell = np.arange(LMAX + 1)
     m, ells = np.triu_indices(LMAX + 1)
     ref = sum(y[i] * ARCMIN**2 * gnfw_fourier_profile(ell * theta[i] * ARCMIN)[ells]
-              * point_alm(np.deg2rad(dec[i:i + 1]), np.deg2rad(ra[i:i + 1]), [1.0], LMAX) for i in range(5))
+              * pixel_delta_alm(g.shape, g.wcs, pix[i:i + 1], [1.0], LMAX) for i in range(5))
     assert np.max(np.abs(got - ref)) < 1e-3 * np.max(np.abs(ref))
 
 

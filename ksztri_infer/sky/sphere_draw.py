@@ -13,7 +13,7 @@ simulator's; what is built in pixels is built on the sphere (:mod:`.sphere_field
 * patchy kSZ: g √(1 + τ) on the CAR pixels with a known τ (:func:`.ksz.patchy_ksz`, the
   same code as on the grid); late kSZ and clustered CIB: Gaussian alms of the backend;
 * tSZ clusters and radio / dusty sources: Poisson numbers ∝ ``footprint_area_sr``,
-  positions uniform on the sphere, transformed at their exact positions;
+  positions uniform on the sphere, transformed as deltas at their pixel centres;
 * noise: white in pixels + harmonic 1/f, over √h of a hit map on the CAR pixels.
 
 Components built in pixels (lensed CMB, patchy kSZ, clusters, sources) are zero outside
@@ -121,15 +121,13 @@ class SphereSkySimulator(SkySimulator):
         return SkyFields(bb=bb, parts=parts, info=info, **kw)
 
     def paint_sources(self, cat, flux_jy, nu_ghz: float) -> np.ndarray:
-        return sf.paint_points(self.geometry, cat.dec_deg, cat.ra_deg, flux_jy, nu_ghz)
+        return sf.paint_points(self.geometry, cat.pix, flux_jy, nu_ghz)
 
     def paint_injected(self, nu_ghz: float) -> np.ndarray:
-        """Alms of the injected sources: ``y_arcmin``/``x_arcmin`` are CAR pixel coordinates ×
-        res from the first-pixel corner, as on the flat patch."""
-        _, flux = self.injected_fluxes(nu_ghz)
-        src = self.cfg.components.point_sources
-        dec, ra = sf.radec_of(self.geometry, [s["y_arcmin"] for s in src], [s["x_arcmin"] for s in src])
-        return sf.paint_points(self.geometry, np.rad2deg(dec), np.rad2deg(ra), flux, nu_ghz)
+        """Alms of the injected sources (``y_arcmin``/``x_arcmin``: CAR pixel coordinates ×
+        res from the first-pixel corner, as on the flat patch)."""
+        pix, flux = self.injected_fluxes(nu_ghz)
+        return sf.paint_points(self.geometry, pix, flux, nu_ghz)
 
     def beamed_map(self, sky_harm: np.ndarray, channel) -> np.ndarray:
         g = self.geometry

@@ -8,11 +8,13 @@ only the geometry differs:
 
 * positions are uniform on the sphere within the footprint (sin dec uniform), the mean
   number is n̄ × ``footprint_area_sr``;
-* points are transformed at their exact positions (Σ_i w_i Y*_ℓm(n̂_i), no pixel window:
-  :func:`ksztri_infer.sphere.simtools.point_alm`); a cluster's GNFW profile is the
-  isotropic harmonic filter u(ℓ θ500) (the flat-sky transform of the projected profile;
-  its difference from the spherical Legendre transform is O(θ²) ≲ 1e-6 for θ500 of
-  arcminutes), with the same ln θ500 binning and first-order Taylor term as on the grid;
+* points are transformed as deltas at the centre of the pixel holding them (Σ_i w_i
+  Y*_ℓm(n̂_p(i)) exactly, no pixel window, position snapped by ≤ half a pixel as on the
+  flat grid: :func:`ksztri_infer.sphere.simtools.pixel_delta_alm`, one SHT over the
+  footprint); a cluster's GNFW profile is the isotropic harmonic filter u(ℓ θ500) (the
+  flat-sky transform of the projected profile; its difference from the spherical
+  Legendre transform is O(θ²) ≲ 1e-6 for θ500 of arcminutes), with the same ln θ500
+  binning and first-order Taylor term as on the grid;
 * noise: white in pixels (variance w²/a_i for pixel area a_i, so C_ℓ = w² to the pixel
   scale) plus the 1/f excess N_ℓ − w² drawn in harmonic space, divided by √h of a hit map
   normalised to ⟨1/h⟩ = 1 (area-weighted) over the footprint.
@@ -41,7 +43,7 @@ __all__ = ["SphereSourceCatalog", "SphereClusterCatalog", "draw_sources", "draw_
 class SphereSourceCatalog(SourceCatalog):
     """A :class:`SourceCatalog` on the sphere: ``y_arcmin``/``x_arcmin`` are CAR pixel
     coordinates × res from the map's first-pixel corner, ``pix`` the nearest pixel, and
-    ``dec_deg``/``ra_deg`` the exact positions (the points are transformed there)."""
+    ``dec_deg``/``ra_deg`` the drawn positions (painted at the centre of pixel ``pix``)."""
 
     dec_deg: np.ndarray = None
     ra_deg: np.ndarray = None
@@ -102,20 +104,20 @@ def draw_clusters(population, geometry, rng) -> SphereClusterCatalog:
     return SphereClusterCatalog(y, x, pix, y_int, theta, dec_deg=dec, ra_deg=ra)
 
 
-def paint_points(geometry, dec_deg, ra_deg, flux_jy, nu_ghz: float) -> np.ndarray:
-    """Alms (μK_CMB·sr) of point sources of flux ``flux_jy`` (Jy) at ``nu_ghz``, unbeamed:
-    uk_per_jy_sr(ν) Σ_i S_i Y*_ℓm(n̂_i)."""
-    from ..sphere.simtools import point_alm
+def paint_points(geometry, pix, flux_jy, nu_ghz: float) -> np.ndarray:
+    """Alms (μK_CMB·sr) of point sources of flux ``flux_jy`` (Jy) at ``nu_ghz`` in pixels
+    ``pix``, unbeamed: uk_per_jy_sr(ν) Σ_i S_i Y*_ℓm(n̂_p(i))."""
+    from ..sphere.simtools import pixel_delta_alm
 
     w = np.asarray(flux_jy, float) * uk_per_jy_sr(nu_ghz)
-    return point_alm(np.deg2rad(dec_deg), np.deg2rad(ra_deg), w, geometry.lmax)
+    return pixel_delta_alm(geometry.shape, geometry.wcs, pix, w, geometry.lmax)
 
 
 def paint_y(geometry, cat: SphereClusterCatalog, bin_width: float = 0.2) -> np.ndarray:
     """Alms of the Compton-y field (y·sr) of a cluster catalogue, unbeamed: per ln θ500 bin
     of centre c, Σ_i Y_i δ_i filtered by u(ℓ e^c) plus Σ_i Y_i (ln θ_i − c) δ_i by its
-    log-derivative (``docs/simulator.md``, "tSZ clusters")."""
-    from ..sphere.simtools import point_alm
+    log-derivative (``docs/simulator.md``, "tSZ clusters"; δ_i at the pixel centre)."""
+    from ..sphere.simtools import pixel_delta_alm
 
     if bin_width <= 0 or bin_width > 1:
         raise ValueError(f"bin_width must be in (0, 1], got {bin_width}")
@@ -126,15 +128,13 @@ def paint_y(geometry, cat: SphereClusterCatalog, bin_width: float = 0.2) -> np.n
     lnth = np.log(cat.theta500 * ARCMIN)
     ib = np.floor(lnth / bin_width).astype(np.int64)
     weight = cat.y_int * ARCMIN**2
-    dec, ra = np.deg2rad(cat.dec_deg), np.deg2rad(cat.ra_deg)
     for b in np.unique(ib):
         sel = ib == b
         c = (b + 0.5) * bin_width
-        a = point_alm(dec[sel], ra[sel], np.stack([weight[sel], weight[sel] * (lnth[sel] - c)]),
-                      geometry.lmax)
         q = ell * np.exp(c)
-        out += geometry.filter_harm(a[0], gnfw_fourier_profile(q))
-        out += geometry.filter_harm(a[1], gnfw_fourier_profile(q, derivative=True))
+        for w, deriv in ((weight[sel], False), (weight[sel] * (lnth[sel] - c), True)):
+            a = pixel_delta_alm(geometry.shape, geometry.wcs, cat.pix[sel], w, geometry.lmax)
+            out += geometry.filter_harm(a, gnfw_fourier_profile(q, derivative=deriv))
     return out
 
 

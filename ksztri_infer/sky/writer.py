@@ -1,6 +1,7 @@
 """Writing one simulated sky: the FITS maps, mask, hits, τ, truth catalogue and truth files.
 
-Outputs (under ``out_dir``): ``maps/{channel}_split{k}.fits`` (CAR WCS, BUNIT uK_CMB),
+Outputs (under ``out_dir``): ``maps/{channel}_split{k}.fits`` (CAR WCS, BUNIT uK_CMB, the
+backend in card ``KSZBACK``: ``flat`` or ``car``, also on the mask, hits and τ files),
 ``mask.fits``, ``hits.fits`` (relative hit counts, when inhomogeneous noise is on),
 ``truth.json`` (config, seed, streams, geometry, channels, component amplitudes, source
 numbers, injected spectra sampled every 20 multipoles and measured component spectra),
@@ -256,7 +257,7 @@ def _measured(sim, binner, name: str, h) -> list:
 
 
 def _positions_deg(out: dict, name: str, cat, sel) -> None:
-    """The exact positions ``{name}_dec_deg`` / ``{name}_ra_deg`` of a catalogue on the sphere."""
+    """The drawn positions ``{name}_dec_deg`` / ``{name}_ra_deg`` of a catalogue on the sphere."""
     for key in ("dec_deg", "ra_deg"):
         if getattr(cat, key, None) is not None:
             out[f"{name}_{key}"] = getattr(cat, key)[sel]

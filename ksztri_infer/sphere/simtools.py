@@ -2,32 +2,32 @@
 
 What the curved-sky simulator (``ksztri_infer.sky.sphere_draw``) needs beyond the harmonic
 backend: the CAR pixel axes of a map, uniform random positions on its footprint, the
-harmonic transform of weighted points at exact positions, lensing by remapping on the
+exact harmonic transform of weighted deltas at pixel centres, lensing by remapping on the
 sphere, and the apodized analysis mask (footprint edges, discs, a Galactic cut).
 
 Conventions: angles in radians unless a name says ``_deg`` / ``_arcmin``; (dec, ra) in the
 map's equatorial frame (ICRS); alms complex128 in healpy ordering for band-limit ``lmax``,
 a_ℓm = ∫ Y*_ℓm T dΩ. SHT threads: env ``KSZTRI_SHT_THREADS`` (default all cores).
-Imports numpy, pixell, ducc0 and astropy only (the backend's layering rule).
+Imports numpy, pixell, ducc0, astropy and the backend's thread count only (the backend's
+layering rule).
 """
 
 from __future__ import annotations
 
-import os
 import warnings
 
 import numpy as np
 
-__all__ = ["car_axes", "footprint_box", "uniform_points", "pix_to_radec", "point_alm",
+from .quadrature import sht_threads
+
+__all__ = ["car_axes", "footprint_box", "uniform_points", "pix_to_radec", "pixel_index",
+           "ring_weights", "pixel_delta_alm",
            "lens_map", "analysis_mask", "galactic_latitude", "ARCMIN"]
 
 ARCMIN = np.pi / 180 / 60
-#: accuracy of the non-uniform SHTs (point transforms, lensing remap); double precision
-EPSILON = 1e-10
-
-
-def _threads() -> int:
-    return int(os.environ.get("KSZTRI_SHT_THREADS", "0") or 0)
+#: relative accuracy of the non-uniform SHT of the lensing remap: far below any modelling
+#: error, and ~25% cheaper than 1e-10
+EPSILON = 1e-8
 
 
 def car_axes(shape, wcs):
@@ -86,29 +86,34 @@ def pixel_index(shape, ypix, xpix) -> np.ndarray:
     return iy * nx + ix
 
 
-def point_alm(dec, ra, weights, lmax: int) -> np.ndarray:
-    """a_ℓm = Σ_i w_i Y*_ℓm(n̂_i): the alms of weighted deltas at exact positions.
+def ring_weights(shape, wcs) -> np.ndarray:
+    """Per-pixel area of each ring (sr), in ducc's ring order (north first) for pixell's
+    ``map2alm(method="cyl", weights=…)``."""
+    from pixell import enmap
 
-    No pixel window and no pixel snapping (ducc0 ``adjoint_synthesis_general``, a
-    non-uniform SHT of accuracy :data:`EPSILON`). ``weights``: (n,) or (k, n) for k
-    fields at the same positions; returns (nalm,) or (k, nalm) complex128.
+    w = np.asarray(enmap.pixsizemap(shape[-2:], wcs, broadcastable=False))[:, 0]
+    return w[::-1] if wcs.wcs.cdelt[1] > 0 else w
+
+
+def pixel_delta_alm(shape, wcs, pix, weights, lmax: int) -> np.ndarray:
+    """a_ℓm = Σ_i w_i Y*_ℓm(n̂_p(i)): weighted deltas at the centres of pixels ``pix``
+    (row-major indices), exactly, on any footprint (full sky included).
+
+    The map w_i / a_p (a_p the pixel area) is transformed with the pixel-area quadrature
+    Σ_p a_p Y*_ℓm(n̂_p) T_p (pixell ``map2alm`` ``cyl`` with :func:`ring_weights`): no
+    pixel window; positions snapped to the pixel centre (≤ half a pixel, as on the flat
+    grid). Cost: one SHT over the footprint's rings. Returns (nalm,) complex128.
     """
-    import ducc0
+    from pixell import curvedsky, enmap
 
+    ny, nx = shape[-2:]
     w = np.asarray(weights, dtype=np.float64)
-    one = w.ndim == 1
-    w = np.atleast_2d(w)
-    nalm = (lmax + 1) * (lmax + 2) // 2
-    if w.shape[1] == 0:
-        out = np.zeros((w.shape[0], nalm), np.complex128)
-        return out[0] if one else out
-    loc = np.empty((w.shape[1], 2))
-    loc[:, 0] = np.clip(np.pi / 2 - np.asarray(dec, float), 0.0, np.pi)
-    loc[:, 1] = np.mod(np.asarray(ra, float), 2 * np.pi)
-    out = np.stack([ducc0.sht.adjoint_synthesis_general(
-        map=np.ascontiguousarray(wk[None]), spin=0, lmax=int(lmax), loc=loc, epsilon=EPSILON,
-        nthreads=_threads())[0] for wk in w])  # spin 0: one component per call
-    return out[0] if one else out
+    if w.size == 0:
+        return np.zeros((lmax + 1) * (lmax + 2) // 2, np.complex128)
+    m = np.bincount(np.asarray(pix, np.int64), weights=w, minlength=ny * nx).reshape(ny, nx)
+    m /= np.asarray(enmap.pixsizemap((ny, nx), wcs, broadcastable=False))
+    return curvedsky.map2alm(enmap.ndmap(m, wcs), lmax=int(lmax), spin=0, method="cyl",
+                             weights=ring_weights((ny, nx), wcs), nthread=sht_threads())
 
 
 def lens_map(shape, wcs, t_alm: np.ndarray, phi_alm: np.ndarray) -> np.ndarray:
