@@ -31,7 +31,7 @@ def _brute_alm(g, m, lmax):
     D, R = np.meshgrid(dec, ra, indexing="ij")
     ell, em = almlib.lm_arrays(lmax)
     y = sph_harm_y(ell[:, None], em[:, None], (np.pi / 2 - D).ravel()[None, :], R.ravel()[None, :])
-    return np.conj(y) @ (np.asarray(g.pixel_areas()) * np.asarray(m)).ravel()
+    return np.conj(y @ (np.asarray(g.pixel_areas()) * np.asarray(m)).ravel())
 
 
 # ----------------------------------------------------------------- indexing
@@ -107,7 +107,16 @@ def test_geometry_from_a_map_and_bad_inputs():
     assert g.lmax == 359 and g.nyquist == 359 and g.res_arcmin == 30.0
     m = enmap.zeros(g.shape, g.wcs)
     assert CarGeometry.from_map(m).same_grid(g) and CarGeometry(m.shape, m.wcs).grid_key == g.grid_key
+    ell = np.array([0, 5, 359, 359])
+    assert np.array_equal(g.casimir[almlib.alm_index(ell, [0, 3, 0, 359], 359)], ell * (ell + 1.0))
     assert "lmax=359" in g.grid_token and CarGeometry(g.shape, g.wcs, 100).grid_key != g.grid_key
+    # a Clenshaw–Curtis full-sky map from elsewhere (pole rows) is full sky too: exact 2d transforms
+    shape, wcs = enmap.fullsky_geometry(res=np.pi / 40, variant="cc")
+    cc = CarGeometry(shape, wcs)
+    assert cc.fullsky and cc.lmax == 39 and cc.footprint_area_sr == pytest.approx(4 * np.pi, rel=1e-12)
+    h = cc.gaussian_harm(np.ones(40), stream(2, "cc"))
+    assert np.abs(cc.map2harm(cc.harm2map(h)) - h).max() < 1e-12
+    assert cc.resampled(20).fullsky
     with pytest.raises(ValueError, match="whole number of rows"):
         CarGeometry.from_footprint(7.0)
     with pytest.raises(ValueError, match="exceeds"):
@@ -184,6 +193,18 @@ def test_estimator_grid_products_are_exact_and_the_flat_rule_is_not():
     sel = w.lmap <= Lmax
     np.testing.assert_allclose(got[sel], ref, rtol=0, atol=1e-12 * np.abs(ref).max())
     assert not got[~sel].any()
+    # a band footprint keeps its footprint on the estimator grid (pseudo-alms of the product)
+    band = CarGeometry.from_footprint(10800 / 64, [-30, 30], [330, 30], lmax=30)
+    wb = band.estimator_grid(lmax, Lmax)
+    (d0, d1), (b0, b1) = (lambda d, r: ((d.min(), d.max()), (r.min(), r.max())))(*band.dec_ra())
+    dec_w, ra_w = wb.dec_ra()
+    assert not wb.fullsky and wb.out_lmax == Lmax
+    assert d0 - 2 <= dec_w.min() and dec_w.max() <= d1 + 2 and b0 - 2 <= ra_w.min() and ra_w.max() <= b1 + 2
+    oneb = kn.Factor("1", np.ones(wb.hshape))
+    la, lb = wb.leg_maps([oneb], g.transfer_harm(x, wb)), wb.leg_maps([oneb], g.transfer_harm(y, wb))
+    got_b = wb.combine_legs((kn.Term(oneb, oneb),), la, lb)
+    want_b = _brute_alm(wb, la[oneb.key] * lb[oneb.key], Lmax)
+    np.testing.assert_allclose(got_b[wb.lmap <= Lmax], want_b, rtol=0, atol=1e-12 * np.abs(want_b).max())
     # the flat rule's grid (pixel Nyquist lmax + Lmax/2 + 1) aliases the product
     bad = CarGeometry.from_footprint(10800 / (lmax + Lmax // 2 + 1), lmax=lmax)
     prod = bad.harm2map(g.transfer_harm(x, bad)) * bad.harm2map(g.transfer_harm(y, bad))
