@@ -398,3 +398,25 @@ def test_lensed_cmb_on_the_sphere_matches_the_lensed_spectrum_not_the_unlensed()
     nb = edges.size - 1
     assert chi2(sim.spectra.tt_lensed) < nb + 5 * np.sqrt(2 * nb)
     assert chi2(sim.spectra.tt_unlensed) > 4 * nb
+
+
+def test_sources_on_a_wrapping_band_have_the_expected_power(patch):
+    """On the RA-wrapping band, given the drawn fluxes s_i: positions uniform on the
+    footprint, painted at pixel centres, give E[C_ℓ] = S₂/(4π) + (S₁² − S₂) C^W_ℓ/Ω² exactly
+    (S_k = Σ s_i^k, W_ℓm = Σ_p a_p Y*_ℓm(n̂_p) the footprint's alms, Ω its area): the
+    addition theorem plus the mean field of positive sources seen through the footprint.
+    The rest fluctuates with relative rms ≈ √(2/(N_ℓ f_sky)) per bin."""
+    g = patch.geometry
+    r = patch.draw(channels=["f150"], components=["radio", "dusty"], keep_components=True)
+    omega = g.footprint_area_sr
+    clw = cl_of(g.map2harm(np.ones(g.shape)))
+    for name, pop in (("radio", patch.radio), ("dusty", patch.dusty)):
+        s = pop.flux(r.catalog[name], 149.0) * uk_per_jy_sr(149.0)
+        s1, s2 = np.sum(s), np.sum(s**2)
+        want = s2 / (4 * np.pi) + (s1**2 - s2) * clw / omega**2
+        got, n = binned(cl_of(r.channel_components["f150"][name]))
+        exp_b = binned(want)[0]
+        z = (got - exp_b) / (exp_b * np.sqrt(2 / (n * omega / (4 * np.pi))))
+        assert np.max(np.abs(z)) < 4.5, (name, z)
+        shot = s2 / (4 * np.pi)  # without the mean-field term the lowest bins fail
+        assert np.max(np.abs((got - shot) / (shot * np.sqrt(2 / (n * omega / (4 * np.pi)))))) > 4.5
