@@ -368,6 +368,9 @@ def test_mask_footprint_taper_holes_and_galactic_cut(patch):
     assert np.all((m[iy, ix][mid] > 0) & (m[iy, ix][mid] < 1))
     kept = g.wn((m > 0).astype(float), 1)  # Σ a_i m_i / (4π): the kept fraction of the sphere
     assert kept == pytest.approx(1 - np.sin(np.deg2rad(20.0)), abs=0.01)
+    from ksztri_infer.sphere.simtools import analysis_mask
+
+    assert np.array_equal(m, analysis_mask(g.shape, g.wcs, 300.0, 0.0, (), 20.0, block_rows=7))
     mp = patch.mask()  # edges (apod 120′ = 4 pixels) and a 60′ hole at the centre
     assert np.all(mp[0] < 0.05) and np.all(mp[:, -1] < 0.05)
     assert mp[20, 20] == 0.0 and mp[20, 8] == 1.0 and 0 < mp[20, 17] < 1

@@ -146,28 +146,26 @@ def galactic_latitude(dec, ra) -> np.ndarray:
     return np.arcsin(np.clip(s, -1.0, 1.0))
 
 
-def _edge_distance(shape, wcs) -> np.ndarray:
-    """Great-circle distance (rad) of every pixel centre to the footprint's boundary
-    (dec edges unless at a pole, RA edges unless the map goes round the sphere); +inf when
-    the footprint has no boundary. Near the corners it is the distance to the nearer
-    edge's great circle (≤ the true distance: the mask is conservative there)."""
-    b = footprint_box(shape, wcs)
-    dec, ra = car_axes(shape, wcs)
-    d = np.full(shape[-2:], np.inf)
-    if b["dec_lo"] > -np.pi / 2 + 1e-12:
-        d = np.minimum(d, (dec - b["dec_lo"])[:, None])
-    if b["dec_hi"] < np.pi / 2 - 1e-12:
-        d = np.minimum(d, (b["dec_hi"] - dec)[:, None])
-    if not b["full_ra"]:
-        dx = (np.arange(shape[-1]) + 0.5) * abs(b["dra"])  # RA offset from either side
-        off = np.minimum(dx, b["width"] - dx)
+def _edge_distance(box: dict, dec: np.ndarray, nx: int) -> np.ndarray:
+    """Great-circle distance (rad) of the pixel centres of rows at ``dec`` to the footprint's
+    boundary (dec edges unless at a pole, RA edges unless the map goes round the sphere);
+    +inf when the footprint has no boundary. Near the corners it is the distance to the
+    nearer edge's great circle (≤ the true distance: the mask is conservative there)."""
+    d = np.full((dec.size, nx), np.inf)
+    if box["dec_lo"] > -np.pi / 2 + 1e-12:
+        d = np.minimum(d, (dec - box["dec_lo"])[:, None])
+    if box["dec_hi"] < np.pi / 2 - 1e-12:
+        d = np.minimum(d, (box["dec_hi"] - dec)[:, None])
+    if not box["full_ra"]:
+        dx = (np.arange(nx) + 0.5) * abs(box["dra"])  # RA offset from either side
+        off = np.minimum(dx, box["width"] - dx)
         cross = np.arcsin(np.cos(dec)[:, None] * np.sin(np.minimum(off, np.pi / 2))[None, :])
         d = np.minimum(d, cross)
     return d
 
 
 def analysis_mask(shape, wcs, apod_arcmin: float, edge_arcmin: float = 0.0, holes=(),
-                  galactic_cut_deg: float | None = None) -> np.ndarray:
+                  galactic_cut_deg: float | None = None, block_rows: int = 256) -> np.ndarray:
     """The apodized analysis mask on the CAR pixels (float64, in [0, 1]).
 
     Kept: pixels farther than ``edge_arcmin`` from the footprint boundary, outside the
@@ -175,17 +173,24 @@ def analysis_mask(shape, wcs, apod_arcmin: float, edge_arcmin: float = 0.0, hole
     Galactic |b| ≥ the cut. With d the great-circle distance (arcmin) to the nearest
     removed region, the mask is the cosine taper ½(1 − cos(π d / apod)) for d < apod and
     1 beyond (as the flat ``flatsky.masks.apodize``, with distances on the sphere).
+    Computed in blocks of ``block_rows`` rows (memory: a few blocks, not a few maps).
     """
-    d = _edge_distance(shape, wcs) / ARCMIN - edge_arcmin
+    box = footprint_box(shape, wcs)
     dec, ra = car_axes(shape, wcs)
-    dd, rr = np.meshgrid(dec, ra, indexing="ij")
-    for hdec, hra, r in holes:
-        cosang = np.sin(dd) * np.sin(hdec) + np.cos(dd) * np.cos(hdec) * np.cos(rr - hra)
-        d = np.minimum(d, (np.arccos(np.clip(cosang, -1, 1)) - r) / ARCMIN)
-    if galactic_cut_deg is not None:
-        b = galactic_latitude(dd, rr)
-        d = np.minimum(d, (np.abs(b) - np.deg2rad(galactic_cut_deg)) / ARCMIN)
-    if apod_arcmin <= 0:
-        return (d > 0).astype(np.float64)
-    x = np.clip(d / apod_arcmin, 0.0, 1.0)
-    return np.where(d > 0, 0.5 * (1 - np.cos(np.pi * x)), 0.0)
+    out = np.empty(shape[-2:])
+    for i0 in range(0, shape[-2], block_rows):
+        rows = dec[i0:i0 + block_rows]
+        d = _edge_distance(box, rows, shape[-1]) / ARCMIN - edge_arcmin
+        dd, rr = np.meshgrid(rows, ra, indexing="ij")
+        for hdec, hra, r in holes:
+            cosang = np.sin(dd) * np.sin(hdec) + np.cos(dd) * np.cos(hdec) * np.cos(rr - hra)
+            d = np.minimum(d, (np.arccos(np.clip(cosang, -1, 1)) - r) / ARCMIN)
+        if galactic_cut_deg is not None:
+            b = galactic_latitude(dd, rr)
+            d = np.minimum(d, (np.abs(b) - np.deg2rad(galactic_cut_deg)) / ARCMIN)
+        if apod_arcmin <= 0:
+            out[i0:i0 + block_rows] = d > 0
+        else:
+            x = np.clip(d / apod_arcmin, 0.0, 1.0)
+            out[i0:i0 + block_rows] = np.where(d > 0, 0.5 * (1 - np.cos(np.pi * x)), 0.0)
+    return out
