@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 __all__ = ["InputError", "load_npz", "load_array", "read_fits_hdu", "read_fits_table", "require_finite",
+           "require_shape", "threads_from_env",
            "require_positive_definite"]
 
 
@@ -102,6 +103,37 @@ def require_finite(a, what: str) -> np.ndarray:
         n = int(np.size(a) - np.count_nonzero(np.isfinite(a)))
         raise InputError(f"{what} has {n} non-finite value(s)")
     return a
+
+
+def require_shape(a, shape, what: str, hint: str = "") -> np.ndarray:
+    """``a`` as an array of ``shape`` with every element finite, else one InputError naming
+    ``what`` (the backends' map and harmonic-array checks; ``hint`` follows the shape)."""
+    a = np.asarray(a)
+    if a.shape != tuple(shape):
+        raise InputError(f"{what} has shape {a.shape}, expected {tuple(shape)}{hint}")
+    if not np.isfinite(np.sum(a)):  # one pass; NaN/inf anywhere makes the sum non-finite
+        raise InputError(f"{what} contains NaN or inf")
+    return a
+
+
+def threads_from_env(var: str) -> int:
+    """A thread count from environment variable ``var`` (an integer ≥ 1), else the usable
+    cores; a bad value is one InputError naming the variable."""
+    import os
+
+    env = os.environ.get(var, "").strip()
+    if env:
+        try:
+            value = int(env)
+        except ValueError as exc:
+            raise InputError(f"{var} must be an integer, got {env!r}") from exc
+        if value < 1:
+            raise InputError(f"{var} must be >= 1, got {value}")
+        return value
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # pragma: no cover - non-Linux
+        return os.cpu_count() or 1
 
 
 def require_positive_definite(cov, what: str) -> np.ndarray:

@@ -33,9 +33,10 @@ FRONT = {"demo", "commands", "cli"}
 #: the top-level modules) or a dotted module below ``ksztri_infer`` ("preprocess.ilc"):
 #: then only that module (or its submodules), not its package's ``__init__``.
 ALLOWED = {
-    # the package's atomic writers and its readers of user files, which import no backend
-    "flatsky": {"outputs", "readers"},
-    "sphere": {"outputs", "readers"},
+    # the package's atomic writers, its readers of user files and the mode numerics the
+    # backends share (binning, field mixing, transform sizes), which import no backend
+    "flatsky": {"outputs", "readers", "modes"},
+    "sphere": {"outputs", "readers", "modes"},
     TOP: BOTTOM,  # the backends and each other
     "estimator": BOTTOM,
     "sky": BOTTOM,

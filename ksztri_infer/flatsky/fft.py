@@ -41,6 +41,8 @@ from collections import Counter
 
 import numpy as np
 
+from ..readers import threads_from_env
+
 __all__ = ["rfft2", "rfft2_columns", "irfft2", "backend_name", "n_threads", "worker_initializer",
            "COUNTER", "count_transforms"]
 
@@ -50,19 +52,7 @@ _LOCK = threading.Lock()
 
 def n_threads() -> int:
     """Threads for FFTW: ``KSZTRI_FFT_THREADS`` if set, else the usable cores."""
-    env = os.environ.get("KSZTRI_FFT_THREADS")
-    if env:
-        try:
-            value = int(env)
-        except ValueError as exc:
-            raise ValueError(f"KSZTRI_FFT_THREADS must be an integer, got {env!r}") from exc
-        if value < 1:
-            raise ValueError(f"KSZTRI_FFT_THREADS must be >= 1, got {value}")
-        return value
-    try:
-        return len(os.sched_getaffinity(0))
-    except AttributeError:  # pragma: no cover - non-Linux
-        return os.cpu_count() or 1
+    return threads_from_env("KSZTRI_FFT_THREADS")
 
 
 def worker_initializer(threads: int = 1) -> None:

@@ -21,6 +21,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..modes import smooth_integer
+from ..readers import require_shape
 from . import fft
 from .backend import FlatHarmonicMethods
 from .units import ARCMIN
@@ -30,16 +32,7 @@ __all__ = ["FlatSkyGeometry", "ARCMIN"]
 
 def _fft_friendly(n: int) -> int:
     """Smallest even integer ≥ n whose prime factors are 2, 3, 5 and 7."""
-    n = max(2, int(np.ceil(n)))
-    while True:
-        if n % 2 == 0:
-            m = n
-            for p in (2, 3, 5, 7):
-                while m % p == 0:
-                    m //= p
-            if m == 1:
-                return n
-        n += 1
+    return smooth_integer(n, (2, 3, 5, 7), even=True)
 
 
 @dataclass(frozen=True, eq=False)
@@ -175,21 +168,11 @@ class FlatSkyGeometry(FlatHarmonicMethods):
     # --------------------------------------------------------------- checking
     def check_map(self, m, name: str = "map") -> np.ndarray:
         """Return ``m`` as a float array of this geometry's shape, or raise ValueError."""
-        m = np.asarray(m)
-        if m.shape != self.shape:
-            raise ValueError(f"{name} has shape {m.shape}, expected {self.shape}")
-        if not np.isfinite(np.sum(m)):  # one pass; NaN/inf anywhere makes the sum non-finite
-            raise ValueError(f"{name} contains NaN or inf")
-        return m
+        return require_shape(m, self.shape, name)
 
     def check_harm(self, h, name: str = "harmonic field") -> np.ndarray:
         """Return ``h`` if it is a finite half-plane array of this geometry, else raise."""
-        h = np.asarray(h)
-        if h.shape != self.hshape:
-            raise ValueError(f"{name} has shape {h.shape}, expected {self.hshape}")
-        if not np.isfinite(np.sum(h)):
-            raise ValueError(f"{name} contains NaN or inf")
-        return h
+        return require_shape(h, self.hshape, name)
 
     # ------------------------------------------------------------ conveniences
     def power(self, ha: np.ndarray, hb: np.ndarray | None = None) -> np.ndarray:

@@ -6,6 +6,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from ..modes import mix_fields
 from .spectra import spectrum_to_grid
 
 if TYPE_CHECKING:
@@ -90,13 +91,7 @@ class CorrelatedFieldFactor:
     def draw(self, rng: np.random.Generator) -> list:
         """n harmonic fields with the factor's cross-spectra."""
         whites = [white_harm(self.geometry, rng) for _ in self.coef]
-        out = []
-        for row in self.coef:
-            acc = row[0] * whites[0]
-            for coef, white in zip(row[1:], whites[1:]):
-                acc += coef * white
-            out.append(acc)
-        return out
+        return mix_fields(self.coef, whites)
 
 
 def correlated_gaussian_harm(geometry: FlatSkyGeometry, cls: np.ndarray, rng: np.random.Generator):

@@ -11,6 +11,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 from scipy.signal import savgol_filter
 
+from ..modes import BinningMethods, binning_setup
 from .units import ARCMIN
 
 if TYPE_CHECKING:
@@ -66,7 +67,7 @@ def spectrum_to_grid(cl: np.ndarray, lgrid: np.ndarray, fill: float | None = 0.0
 
 
 @dataclass(frozen=True, eq=False)
-class Binner:
+class Binner(BinningMethods):
     """Averages of half-plane fields in annuli ``edges[i] ≤ |l| < edges[i+1]``.
 
     Each half-plane mode is weighted by its multiplicity, so an average is over the
@@ -79,49 +80,8 @@ class Binner:
     mode_mask: np.ndarray | None = None
 
     def __post_init__(self):
-        edges = np.asarray(self.edges, dtype=float)
-        if edges.ndim != 1 or edges.size < 2 or np.any(np.diff(edges) <= 0):
-            raise ValueError(f"bin edges must be a strictly increasing 1D array, got {self.edges!r}")
-        object.__setattr__(self, "edges", edges)
-        lmap = self.geometry.lmap
-        idx = np.digitize(lmap, edges) - 1
-        idx[(lmap < edges[0]) | (lmap >= edges[-1])] = -1
-        sel = idx >= 0
-        if self.mode_mask is not None:
-            mm = np.asarray(self.mode_mask, dtype=bool)
-            if mm.shape != self.geometry.hshape:
-                raise ValueError(f"mode_mask has shape {mm.shape}, expected {self.geometry.hshape}")
-            sel &= mm
-        flat_idx = idx[sel]
-        weights = self.geometry.multiplicity[sel]
-        counts = np.bincount(flat_idx, weights=weights, minlength=edges.size - 1)
-        object.__setattr__(self, "_sel", sel)
-        object.__setattr__(self, "_idx", flat_idx)
-        object.__setattr__(self, "_w", weights)
-        object.__setattr__(self, "counts", counts)
-        lsum = np.bincount(flat_idx, weights=weights * lmap[sel], minlength=edges.size - 1)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            object.__setattr__(self, "mode_centers", lsum / counts)
-
-    @property
-    def centers(self) -> np.ndarray:
-        """Arithmetic bin centres (edges[i] + edges[i+1]) / 2."""
-        return 0.5 * (self.edges[1:] + self.edges[:-1])
-
-    @property
-    def nbins(self) -> int:
-        return self.edges.size - 1
-
-    def bin(self, field2d: np.ndarray) -> np.ndarray:
-        """Mode-weighted mean of a real half-plane field in each bin (NaN for empty bins)."""
-        vals = np.asarray(field2d)[self._sel]
-        s = np.bincount(self._idx, weights=self._w * vals, minlength=self.nbins)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            return s / self.counts
-
-    def spectrum(self, ha: np.ndarray, hb: np.ndarray | None = None) -> np.ndarray:
-        """Binned (cross-)power Re[a b*]/A of two harmonic fields of this geometry."""
-        return self.bin(self.geometry.power(ha, hb))
+        for name, value in binning_setup(self.geometry, self.edges, self.mode_mask).items():
+            object.__setattr__(self, name, value)
 
     def on_modes(self, modes) -> CompactBinner:
         """This binning for compact vectors of ``modes`` (a

@@ -13,13 +13,14 @@ from typing import Any
 
 import numpy as np
 
+from ..modes import BinningMethods, binning_setup
 from . import alm as almlib
 
 __all__ = ["AlmBinner", "CompactAlmBinning", "AlmModes"]
 
 
 @dataclass(frozen=True, eq=False)
-class AlmBinner:
+class AlmBinner(BinningMethods):
     """Means of real alm-grid fields in ``edges[i] ≤ ℓ < edges[i+1]`` (``mode_mask``: a
     boolean alm array; False leaves the mode out of every bin)."""
 
@@ -28,46 +29,8 @@ class AlmBinner:
     mode_mask: np.ndarray | None = None
 
     def __post_init__(self):
-        edges = np.asarray(self.edges, dtype=float)
-        if edges.ndim != 1 or edges.size < 2 or np.any(np.diff(edges) <= 0):
-            raise ValueError(f"bin edges must be a strictly increasing 1D array, got {self.edges!r}")
-        object.__setattr__(self, "edges", edges)
-        lmap = self.geometry.lmap
-        idx = np.digitize(lmap, edges) - 1
-        sel = (lmap >= edges[0]) & (lmap < edges[-1])
-        if self.mode_mask is not None:
-            mm = np.asarray(self.mode_mask, dtype=bool)
-            if mm.shape != tuple(self.geometry.hshape):
-                raise ValueError(f"mode_mask has shape {mm.shape}, expected {tuple(self.geometry.hshape)}")
-            sel &= mm
-        w = self.geometry.multiplicity[sel]
-        object.__setattr__(self, "_sel", sel)
-        object.__setattr__(self, "_idx", idx[sel])
-        object.__setattr__(self, "_w", w)
-        counts = np.bincount(idx[sel], weights=w, minlength=edges.size - 1)
-        object.__setattr__(self, "counts", counts)
-        lsum = np.bincount(idx[sel], weights=w * lmap[sel], minlength=edges.size - 1)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            object.__setattr__(self, "mode_centers", lsum / counts)
-
-    @property
-    def centers(self) -> np.ndarray:
-        """Arithmetic bin centres."""
-        return 0.5 * (self.edges[1:] + self.edges[:-1])
-
-    @property
-    def nbins(self) -> int:
-        return self.edges.size - 1
-
-    def bin(self, field: np.ndarray) -> np.ndarray:
-        """Multiplicity-weighted mean of a real alm-grid field per bin (NaN when empty)."""
-        s = np.bincount(self._idx, weights=self._w * np.asarray(field)[self._sel], minlength=self.nbins)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            return s / self.counts
-
-    def spectrum(self, ha: np.ndarray, hb: np.ndarray | None = None) -> np.ndarray:
-        """Binned cross-power Re[a b*]."""
-        return self.bin(self.geometry.power(ha, hb))
+        for name, value in binning_setup(self.geometry, self.edges, self.mode_mask).items():
+            object.__setattr__(self, name, value)
 
     def on_modes(self, modes: AlmModes) -> CompactAlmBinning:
         """This binning for compact vectors of ``modes`` (modes outside it are in no bin)."""

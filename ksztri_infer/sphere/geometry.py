@@ -26,6 +26,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..modes import smooth_integer
+from ..readers import require_shape
 from . import alm as almlib
 from . import footprint as fp
 from .backend import SphereHarmonicMethods, on_alms
@@ -36,15 +38,7 @@ __all__ = ["CarGeometry", "friendly_rows"]
 
 def friendly_rows(n: float) -> int:
     """Smallest integer ≥ n whose prime factors are 2, 3 and 5 (fast ring FFTs of 2n points)."""
-    n = max(2, int(np.ceil(n - 1e-9)))
-    while True:
-        m = n
-        for p in (2, 3, 5):
-            while m % p == 0:
-                m //= p
-        if m == 1:
-            return n
-        n += 1
+    return smooth_integer(n, (2, 3, 5), tol=1e-9)
 
 
 @dataclass(frozen=True, eq=False)
@@ -279,21 +273,12 @@ class CarGeometry(SphereHarmonicMethods):
 
     def check_map(self, m, name: str = "map") -> np.ndarray:
         """``m`` if it is a finite map of ``shape``, else ValueError naming ``name``."""
-        arr = np.asarray(m)
-        if arr.shape != self.shape:
-            raise ValueError(f"{name} has shape {arr.shape}, expected {self.shape}")
-        if not np.isfinite(np.sum(arr)):
-            raise ValueError(f"{name} contains NaN or inf")
+        require_shape(m, self.shape, name)
         return m
 
     def check_harm(self, h, name: str = "harmonic field") -> np.ndarray:
         """``h`` if it is a finite alm array of ``hshape``, else ValueError naming ``name``."""
-        h = np.asarray(h)
-        if h.shape != self.hshape:
-            raise ValueError(f"{name} has shape {h.shape}, expected {self.hshape} (alms of lmax {self.lmax})")
-        if not np.isfinite(np.sum(h)):
-            raise ValueError(f"{name} contains NaN or inf")
-        return h
+        return require_shape(h, self.hshape, name, f" (alms of lmax {self.lmax})")
 
     # --------------------------------------------------------------- resolution
     def resampled(self, lmax_needed: float) -> CarGeometry:

@@ -22,11 +22,12 @@ Threads: env ``KSZTRI_SHT_THREADS`` (default: all cores available to the process
 from __future__ import annotations
 
 import hashlib
-import os
 from functools import lru_cache
 
 import ducc0
 import numpy as np
+
+from ..readers import threads_from_env
 
 __all__ = ["sht_threads", "n_nodes", "gl_nodes", "correlation", "legendre_project", "kernel_integral_1d",
            "spin1_correlations", "spin1_project"]
@@ -37,19 +38,7 @@ _M1 = np.ones(1, dtype=np.uintp)
 
 def sht_threads() -> int:
     """SHT/Legendre-transform threads: env ``KSZTRI_SHT_THREADS`` (default: all available cores)."""
-    raw = os.environ.get("KSZTRI_SHT_THREADS", "").strip()
-    if raw:
-        try:
-            n = int(raw)
-        except ValueError:
-            raise ValueError(f"KSZTRI_SHT_THREADS must be a positive integer, got {raw!r}") from None
-        if n < 1:
-            raise ValueError(f"KSZTRI_SHT_THREADS must be a positive integer, got {raw!r}")
-        return n
-    try:
-        return len(os.sched_getaffinity(0))
-    except AttributeError:  # pragma: no cover - not Linux
-        return os.cpu_count() or 1
+    return threads_from_env("KSZTRI_SHT_THREADS")
 
 
 def n_nodes(lmax_p: int, lmax_q: int, Lmax: int) -> int:

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..modes import mix_fields
 from .alm import nalm
 
 __all__ = ["white_alm", "gaussian_alm", "CorrelatedAlmFactor"]
@@ -67,10 +68,4 @@ class CorrelatedAlmFactor:
     def draw(self, rng: np.random.Generator) -> list:
         """n alm arrays with the factor's cross-spectra."""
         whites = [white_alm(self.geometry.lmax, rng) for _ in self.coef]
-        out = []
-        for row in self.coef:
-            acc = row[0] * whites[0]
-            for coef, white in zip(row[1:], whites[1:]):
-                acc += coef * white
-            out.append(acc)
-        return out
+        return mix_fields(self.coef, whites)
