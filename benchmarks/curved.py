@@ -1,15 +1,19 @@
 """Timing of the curved-sky K estimator in SHT units (``ksztri bench --curved``).
 
-The unit (``sht_unit_seconds``) is one alm2map at the filter's ℓ_max onto the footprint
+L_max defaults to the measurement's default last L edge (300; ``--Lmax`` sets it). The
+unit (``sht_unit_seconds``) is one alm2map at the filter's ℓ_max onto the footprint
 of the estimator's working grid (``geometry.estimator_grid``: the footprint on the
 coarsest CAR grid with N ≥ 2ℓ_max + 1 rows; ``docs/sphere.md``), the median of a few,
 timed in the same run. Operations, each the median of ``repeats`` after a warm-up:
 
 * ``k_recon_sht_units``: one K from two harmonic legs (alms): one alm2map per leg at
-  ℓ_max, the product, one map2alm pruned at L_max (target ≤ 2.5 units);
-* ``k_split_set_sht_units``: a 4-split K set and its cross-only spectrum: 4 leg maps,
-  the 6 symmetric pair products, each one map2alm at L_max, and the binned C^×
-  (target ≤ 10 units);
+  ℓ_max, the product, one map2alm pruned at L_max, kept as the measurement keeps it (the
+  compact alms L ≤ L_max, ``work.compact_modes``; ``measure/kspectra.py``) (target ≤ 2.5
+  units); ``k_recon_full_sht_units``: the same returned as the full working-grid alm array
+  (``reconstruct_work``);
+* ``k_split_set_sht_units``: a 4-split K set and its cross-only spectrum as the
+  measurement computes it: 4 leg maps, the 6 symmetric pair products, each one map2alm
+  at L_max kept compact, and the binned C^× (target ≤ 10 units);
 * ``k_norm_seconds``: the normalisation and analytic N0 of one K at ``norm_lmax``
   (default 5000), through the package's K estimator (``build_k_estimator``) on a :class:`CarGeometry`
   (filters on the alm grid + Gauss–Legendre quadrature; target ≤ 1 s on 2 cores), and
@@ -22,7 +26,14 @@ import time
 
 import numpy as np
 
-from ksztri_infer.estimator import EstimatorSpec, SplitKSet, build_k_estimator, cross_split_spectrum
+from ksztri_infer.estimator import (
+    EstimatorSpec,
+    SplitKSet,
+    build_k_estimator,
+    cross_split_power,
+    filter_splits,
+)
+from ksztri_infer.filter_schema import DEFAULT_L_EDGES
 
 __all__ = ["run_curved_bench", "DEFAULT_FOOTPRINT"]
 
@@ -57,6 +68,19 @@ def _k(geom, spectra, lmin, lmax, Lmax):
     return build_k_estimator(geom, spec, pksz, ctot, cl_grad=cmb)
 
 
+def _compact_recon(k, ta, tb, modes):
+    """K of legs (ta, tb) on the compact modes L ≤ L_max (the measurement's K)."""
+    return k.combine(k.filter_leg(ta, "a", "ta"), k.filter_leg(tb, "b", "tb"), modes)
+
+
+def _compact_split_spectrum(k, splits, modes, binner):
+    """The binned cross-only C^× of a symmetric split set kept compact (measure/kspectra.py)."""
+    maps = filter_splits(k, splits, "a", "splits")
+    m = len(maps)
+    pairs = {(i, j): k.combine(maps[i], maps[j], modes) for i in range(m) for j in range(i + 1, m)}
+    return binner.bin(cross_split_power(SplitKSet(k, pairs, m, True)))
+
+
 def _norm_seconds(geom_for, spectra, lmin, lmax, Lmax, repeats):
     from ksztri_infer.sphere import normalisation as nm
 
@@ -84,7 +108,8 @@ def run_curved_bench(lmin: float = 3000, lmax: float = 4000, Lmax: float | None 
     from .core import default_spectra
 
     lmax_i = int(np.floor(lmax))
-    Lmax = float(lmax if Lmax is None else Lmax)
+    # default: the measurement's default last L edge (filter_schema.DEFAULT_L_EDGES)
+    Lmax = float(DEFAULT_L_EDGES[-1] if Lmax is None else Lmax)
     if splits < 4:
         raise ValueError(f"splits must be ≥ 4 for the cross-split estimator, got {splits}")
     spectra = default_spectra()
@@ -96,10 +121,11 @@ def run_curved_bench(lmin: float = 3000, lmax: float = 4000, Lmax: float | None 
     maps = [geom.gaussian_harm(spectra[2], rng) for _ in range(splits)]
     h_work = k.legs.to_work(maps[0], "map")
     unit = _median_time(lambda: work.harm2map(h_work, check=False), max(repeats, 3))
-    binner = work.binner(np.linspace(20, k.Lmax, 21))
-    recon = _median_time(lambda: k.reconstruct_work(maps[0], maps[1]), repeats)
-    split_set = _median_time(lambda: cross_split_spectrum(SplitKSet.from_splits(k, maps[:4]), binner=binner),
-                             repeats)
+    modes = work.compact_modes(k.Lmax)
+    binner = work.binner(np.linspace(20, k.Lmax, 21)).on_modes(modes)
+    recon = _median_time(lambda: _compact_recon(k, maps[0], maps[1], modes), repeats)
+    recon_full = _median_time(lambda: k.reconstruct_work(maps[0], maps[1]), repeats)
+    split_set = _median_time(lambda: _compact_split_spectrum(k, maps[:4], modes, binner), repeats)
     norm_est, norm_1d = _norm_seconds(lambda lm: _geometry(lm, footprint), spectra, lmin, int(norm_lmax),
                                       min(Lmax, float(norm_lmax)), repeats)
     (dec, ra) = footprint
@@ -113,6 +139,7 @@ def run_curved_bench(lmin: float = 3000, lmax: float = 4000, Lmax: float | None 
         "sht_unit_seconds": unit,
         "k_recon_seconds": recon,
         "k_recon_sht_units": recon / unit,
+        "k_recon_full_sht_units": recon_full / unit,
         "k_split_set_seconds": split_set,
         "k_split_set_sht_units": split_set / unit,
         "norm_lmax": int(norm_lmax),

@@ -278,3 +278,14 @@ def test_smooth_power_averages_over_m_then_smooths_in_ell():
     s = g.smooth_power(np.where(g.lmap == 15, 1.0, 0.0), 2.0)
     prof = s[g.mmap == 0]
     assert prof.argmax() == 15 and np.isclose(prof[13] / prof[15], np.exp(-0.5), rtol=1e-6)
+
+
+def test_band_map2harm_in_place_equals_the_weighted_sum():
+    """``overwrite=True`` (the estimator's products: areas multiplied in place, then the
+    adjoint synthesis) gives the same alms as the default band transform."""
+    g = CarGeometry.from_footprint(60.0, [-40, 30], [350, 80], lmax=60)
+    rng = np.random.default_rng(7)
+    m = rng.normal(size=g.shape)
+    ref = g.map2harm(m.copy(), lmax=40)
+    got = g.map2harm(m.copy(), check=False, lmax=40, quadrature=True, overwrite=True)
+    np.testing.assert_allclose(got, ref, rtol=1e-12, atol=1e-12 * np.abs(ref).max())

@@ -18,7 +18,9 @@ def add_arguments(p):
     p.add_argument("--res", type=float, default=0.5, help="pixel size in arcmin (default 0.5)")
     p.add_argument("--lmin", type=float, default=3000.0)
     p.add_argument("--lmax", type=float, default=4000.0)
-    p.add_argument("--Lmax", type=float, default=None, help="largest K multipole (default lmax)")
+    p.add_argument("--Lmax", type=float, default=None,
+                   help="largest K multipole (default: lmax; with --curved the curved part uses the "
+                        "measurement's default last L edge, 300)")
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--json", action="store_true", help="print JSON instead of a table")
     p.add_argument("--out", default=None, help="also write the JSON to this file")

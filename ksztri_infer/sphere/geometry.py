@@ -239,22 +239,39 @@ class CarGeometry(SphereHarmonicMethods):
         return bool(all(np.allclose(x, y, rtol=0, atol=rtol * step) for x, y in zip(a, b)))
 
     # -------------------------------------------------------------- transforms
+    def _row_areas(self) -> np.ndarray:
+        """The pixel area (sr) of each row in map order (CAR: the same along a row), cached."""
+        rows = self.__dict__.get("_rows")
+        if rows is None:
+            rows = np.asarray(self.pixel_areas())[:, 0].copy()
+            rows.setflags(write=False)
+            object.__setattr__(self, "_rows", rows)
+        return rows
+
     def _weights(self):
         """Ring weights for a band's map2alm: pixel areas in ducc's ring order (north first)."""
         w = np.asarray(self.pixel_areas())[:, 0]
         return w[::-1] if self.wcs.wcs.cdelt[1] > 0 else w
 
     def map2harm(self, m: np.ndarray, check: bool = True, lmax: int | None = None,
-                 quadrature: bool = False) -> np.ndarray:
+                 quadrature: bool = False, overwrite: bool = False) -> np.ndarray:
         """a_ℓm = ∫ Y*_ℓm T dΩ (μK·sr^½ for μK maps) up to ``lmax`` (default ``self.lmax``):
         full sky, pixell's exact 2d transform (``quadrature``: the Fejer-1 quadrature
-        projection, module doc); band footprint, Σ_i a_i Y*_ℓm(n̂_i) T_i."""
+        projection, module doc); band footprint, Σ_i a_i Y*_ℓm(n̂_i) T_i (``overwrite``: ``m``
+        is a float64 temporary that may be multiplied by the pixel areas in place, and the
+        sum is the adjoint synthesis of that product: one pass over the map fewer)."""
         from pixell import curvedsky, enmap
 
         if check:
             m = self.check_map(m, "map")
-        m = enmap.ndmap(np.asarray(m, dtype=np.float64), self.wcs)
         lmax = self.lmax if lmax is None else int(lmax)
+        if overwrite and not self.fullsky and isinstance(m, np.ndarray) and m.dtype == np.float64:
+            arr = np.asarray(m)
+            arr *= self._row_areas()[:, None]
+            alm = np.zeros(almlib.nalm(lmax), dtype=np.complex128)
+            return curvedsky.alm2map(alm, enmap.ndmap(arr, self.wcs), spin=0, adjoint=True, method="cyl",
+                                     nthread=sht_threads())
+        m = enmap.ndmap(np.asarray(m, dtype=np.float64), self.wcs)
         if self.fullsky:
             method = "cyl" if quadrature else "auto"
             return curvedsky.map2alm(m, lmax=lmax, spin=0, method=method, nthread=sht_threads())

@@ -102,7 +102,7 @@ def combine_legs(geometry, kernel, maps_a: dict, maps_b: dict, modes=None) -> np
     ell = almlib.lm_arrays(lout)[0].astype(float)
     out = np.zeros(almlib.nalm(lout), dtype=np.complex128)
     for c, prod in sorted(_groups(kernel, maps_a, maps_b).items()):
-        h = geometry.map2harm(prod, check=False, lmax=lout, quadrature=True)
+        h = geometry.map2harm(prod, check=False, lmax=lout, quadrature=True, overwrite=True)
         if c:
             h *= (ell * (ell + 1.0)) ** c
         out += h
