@@ -329,7 +329,7 @@ class WrittenSky:
         iy, ix, _ = hole_centres(h, g, pts, s.clusters)
         if not iy.size:
             return None
-        split_set = find_split_maps(self.sky_dir)
+        split_set = find_split_maps(self.sky_dir, kind="flat")  # flat until ported (docs/sphere.md)
         models = s.models_harm(g)
         inps = {}
         for c in hole_channels(h, s.specs):

@@ -36,6 +36,7 @@ from ..config import ConfigError, Field, as_dict, at_least, positive, validate_c
 from ..flatsky.io import atomic_dir, write_map
 from ..flatsky.spectra import gaussian_beam
 from ..instruments import get_instrument
+from ..maps_backend import band_limited, output_cards
 from ..outputs import pyplot, save_figure, write_json
 from ..readers import InputError, load_npz, require_finite
 from .ilc import (
@@ -72,6 +73,10 @@ ILC_SCHEMA = {
         "beta": Field(float, default=1.2),
         "t_k": positive(float, default=24.0),
         "ref_ghz": positive(float, default=353.0),
+    },
+    "geometry": {
+        "kind": Field(str, default="header", choices=("header", "flat", "car"),
+                      doc="backend of the maps: their FITS card KSZBACK (header), or forced"),
     },
     "fourier_mask": {
         "enabled": Field(bool, default=True),
@@ -213,7 +218,7 @@ def compute_ilc(split_set, config: dict | None = None, keep_maps: bool = True,
             raise ValueError(f"channel(s) {missing} not found; found {sorted(split_set.channels)}")
         if hasattr(split_set, "select"):
             split_set = split_set.select(cfg.channels)
-    geometry = split_set.geometry
+    geometry = band_limited(split_set.geometry, cfg.lmax)  # CAR: alms to lmax; flat: itself
     if cfg.lmax > geometry.nyquist:
         raise ValueError(f"config key lmax = {cfg.lmax} exceeds the maps' Nyquist {geometry.nyquist:.0f}")
     channels = _channel_meta(cfg, split_set)
@@ -225,8 +230,7 @@ def compute_ilc(split_set, config: dict | None = None, keep_maps: bool = True,
     w2 = geometry.wn(mask, 2)
     if w2 <= 0:
         raise ValueError("the mask is zero everywhere")
-    fm = cfg.fourier_mask
-    mode_mask = geometry.fourier_mask(fm.lx_cut, fm.ly_cut) if fm.enabled else None
+    mode_mask = _spectra_mode_mask(geometry, cfg.fourier_mask)
     m = split_set.n_splits
     sm = cfg.smoothing
     spec = dict(lmax=cfg.lmax, w2=w2, mode_mask=mode_mask, window=sm.window, order=sm.order)
@@ -278,6 +282,16 @@ def compute_ilc(split_set, config: dict | None = None, keep_maps: bool = True,
     return result
 
 
+def _spectra_mode_mask(geometry, fm):
+    """The modes the spectra are measured on: the Fourier-mode mask's (flat), or every alm
+    on the sphere, where that mask is a map operation and no set of alms
+    (``docs/sphere.md``, "ILC on the sphere"; the ILC maps themselves are not mode-masked on
+    either backend, so the weights see the covariance of all the modes they combine)."""
+    if not fm.enabled or geometry.kernel_form == "casimir":
+        return None
+    return geometry.fourier_mask(fm.lx_cut, fm.ly_cut)
+
+
 def _require_power(split_set, channels, coadd, geometry, lmax) -> None:
     """Every channel's masked coadd has power at 0 < ℓ ≤ ``lmax`` (``docs/preprocess.md``,
     "Split maps": empty maps carry no information for the ILC)."""
@@ -309,7 +323,8 @@ def load_ilc(ilc_dir, maps_dir=None, variants=None) -> ILCResult:
         if missing:
             raise ValueError(f"{ilc_dir} has no ILC variant(s) {missing}; it has {list(cfg.variants)}")
         cfg = dataclasses.replace(cfg, variants=tuple(variants))
-    split_set = find_split_maps(maps_dir if maps_dir is not None else info["maps_dir"], cfg.channels)
+    split_set = find_split_maps(maps_dir if maps_dir is not None else info["maps_dir"], cfg.channels,
+                                cfg.geometry.kind, cfg.lmax)
     channels = _channel_meta(cfg, split_set)
     names = [c.name for c in channels]
     cov_key = "cov_coadd" if cfg.weights_from == "coadd" else "cov_split"
@@ -332,7 +347,8 @@ def load_ilc(ilc_dir, maps_dir=None, variants=None) -> ILCResult:
             raise ValueError(f"{ilc_dir}: the weights rebuilt from ilc_spectra.npz differ from "
                              f"ilc_weights.npz ({v})")
     mask = split_set.mask()
-    return ILCResult(cfg, split_set.geometry, channels, split_set.n_splits, split_set.geometry.wn(mask, 2),
+    geometry = band_limited(split_set.geometry, cfg.lmax)
+    return ILCResult(cfg, geometry, channels, split_set.n_splits, geometry.wn(mask, 2),
                      mask, ilc, weights, spectra)
 
 
@@ -354,10 +370,11 @@ def run_ilc(maps_dir, out_dir, config: dict | None = None, plots: bool = False,
     passes through the splits.
     """
     cfg = load_ilc_config(config)
-    split_set = find_split_maps(maps_dir, cfg.channels)
+    split_set = find_split_maps(maps_dir, cfg.channels, cfg.geometry.kind, cfg.lmax)
     res = compute_ilc(split_set, cfg, keep_maps=False, progress=progress)
     weights, spectra, ilc, channels, m = res.weights, res.spectra, res.ilc, res.channels, res.n_splits
     geometry = res.geometry
+    cards, wcs = output_cards(geometry)  # CAR: KSZBACK = 'car' and its WCS; flat: as before
     from tqdm import tqdm
 
     with atomic_dir(out_dir) as tmp, tqdm(total=m, desc="ilc maps", unit="split",
@@ -367,8 +384,8 @@ def run_ilc(maps_dir, out_dir, config: dict | None = None, plots: bool = False,
         for k in range(m):
             for v, mp in res.split_maps(split_set, k).items():
                 rel = f"{v}/ilc_split{k}.fits"
-                write_map(tmp / rel, mp, geometry,
-                          header_cards={"ILCVAR": v, "SPLIT": k, "LMAX": cfg.lmax})
+                write_map(tmp / rel, mp, geometry, wcs=wcs,
+                          header_cards={"ILCVAR": v, "SPLIT": k, "LMAX": cfg.lmax, **cards})
                 files.append(rel)
             bar.update(1)
         np.savez(tmp / "ilc_weights.npz", ell=ilc.ell, channels=np.array([c.name for c in channels]),

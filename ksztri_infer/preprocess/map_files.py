@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..flatsky.geometry import FlatSkyGeometry
+from ..maps_backend import header_map_geometry
 from ..readers import InputError, read_fits_hdu, read_fits_table
 
 __all__ = ["read_map_file", "check_map_data", "header_cards", "check_mask", "read_json", "read_table",
@@ -34,9 +34,12 @@ EMPTY_POWER = 1e-24
 CARDS = {"FREQ": ("band centre", "GHz"), "FWHM": ("beam FWHM", "arcmin")}
 
 
-def read_map_file(path, what: str = "map"):
+def read_map_file(path, what: str = "map", kind: str = "header", lmax: float | None = None):
     """``(geometry, data, header)`` of a 2D FITS map (μK_CMB, float64): a readable file with
-    a CAR/TAN WCS and data of its header's shape (the pixels: :func:`check_map_data`)."""
+    a CAR/TAN WCS and data of its header's shape (the pixels: :func:`check_map_data`).
+
+    The backend comes from the FITS card ``KSZBACK`` or ``kind`` (``flat``/``car`` forcing
+    it), a CAR geometry with alms to ``lmax`` (:mod:`ksztri_infer.maps_backend`)."""
     data, header = read_fits_hdu(path, 0, what)
     if data is None or data.ndim != 2:
         shape = None if data is None else data.shape
@@ -44,7 +47,9 @@ def read_map_file(path, what: str = "map"):
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # astropy.wcs notes about the cards it fixed
-            geometry = FlatSkyGeometry.from_header(header)
+            geometry = header_map_geometry(header, path, kind, lmax)
+    except InputError:
+        raise
     except Exception as exc:  # astropy raises ValueError, KeyError, its own WCS errors
         raise InputError(f"{what} {path}: no usable CAR/TAN WCS in its header "
                          f"({' '.join(str(exc).split())[:160]})") from exc
@@ -80,9 +85,10 @@ def header_cards(header, path) -> dict:
     return out
 
 
-def check_mask(path, shape) -> np.ndarray:
-    """The apodized mask in ``path``: a finite map of ``shape`` in [0, 1], not zero everywhere."""
-    _, m, _ = read_map_file(path, "mask")
+def check_mask(path, shape, kind: str = "header") -> np.ndarray:
+    """The apodized mask in ``path``: a finite map of ``shape`` in [0, 1], not zero everywhere
+    (``kind``: the backend, as :func:`read_map_file`)."""
+    _, m, _ = read_map_file(path, "mask", kind)
     check_map_data(m, path, "mask", constant_ok=True)
     if m.shape != tuple(shape):
         raise InputError(f"mask {path} has shape {m.shape}, the maps have {tuple(shape)}")

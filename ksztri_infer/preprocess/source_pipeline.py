@@ -408,7 +408,7 @@ def run_sources(cfg, maps_dir, out_dir, plots: bool = False) -> dict:
     """
     t0 = time.time()
     cfg = load_sources_config(cfg)
-    split_set = find_split_maps(maps_dir)
+    split_set = find_split_maps(maps_dir, kind="flat")  # flat until ported (docs/sphere.md)
     window = None
     f = cfg.filter
     if f.mask_file is not None:

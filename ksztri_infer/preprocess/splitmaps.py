@@ -36,6 +36,8 @@ class SplitMapSet:
     files: dict
     geometry: FlatSkyGeometry
     headers: dict
+    kind: str = "header"
+    lmax: float | None = None
 
     @property
     def channels(self) -> list:
@@ -48,7 +50,7 @@ class SplitMapSet:
     def read(self, channel: str, k: int) -> np.ndarray:
         """One split map (ny, nx) in μK; checked against the common geometry."""
         path = self.files[channel][k]
-        g, data, _ = read_map_file(path)
+        g, data, _ = read_map_file(path, kind=self.kind, lmax=self.lmax)
         if not _same_geometry(g, self.geometry):
             raise InputError(f"map {path} has a different geometry from the other maps")
         return check_map_data(data, path)
@@ -58,7 +60,7 @@ class SplitMapSet:
         path = self.root / "mask.fits"
         if not path.is_file():
             return np.ones(self.geometry.shape)
-        return check_mask(path, self.geometry.shape)
+        return check_mask(path, self.geometry.shape, self.kind)
 
     def describe(self, channel: str) -> str:
         """The files of ``channel``, for error messages."""
@@ -141,8 +143,8 @@ class ArraySplitMaps:
 
 
 def _same_geometry(a: FlatSkyGeometry, b: FlatSkyGeometry) -> bool:
-    """Same shape, pixel size and (when both have one) sky position of the corner pixels."""
-    if not a.same_grid(b, rtol=1e-6):
+    """Same backend, shape, pixel size and (when both have one) sky position of the corner pixels."""
+    if type(a) is not type(b) or not a.same_grid(b, rtol=1e-6):
         return False
     if a.wcs is None or b.wcs is None:
         return True
@@ -150,8 +152,12 @@ def _same_geometry(a: FlatSkyGeometry, b: FlatSkyGeometry) -> bool:
     return bool(np.allclose(a.wcs.wcs_pix2world(corners, 0), b.wcs.wcs_pix2world(corners, 0), atol=1e-6))
 
 
-def find_split_maps(directory, channels=None) -> SplitMapSet:
+def find_split_maps(directory, channels=None, kind: str = "header", lmax: float | None = None) -> SplitMapSet:
     """Index ``directory/maps`` (or ``directory`` itself if it holds the FITS files).
+
+    The backend is each file's ``KSZBACK`` card (absent: flat) or ``kind`` (``flat`` /
+    ``car``: a config forcing it); CAR geometries get alms to ``lmax`` (default N − 1;
+    :mod:`ksztri_infer.maps_backend`). Maps of different backends are refused.
 
     All maps must share one geometry and every channel must have splits 0..m−1 with the
     same m. Every file is read once and checked before any work (:mod:`.map_files`: a
@@ -178,7 +184,7 @@ def find_split_maps(directory, channels=None) -> SplitMapSet:
                              f"found {sorted(found)}")
         found = {c: found[c] for c in channels}
     geometry, headers = _check_files({ch: [splits[k] for k in sorted(splits)]
-                                      for ch, splits in found.items()})
+                                      for ch, splits in found.items()}, kind, lmax)
     for ch, splits in found.items():
         missing = sorted(set(range(max(splits) + 1)) - set(splits))
         if missing:
@@ -187,7 +193,7 @@ def find_split_maps(directory, channels=None) -> SplitMapSet:
     if len(set(counts.values())) > 1:
         raise ValueError(f"channels have different numbers of splits: {counts}")
     files = {ch: [splits[k] for k in range(len(splits))] for ch, splits in found.items()}
-    out = SplitMapSet(mdir.parent if mdir != root else root, files, geometry, headers)
+    out = SplitMapSet(mdir.parent if mdir != root else root, files, geometry, headers, kind, lmax)
     out.mask()  # read and checked now, before any work
     return out
 
@@ -197,15 +203,19 @@ def _res(g) -> str:
     return " × ".join(f"{r:.4g}" for r in np.broadcast_to(np.asarray(g.res_arcmin, float), (2,)))
 
 
-def _check_files(files: dict):
+def _check_files(files: dict, kind: str = "header", lmax: float | None = None):
     """The common geometry and each channel's first header, every file read and checked."""
     headers, geometry, ref = {}, None, None
     for ch, paths in files.items():
         cards = None
         for path in paths:
-            g, data, header = read_map_file(path)
+            g, data, header = read_map_file(path, kind=kind, lmax=lmax)
             if geometry is None:
                 geometry, ref = g, path
+            elif type(g) is not type(geometry):
+                raise InputError(f"map {path} is a {type(g).__name__} map (FITS card KSZBACK), but "
+                                 f"{ref.name} is a {type(geometry).__name__} one "
+                                 "(all maps must share one backend)")
             elif not _same_geometry(g, geometry):
                 raise InputError(
                     f"map {path} has geometry {g.shape} at {_res(g)}′, but {ref.name} has "
