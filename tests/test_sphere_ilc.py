@@ -67,6 +67,8 @@ def test_header_card_chooses_the_backend():
     with pytest.raises(InputError, match=r"x\.fits.*KSZBACK.*'healpix'"):
         header_map_geometry(_header(g, "healpix"), "x.fits")
     assert band_limited(ref, 10) is ref
+    # the footprint's lowest resolved multipole is the flat patch's fundamental of the same pixels
+    assert car.footprint_lmin == int(np.ceil(max(ref.fundamental) - 1e-6)) == 9  # 40° square band
 
 
 def test_split_folder_reader(tmp_path):
@@ -194,3 +196,30 @@ def test_ilc_on_car_matches_the_analytic_minimum_variance(car_sky):
         assert np.max(np.abs(binned(res.spectra[f"cl_tot_{v}"]) / exp_tot - 1)) < 0.05
     # the route can fail: each residual is many σ off the other variant's prediction
     assert np.max(np.abs(z["mv", "tsz_nulled"])) > 5 and np.max(np.abs(z["tsz_nulled", "mv"])) > 5
+
+
+@pytest.mark.slow
+def test_ksztri_ilc_command_on_simulated_car_maps(tmp_path):
+    """End to end: the sphere simulator's files (KSZBACK = 'car') through ``run_ilc`` and back
+    through ``load_ilc`` (≈ 15 s on one core)."""
+    from astropy.io import fits
+
+    from ksztri_infer.preprocess.ilc_maps import load_ilc, run_ilc
+    from ksztri_infer.sky import SkySimulator
+
+    sky = {"seed": 5, "lmax": 1500, "instrument": {"channels": ["f090", "f150", "p353"], "n_splits": 2},
+           "geometry": {"kind": "car", "res_arcmin": 2.0, "dec_range_deg": [-3, 3], "ra_range_deg": [357, 3]}}
+    SkySimulator(sky).run(tmp_path / "sky")
+    cfg = {"lmax": 1500, "smoothing": {"window": 101}, "variants": ["mv", "tsz_nulled"]}
+    out = run_ilc(tmp_path / "sky", tmp_path / "ilc", cfg)
+    freqs = [c["freq_ghz"] for c in out["summary"]["channels"]]
+    w = out["weights"]["tsz_nulled"][:, 2:]
+    assert np.allclose(np.sum(w, axis=0), 1.0, atol=1e-10)
+    assert np.allclose(sed_vector(freqs, "tsz") @ w, 0.0, atol=1e-9)
+    head = fits.getheader(tmp_path / "ilc" / "mv" / "ilc_split1.fits")
+    assert head["KSZBACK"] == "car" and head["CTYPE1"] == "RA---CAR"
+    back = load_ilc(tmp_path / "ilc")  # the weights rebuilt from the stored covariance
+    assert type(back.geometry).__name__ == "CarGeometry" and back.geometry.lmax == 1500
+    split = find_split_maps(tmp_path / "sky", lmax=1500)
+    again = back.split_maps(split, 1)["mv"]
+    assert np.allclose(again, fits.getdata(tmp_path / "ilc" / "mv" / "ilc_split1.fits"), rtol=0, atol=1e-9)

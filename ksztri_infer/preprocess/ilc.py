@@ -142,9 +142,14 @@ def deconvolve(geometry: HarmonicBackend, harm: np.ndarray, beam: np.ndarray, be
 
 
 def _bin_edges(geometry: HarmonicBackend, lmax: float) -> np.ndarray:
-    """Annuli one fundamental mode wide, starting above the L = 0 (mean) mode."""
+    """Annuli one fundamental mode wide, starting above the L = 0 (mean) mode; on a CAR
+    band (whose fundamental is 1) at its ``footprint_lmin``, the analogue of the flat
+    patch's fundamental (``docs/sphere.md``, "ILC on the sphere"): the smoothed spectra
+    are held constant below the first bin, as below the fundamental on the flat grid."""
     width = max(1.0, float(max(geometry.fundamental)))
-    return np.arange(0.5 * width, lmax + 2 * width, width)
+    lo = getattr(geometry, "footprint_lmin", None)
+    start = 0.5 * width if lo is None else max(lo - 0.5 * width, 0.5 * width)
+    return np.arange(start, lmax + 2 * width, width)
 
 
 def measure_cross_spectra(geometry: HarmonicBackend, harms_a, harms_b=None, lmax: float = 8000,

@@ -201,6 +201,22 @@ class CarGeometry(SphereHarmonicMethods):
         """The footprint's area in sr (sum of the pixel areas)."""
         return float(np.sum(self.pixel_areas()))
 
+    @property
+    def footprint_lmin(self) -> int:
+        """The lowest multipole the footprint resolves, the analogue of a flat patch's
+        fundamental 360°/side: ⌈360°/Θ⌉ with Θ the smaller of the footprint's declination
+        extent and its RA extent × cos δ at the row nearest the equator; 1 on the full
+        sky. Below it pseudo-spectra are the footprint window's leakage (the ILC's spectra
+        start there, ``docs/sphere.md``, "ILC on the sphere")."""
+        if self.fullsky:
+            return 1
+        dy, dx = (abs(float(c)) for c in self.wcs.wcs.cdelt[::-1])
+        dec = fp.pixel_centres(self.shape, self.wcs)[0]
+        cos = float(np.cos(np.deg2rad(np.min(np.abs(dec)))))
+        ra_width = self.shape[1] * dx * cos if self.shape[1] * dx < 360.0 else np.inf
+        theta = min(self.shape[0] * dy, 180.0, ra_width)
+        return max(1, int(np.ceil(360.0 / theta - 1e-9)))
+
     def dec_ra(self) -> tuple[np.ndarray, np.ndarray]:
         """(declination of each row, RA of each column) of the pixel centres, degrees (RA
         continuous along the columns, as in the WCS)."""
