@@ -198,6 +198,34 @@ def test_ilc_on_car_matches_the_analytic_minimum_variance(car_sky):
     assert np.max(np.abs(z["mv", "tsz_nulled"])) > 5 and np.max(np.abs(z["tsz_nulled", "mv"])) > 5
 
 
+def test_ilc_on_a_car_band_normalises_pseudo_spectra_by_w2():
+    """A 60° × 120° band with a tapered mask: the ILC's ``cl_tot`` (pseudo-C_ℓ / w₂,
+    w₂ = Σ a_i m_i²/4π) is the analytic MV total within its sampling error (f_sky,eff =
+    w₂²/w₄ of the modes); dividing by the footprint's area fraction instead is > 5σ off."""
+    full = _car(30.0, lmax=LMAX)
+    band = _car(30.0, dec_range_deg=[-30, 30], ra_range_deg=[300, 60], lmax=LMAX)
+    rng = np.random.default_rng(3)
+    _, cl_cmb, cl_tsz = _spectra()
+    cmb, tsz = full.gaussian_harm(cl_cmb, rng), full.gaussian_harm(cl_tsz, rng)
+    f_tsz = dict(zip(FREQS, sed_vector(list(FREQS.values()), "tsz")))
+    maps = {c: [band.harm2map(full.filter_harm(cmb + f_tsz[c] * tsz, gaussian_beam(FWHM[c], LMAX + 1))
+                              + full.gaussian_harm(np.full(LMAX + 1, NOISE[c]), rng)) for _ in range(2)]
+            for c in FREQS}
+    ty, tx = (np.minimum(1.0, np.sin(np.pi * (np.arange(n) + 0.5) / n) * 2) ** 2 for n in band.shape)
+    mask = ty[:, None] * tx[None, :]  # flat inside, tapered over the outer sixth on each side
+    res = compute_ilc(ArraySplitMaps(band, maps, FREQS, FWHM, mask),
+                      {"lmax": LMAX, "smoothing": {"window": 101}, "variants": ["mv"]}, keep_maps=False)
+    w2, w4 = band.wn(mask, 2), band.wn(mask, 4)
+    assert band.footprint_lmin == 6 and np.isclose(res.w2, w2)
+    ell = np.arange(60, LMAX - 39)  # below the maps' band-limit, whose edge the mask blurs
+    got, exp = res.spectra["cl_tot_mv"][ell], _predicted("mv")[ell]
+    # the smoothed estimate's error: 2C²/((2ℓ+1) f_sky,eff) per ℓ, averaged over the window
+    sigma = exp * np.sqrt(2.0 / ((2 * ell + 1) * w2**2 / w4) / 101)
+    assert np.max(np.abs(got - exp) / sigma) < 5
+    fsky = band.footprint_area_sr / (4 * np.pi)
+    assert np.max(np.abs(got * w2 / (fsky * exp) - 1) / (sigma / exp)) > 5
+
+
 @pytest.mark.slow
 def test_ksztri_ilc_command_on_simulated_car_maps(tmp_path):
     """End to end: the sphere simulator's files (KSZBACK = 'car') through ``run_ilc`` and back
