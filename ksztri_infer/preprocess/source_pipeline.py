@@ -414,7 +414,7 @@ def run_sources(cfg, maps_dir, out_dir, plots: bool = False) -> dict:
     if f.mask_file is not None:
         mp = Path(f.mask_file)
         mp = mp if mp.is_absolute() else Path(maps_dir) / mp
-        mg, window, _ = read_map_file(mp, "filter.mask_file")
+        mg, window, _ = read_map_file(mp, "filter.mask_file", kind="flat")
         check_map_data(window, mp, "filter.mask_file", constant_ok=True)
         if mg.shape != split_set.geometry.shape:
             raise ValueError(f"filter.mask_file {mp} has shape {mg.shape}, maps have "
