@@ -160,7 +160,8 @@ def _analytic_ilc(g, splits, variant):
 
 def test_ilc_on_car_matches_the_analytic_minimum_variance(car_sky):
     g, splits, cmb = car_sky
-    cfg = {"lmax": LMAX, "smoothing": {"window": 101}, "variants": ["mv", "tsz_nulled"]}
+    cfg = {"lmax": LMAX, "smoothing": {"window": 101}, "variants": ["mv", "tsz_nulled"],
+           "fourier_mask": {"enabled": False}}  # all modes (the mask's own test is below)
     res = compute_ilc(splits, cfg)
     assert type(res.geometry).__name__ == "CarGeometry" and res.geometry.lmax == LMAX
     freqs = list(FREQS.values())
@@ -198,10 +199,9 @@ def test_ilc_on_car_matches_the_analytic_minimum_variance(car_sky):
     assert np.max(np.abs(z["mv", "tsz_nulled"])) > 5 and np.max(np.abs(z["tsz_nulled", "mv"])) > 5
 
 
-def test_ilc_on_a_car_band_normalises_pseudo_spectra_by_w2():
-    """A 60° × 120° band with a tapered mask: the ILC's ``cl_tot`` (pseudo-C_ℓ / w₂,
-    w₂ = Σ a_i m_i²/4π) is the analytic MV total within its sampling error (f_sky,eff =
-    w₂²/w₄ of the modes); dividing by the footprint's area fraction instead is > 5σ off."""
+@pytest.fixture(scope="module")
+def car_band():
+    """A 60° × 120° band at 30′ (ℓ ≤ 300), 3 channels × 2 splits, tapered mask."""
     full = _car(30.0, lmax=LMAX)
     band = _car(30.0, dec_range_deg=[-30, 30], ra_range_deg=[300, 60], lmax=LMAX)
     rng = np.random.default_rng(3)
@@ -213,8 +213,42 @@ def test_ilc_on_a_car_band_normalises_pseudo_spectra_by_w2():
             for c in FREQS}
     ty, tx = (np.minimum(1.0, np.sin(np.pi * (np.arange(n) + 0.5) / n) * 2) ** 2 for n in band.shape)
     mask = ty[:, None] * tx[None, :]  # flat inside, tapered over the outer sixth on each side
-    res = compute_ilc(ArraySplitMaps(band, maps, FREQS, FWHM, mask),
-                      {"lmax": LMAX, "smoothing": {"window": 101}, "variants": ["mv"]}, keep_maps=False)
+    return band, ArraySplitMaps(band, maps, FREQS, FWHM, mask)
+
+
+def test_fourier_mask_on_car_maps_filters_the_maps_and_corrects_the_spectra(car_band):
+    """With ``fourier_mask.enabled`` the CAR maps' spectra come from the FFT-filtered maps
+    divided by the kept fraction of modes: the same covariance as without the mask."""
+    from ksztri_infer.preprocess.ilc import fourier_kept_fraction
+
+    ell = np.array([0.0, 50.0, 100.0, 200.0, 1e6])
+    phi = np.linspace(0, 2 * np.pi, 200001)[:-1]  # brute force on the circle
+    brute = [np.mean((np.abs(l * np.cos(phi)) >= 90) & (np.abs(l * np.sin(phi)) >= 50)) if l else 0.0
+             for l in ell]
+    assert np.allclose(fourier_kept_fraction(ell, 90, 50), brute, atol=1e-4)
+    band, splits = car_band
+    cfg = {"lmax": LMAX, "smoothing": {"window": 101}, "variants": ["mv"]}
+    on = compute_ilc(splits, {**cfg, "fourier_mask": {"enabled": True}}, keep_maps=False)
+    off = compute_ilc(splits, {**cfg, "fourier_mask": {"enabled": False}}, keep_maps=False)
+    sel = np.arange(150, LMAX - 39)
+    for i in range(3):
+        r = on.spectra["cov_coadd"][i, i, sel] / off.spectra["cov_coadd"][i, i, sel]
+        assert np.max(np.abs(r - 1)) < 0.12, (i, r[::20])  # measured ≤ 0.10 near ℓ 150, ≤ 0.03 above 200
+        # without the division by the kept fraction the power would be 25–45% low
+        assert np.max(np.abs(r * fourier_kept_fraction(sel, 90, 50) - 1)) > 0.25
+    assert not np.array_equal(on.spectra["cov_coadd"], off.spectra["cov_coadd"])
+    # a common per-ℓ factor leaves the weights alone: they agree to the sampling noise (≤ 0.04)
+    assert np.max(np.abs(on.weights["mv"][:, sel] - off.weights["mv"][:, sel])) < 0.06
+
+
+def test_ilc_on_a_car_band_normalises_pseudo_spectra_by_w2(car_band):
+    """A 60° × 120° band with a tapered mask: the ILC's ``cl_tot`` (pseudo-C_ℓ / w₂,
+    w₂ = Σ a_i m_i²/4π) is the analytic MV total within its sampling error (f_sky,eff =
+    w₂²/w₄ of the modes); dividing by the footprint's area fraction instead is > 5σ off."""
+    band, splits = car_band
+    mask = splits.mask()
+    cfg = {"lmax": LMAX, "smoothing": {"window": 101}, "variants": ["mv"], "fourier_mask": {"enabled": False}}
+    res = compute_ilc(splits, cfg, keep_maps=False)
     w2, w4 = band.wn(mask, 2), band.wn(mask, 4)
     assert band.footprint_lmin == 6 and np.isclose(res.w2, w2)
     ell = np.arange(60, LMAX - 39)  # below the maps' band-limit, whose edge the mask blurs

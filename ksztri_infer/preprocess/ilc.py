@@ -38,7 +38,12 @@ __all__ = [
     "measure_cross_spectra",
     "deconvolve",
     "deconvolve_spectra",
+    "fourier_kept_fraction",
 ]
+
+#: bins where the Fourier-mode mask keeps less than this fraction of the modes (CAR maps,
+#: where the mask is a map operation) are left out of the spectra, as empty bins are
+MIN_KEPT_FRACTION = 0.2
 
 VARIANTS = {
     "mv": (),
@@ -152,8 +157,21 @@ def _bin_edges(geometry: HarmonicBackend, lmax: float) -> np.ndarray:
     return np.arange(start, lmax + 2 * width, width)
 
 
+def fourier_kept_fraction(ell, lx_cut: float, ly_cut: float) -> np.ndarray:
+    """The fraction of an isotropic field's modes on the circle |l| = ℓ that the Fourier-mode
+    mask keeps (|l_x| ≥ lx_cut and |l_y| ≥ ly_cut): [arccos(lx_cut/ℓ) − arcsin(ly_cut/ℓ)]₊/(π/2),
+    0 at ℓ = 0. On CAR maps the mask is applied to the map (a 2D FFT of its pixels), and the
+    pseudo-power of the kept modes divided by this fraction estimates C_ℓ
+    (``docs/sphere.md``, "ILC on the sphere")."""
+    ell = np.asarray(ell, dtype=float)
+    safe = np.where(ell > 0, ell, 1.0)
+    phi = np.arccos(np.minimum(1.0, lx_cut / safe)) - np.arcsin(np.minimum(1.0, ly_cut / safe))
+    return np.where(ell > 0, np.maximum(phi, 0.0) / (0.5 * np.pi), 0.0)
+
+
 def measure_cross_spectra(geometry: HarmonicBackend, harms_a, harms_b=None, lmax: float = 8000,
-                          w2: float = 1.0, mode_mask=None, window: int = 301, order: int = 2):
+                          w2: float = 1.0, mode_mask=None, window: int = 301, order: int = 2,
+                          kept_fraction=None):
     """Smoothed ℓ-indexed cross-spectra C[a_i, b_j] / w2 of lists of harmonic maps.
 
     Annuli one fundamental mode wide, interpolated to integer ℓ and Savitzky–Golay
@@ -161,13 +179,18 @@ def measure_cross_spectra(geometry: HarmonicBackend, harms_a, harms_b=None, lmax
     (as D_ℓ = ℓ(ℓ+1)C_ℓ). Returns
     (n_a, n_b, lmax+1) in map units squared. Smooth beam-convolved maps' spectra and
     divide by the beams afterwards (:func:`deconvolve_spectra`): deconvolved spectra rise
-    too steeply for a local quadratic.
+    too steeply for a local quadratic. ``kept_fraction`` (ℓ-indexed, CAR maps filtered by the
+    Fourier-mode mask): each bin is divided by it, bins below ``MIN_KEPT_FRACTION`` left out.
     """
     harms_b = harms_a if harms_b is None else harms_b
     if w2 <= 0:
         raise ValueError(f"w2 must be > 0, got {w2}")
     binner = geometry.binner(_bin_edges(geometry, lmax), mode_mask=mode_mask)
     filled = binner.counts > 0
+    if kept_fraction is not None:
+        at = np.rint(np.nan_to_num(binner.mode_centers)).astype(int)  # empty bins: NaN centres
+        frac = np.asarray(kept_fraction, float)[at]
+        filled &= frac >= MIN_KEPT_FRACTION
     centers = binner.mode_centers[filled]
     out = np.zeros((len(harms_a), len(harms_b), int(lmax) + 1))
     for i, a in enumerate(harms_a):
@@ -176,6 +199,8 @@ def measure_cross_spectra(geometry: HarmonicBackend, harms_a, harms_b=None, lmax
                 out[i, j] = out[j, i]
                 continue
             cl = binner.spectrum(a, b)[filled] / w2
+            if kept_fraction is not None:
+                cl = cl / frac[filled]
             out[i, j] = smooth_binned(centers, cl, lmax, window, order)
     return out
 

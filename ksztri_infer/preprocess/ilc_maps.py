@@ -45,6 +45,7 @@ from .ilc import (
     ILCChannel,
     deconvolve,
     deconvolve_spectra,
+    fourier_kept_fraction,
     measure_cross_spectra,
 )
 from .map_files import read_json, require_power
@@ -115,9 +116,11 @@ def _channel_meta(cfg, split_set):
     return channels
 
 
-def _split_harms(split_set, channels, k, mask, geometry):
-    """Masked (beam-convolved) harmonic maps of split ``k`` of every channel."""
-    return [geometry.map2harm(split_set.read(ch.name, k) * mask) for ch in channels]
+def _split_harms(split_set, channels, k, mask, geometry, map_filter=None):
+    """Masked (beam-convolved) harmonic maps of split ``k`` of every channel (``map_filter``:
+    a map → map operation applied to the masked map first)."""
+    op = (lambda x: x) if map_filter is None else map_filter
+    return [geometry.map2harm(op(split_set.read(ch.name, k) * mask)) for ch in channels]
 
 
 @dataclass
@@ -230,10 +233,10 @@ def compute_ilc(split_set, config: dict | None = None, keep_maps: bool = True,
     w2 = geometry.wn(mask, 2)
     if w2 <= 0:
         raise ValueError("the mask is zero everywhere")
-    mode_mask = _spectra_mode_mask(geometry, cfg.fourier_mask)
-    m = split_set.n_splits
-    sm = cfg.smoothing
-    spec = dict(lmax=cfg.lmax, w2=w2, mode_mask=mode_mask, window=sm.window, order=sm.order)
+    mode_mask, map_filter, kept = _spectra_modes(geometry, cfg.fourier_mask, cfg.lmax)
+    m, sm = split_set.n_splits, cfg.smoothing
+    spec = dict(lmax=cfg.lmax, w2=w2, mode_mask=mode_mask, window=sm.window, order=sm.order,
+                kept_fraction=kept)
 
     from tqdm import tqdm
 
@@ -243,7 +246,7 @@ def compute_ilc(split_set, config: dict | None = None, keep_maps: bool = True,
         coadd = [np.zeros(geometry.hshape, complex) for _ in channels]
         cov_split = 0.0
         for k in range(m):
-            harms = _split_harms(split_set, channels, k, mask, geometry)
+            harms = _split_harms(split_set, channels, k, mask, geometry, map_filter)
             for c, h in zip(coadd, harms):
                 c += h / m
             cov_split = cov_split + measure_cross_spectra(geometry, harms, **spec) / m
@@ -282,14 +285,18 @@ def compute_ilc(split_set, config: dict | None = None, keep_maps: bool = True,
     return result
 
 
-def _spectra_mode_mask(geometry, fm):
-    """The modes the spectra are measured on: the Fourier-mode mask's (flat), or every alm
-    on the sphere, where that mask is a map operation and no set of alms
-    (``docs/sphere.md``, "ILC on the sphere"; the ILC maps themselves are not mode-masked on
-    either backend, so the weights see the covariance of all the modes they combine)."""
-    if not fm.enabled or geometry.kernel_form == "casimir":
-        return None
-    return geometry.fourier_mask(fm.lx_cut, fm.ly_cut)
+def _spectra_modes(geometry, fm, lmax):
+    """``(mode_mask, map_filter, kept_fraction)`` for the spectra: the Fourier-mode mask's
+    modes (flat: ``(mask, None, None)``); on the sphere, where that mask is a map operation
+    and no set of alms, the masked maps filtered by ``apply_fourier_mask`` and each ℓ's
+    power divided by the fraction of modes it keeps (``docs/sphere.md``, "ILC on the
+    sphere"). The ILC maps themselves are not mode-masked on either backend."""
+    if not fm.enabled:
+        return None, None, None
+    if geometry.kernel_form != "casimir":
+        return geometry.fourier_mask(fm.lx_cut, fm.ly_cut), None, None
+    return (None, lambda m: geometry.apply_fourier_mask(m, fm.lx_cut, fm.ly_cut),
+            fourier_kept_fraction(np.arange(int(lmax) + 2), fm.lx_cut, fm.ly_cut))
 
 
 def _require_power(split_set, channels, coadd, geometry, lmax) -> None:
