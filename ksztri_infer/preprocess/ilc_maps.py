@@ -289,8 +289,8 @@ def _spectra_modes(geometry, fm, lmax):
     """``(mode_mask, map_filter, kept_fraction)`` for the spectra: the Fourier-mode mask's
     modes (flat: ``(mask, None, None)``); on the sphere, where that mask is a map operation
     and no set of alms, the masked maps filtered by ``apply_fourier_mask`` and each ℓ's
-    power divided by the fraction of modes it keeps (``docs/sphere.md``, "ILC on the
-    sphere"). The ILC maps themselves are not mode-masked on either backend."""
+    power divided by the fraction of modes it keeps (``docs/sphere.md``,
+    "ILC on the sphere"). The ILC maps themselves are not mode-masked on either backend."""
     if not fm.enabled:
         return None, None, None
     if geometry.kernel_form != "casimir":
