@@ -10,8 +10,10 @@ harmonically to the
 multipole is at least ``lmax + Lmax/2 + band`` (``band`` leaves room for the mask's
 mode coupling, see ``docs/measurement.md``, "Analysis grid"). Everything after this —
 simulations, masking, filtering, K products — happens on that grid, through the
-harmonic-backend protocol (``docs/harmonic_backend.md``; the FITS reader gives the
-backend: :class:`~ksztri_infer.flatsky.geometry.FlatSkyGeometry` for flat maps).
+harmonic-backend protocol (``docs/harmonic_backend.md``; the FITS card ``KSZBACK`` gives the
+backend, :mod:`ksztri_infer.measure.map_reader`: no card or ``'flat'``
+:class:`~ksztri_infer.flatsky.geometry.FlatSkyGeometry` as before, ``'car'``
+:class:`~ksztri_infer.sphere.CarGeometry`; ``docs/sphere.md``, "Measurement inputs on CAR").
 """
 
 from __future__ import annotations
@@ -23,10 +25,10 @@ from pathlib import Path
 
 import numpy as np
 
-from ..flatsky.io import read_geometry, read_map
 from ..flatsky.spectra import check_spectrum
 from ..harmonic import HarmonicBackend
 from ..readers import InputError, load_npz
+from .map_reader import read_geometry, read_map
 
 __all__ = ["LegData", "read_leg_data", "read_filter_spectra", "analysis_grid", "file_checksum",
            "MIN_POWER_FRACTION"]
@@ -91,7 +93,7 @@ MIN_POWER_FRACTION = 1e-20
 
 def read_leg_data(
     ilc_dir, variants, mask_path, lmax: float, Lmax: float, band: float, n_splits: int | None = None,
-    lmin: float | None = None, split_spectra: bool = False,
+    lmin: float | None = None, split_spectra: bool = False, kind: str = "header",
 ) -> LegData:
     """Read, check and crop the ILC split maps of ``variants`` and the mask (module doc).
 
@@ -102,6 +104,8 @@ def read_leg_data(
     lmax``, a mask outside [0, 1] or all zero, an ``ilc_spectra.npz`` without the
     variant's ``cl_tot`` (or, ``split_spectra``, the per-split spectra of ``sims.kind:
     theory``) or whose C^tot is not finite, too short or not > 0 in the filter range.
+    ``kind``: the maps' backend, their ``KSZBACK`` card (``header``) or forced (``flat`` /
+    ``car``; :mod:`ksztri_infer.measure.map_reader`).
     """
     root = Path(ilc_dir)
     if not root.is_dir():
@@ -111,14 +115,14 @@ def read_leg_data(
     spectra_path = root / "ilc_spectra.npz"
     cl_tot = read_filter_spectra(spectra_path, variants, lmin, lmax, split_spectra)
     mask_path = Path(mask_path)
-    native, mask_native = read_map(mask_path, what="mask")
+    native, mask_native = read_map(mask_path, what="mask", kind=kind)
     if mask_native.min() < 0 or mask_native.max() > 1:
         raise InputError(f"mask {mask_path} must hold values in [0, 1]")
     if not np.any(mask_native > 0):
         raise InputError(f"mask {mask_path} is zero everywhere")
     for v in variants:  # every map's header before any map is read
         for p in files[v]:
-            _check_geometry(read_geometry(p, what="ILC map"), native, p, mask_path)
+            _check_geometry(read_geometry(p, what="ILC map", kind=kind), native, p, mask_path)
     geom = analysis_grid(native, lmax, Lmax, band)
     splits = {}
     digest = hashlib.sha256()
@@ -127,7 +131,7 @@ def read_leg_data(
     for v in variants:
         splits[v] = []
         for p in files[v]:
-            g, data = read_map(p, what="ILC map")
+            g, data = read_map(p, what="ILC map", kind=kind)
             _check_geometry(g, native, p, mask_path)
             digest.update(file_checksum(p).encode())
             h = native.map2harm(data)

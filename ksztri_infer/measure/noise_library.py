@@ -9,7 +9,9 @@ simulation numbers (so no two sets reuse a noise map). Before the loops start ev
 the loops will read is checked — it exists, its header is readable and gives the data's
 geometry (a missing file, or a library too small for the requested simulations, fails
 there); the data are checked when read (NaN or inf, all zero): one InputError naming the
-file either way (``docs/measurement.md``, "Bad input").
+file either way (``docs/measurement.md``, "Bad input"). The backend of each file is its
+``KSZBACK`` card (:mod:`ksztri_infer.measure.map_reader`; a CAR file must lie on the data's
+CAR pixels, ``same_grid``).
 """
 
 from __future__ import annotations
@@ -19,9 +21,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ..flatsky.geometry import FlatSkyGeometry
-from ..flatsky.io import read_geometry, read_map
+from ..harmonic import HarmonicBackend
 from ..readers import InputError
+from .map_reader import read_geometry, read_map
 
 __all__ = ["NoiseLibrary"]
 
@@ -29,10 +31,12 @@ __all__ = ["NoiseLibrary"]
 @dataclass
 class NoiseLibrary:
     template: str
-    native: FlatSkyGeometry
-    geometry: FlatSkyGeometry
+    native: HarmonicBackend
+    geometry: HarmonicBackend
     variants: list
     m: int
+    #: the backend of the files: their ``KSZBACK`` card (``header``), or ``flat`` / ``car`` forced
+    kind: str = "header"
 
     def path(self, sim: int, split: int, variant: str) -> Path:
         try:
@@ -54,10 +58,10 @@ class NoiseLibrary:
                             f"noise simulation {p} does not exist ({n_sims} noise simulations × {self.m} "
                             f"splits × {len(self.variants)} variants are needed)"
                         )
-                    self._check_geometry(read_geometry(p, what="noise simulation"), p)
+                    self._check_geometry(read_geometry(p, what="noise simulation", kind=self.kind), p)
 
     def _check_geometry(self, g, p: Path) -> None:
-        if g.shape != self.native.shape or not np.allclose(g.res_yx, self.native.res_yx, rtol=1e-6):
+        if not g.same_grid(self.native, rtol=1e-6):
             raise InputError(
                 f"noise simulation {p} has geometry {g.shape} at {g.res_arcmin}′, the data have "
                 f"{self.native.shape} at {self.native.res_arcmin}′"
@@ -67,7 +71,7 @@ class NoiseLibrary:
         """Harmonic noise map on the analysis grid (InputError naming the file if it is
         unreadable, of another geometry, not finite or zero everywhere)."""
         p = self.path(sim, split, variant)
-        g, data = read_map(p, what="noise simulation")  # NaN or inf: InputError naming p
+        g, data = read_map(p, what="noise simulation", kind=self.kind)  # NaN or inf: InputError naming p
         self._check_geometry(g, p)
         if not np.any(data):
             raise InputError(f"noise simulation {p} is zero everywhere")

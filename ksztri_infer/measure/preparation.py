@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..config import ConfigError
 from ..estimator import EstimatorSpec, build_estimator_pair
 from ..readers import InputError
 from ..theory.filters import filter_pksz
@@ -53,6 +54,14 @@ class Setup:
     spectra: object
 
 
+#: the one error for ``fourier_mask.enabled`` on CAR inputs (``docs/sphere.md``,
+#: "Measurement inputs on CAR"): the mask is a map operation there and its transfer
+#: function is not built yet
+CAR_FOURIER_MASK = ("config key fourier_mask.enabled: not available yet for CAR (KSZBACK = 'car') "
+                    "ILC maps (the Fourier-mode mask is a map operation on the sphere and its transfer "
+                    "function is not built); set fourier_mask.enabled: false")
+
+
 def prepare(maps_dir, mask_path, config=None) -> Setup:
     """Validate the config (a raw mapping, None for the defaults, or a ``MeasureConfig``)
     and the inputs, read the data, build the estimators and the simulations.
@@ -78,6 +87,8 @@ def prepare(maps_dir, mask_path, config=None) -> Setup:
     noise = _noise_library(cfg, data)
     geom = data.geometry
     fm = cfg.fourier_mask
+    if fm.enabled and getattr(geom, "kernel_form", "cartesian") == "casimir":
+        raise ConfigError(CAR_FOURIER_MASK)
     fmask = geom.fourier_mask(fm.lx, fm.ly) if fm.enabled else None
     lmax_grid = int(np.ceil(geom.lmap.max())) + 1
     cl_pksz = filter_pksz(cfg.filter.pksz, lmax_grid)
@@ -182,11 +193,17 @@ def _ilc_w2(info: Path) -> float | None:
 
 def flat_tautau(setup: Setup) -> tuple[np.ndarray, float]:
     """Flat injected C^ττ band-limited to 1.5 L_max at the level where rms τ equals
-    ``transfer.max_tau_rms``; returns (ℓ-indexed C^ττ, its level)."""
+    ``transfer.max_tau_rms``; returns (ℓ-indexed C^ττ, its level). rms² = ∫ C^ττ = level ·
+    ``geom.integrate`` of the band's indicator: on the flat grid n_modes / area (computed
+    so, as before), on the sphere Σ_{1≤ℓ≤1.5 L_max} (2ℓ+1)/4π (``docs/sphere.md``)."""
     geom = setup.data.geometry
     lcut = 1.5 * setup.cfg.L_edges[-1]
-    n_modes = float(np.sum(geom.multiplicity[(geom.lmap <= lcut) & (geom.lmap > 0)]))
-    level = setup.cfg.transfer.max_tau_rms ** 2 * geom.area / n_modes
+    band = (geom.lmap <= lcut) & (geom.lmap > 0)
+    if getattr(geom, "kernel_form", "cartesian") == "casimir":  # Σ_ℓ (2ℓ+1)/4π over the band
+        level = setup.cfg.transfer.max_tau_rms ** 2 / float(geom.integrate(band.astype(float)))
+    else:  # the flat arithmetic as before (area / number of modes)
+        n_modes = float(np.sum(geom.multiplicity[band]))
+        level = setup.cfg.transfer.max_tau_rms ** 2 * geom.area / n_modes
     cl = np.zeros(int(np.ceil(geom.lmap.max())) + 2)
     cl[1 : int(lcut) + 1] = level
     return cl, level

@@ -46,6 +46,14 @@ __all__ = [
 ]
 
 
+def _grid_id(geometry):
+    """The grid's part of a fingerprint: ``res_yx`` on the flat grid (the expression the
+    cached flat results were keyed with), ``grid_key`` on the sphere (``docs/sphere.md``)."""
+    if getattr(geometry, "kernel_form", "cartesian") == "casimir":
+        return geometry.grid_key
+    return geometry.res_yx
+
+
 def _mcn0(pair: KPair, x: Filtered, y: Filtered):
     X12, X21 = pair.kset_pair("ab", x, y)
     Y12, Y21 = (X12, X21) if pair.same_cd else pair.kset_pair("cd", x, y)
@@ -291,7 +299,7 @@ class TransferInjection:
             "transfer-cross-g-tau-power",
             self.seed,
             self.geometry.shape,
-            self.geometry.res_yx,
+            _grid_id(self.geometry),
             self.mask,
             self.cl_pksz,
             self.cl_tautau,

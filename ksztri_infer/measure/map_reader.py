@@ -1,0 +1,59 @@
+"""The measurement's FITS map reader: the backend from the header (``docs/sphere.md``,
+"Reading maps: the backend from the header"; ``docs/measurement.md``, "Bad input").
+
+A map without the ``KSZBACK`` card (or ``'flat'``) is read exactly as before the card
+existed (:func:`ksztri_infer.flatsky.io.header_geometry`: the same geometry, the same
+errors); ``'car'`` gives a :class:`~ksztri_infer.sphere.CarGeometry` of the header's
+pixels (:func:`ksztri_infer.maps_backend.header_map_geometry`, default band-limit);
+any other card value is one :class:`~ksztri_infer.readers.InputError` naming the file.
+``kind`` (``header``, ``flat``, ``car``) forces the backend as ``geometry.kind`` does in
+the ILC's config.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from ..flatsky.io import header_geometry
+from ..maps_backend import backend_of, header_map_geometry
+from ..readers import InputError, read_fits_hdu
+
+__all__ = ["read_geometry", "read_map"]
+
+
+def _geometry(header, path, what: str, kind: str):
+    if backend_of(header, path, kind) == "flat":
+        return header_geometry(header, path, what)  # today's flat reader, unchanged
+    if header.get("NAXIS") != 2:
+        raise InputError(f"{what} {path}: expected a 2D map, the header has NAXIS = {header.get('NAXIS')}")
+    return header_map_geometry(header, path, "car")
+
+
+def read_geometry(path, what: str = "map file", kind: str = "header"):
+    """The geometry of a 2D FITS map from its header alone (the data are not read; a file
+    shorter than its header says is refused)."""
+    _, header = read_fits_hdu(path, 0, what, header_only=True)
+    return _geometry(header, path, what, kind)
+
+
+def read_map(path, what: str = "map file", kind: str = "header"):
+    """``(geometry, data)`` of a 2D FITS map, data float64 (ny, nx) in the file's units;
+    the checks of :func:`ksztri_infer.flatsky.io.read_map` (2D, real, the header's shape,
+    no NaN or inf), each an InputError naming ``path``."""
+    path = Path(path)
+    data, header = read_fits_hdu(path, 0, what)
+    if data is None or data.ndim != 2:
+        shape = None if data is None else data.shape
+        raise InputError(f"{what} {path}: expected a 2D map, got data of shape {shape}")
+    if data.dtype.kind not in "iuf":
+        raise InputError(f"{what} {path}: expected real numbers, got data of type {data.dtype}")
+    data = np.asarray(data, dtype=np.float64)
+    geometry = _geometry(header, path, what, kind)
+    if tuple(data.shape) != tuple(geometry.shape):
+        raise InputError(f"{what} {path}: data of shape {data.shape}, the header says {geometry.shape}")
+    if not np.isfinite(np.sum(data)):  # one pass; NaN/inf anywhere makes the sum non-finite
+        n = int(data.size - np.count_nonzero(np.isfinite(data)))
+        raise InputError(f"{what} {path} contains NaN or inf ({n} pixel(s))")
+    return geometry, data
