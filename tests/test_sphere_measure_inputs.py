@@ -67,8 +67,14 @@ def test_car_ilc_outputs_read_as_car(tmp_path, band):
     ilc, mask = _ilc_dir(tmp_path, band, "car")
     data = read_leg_data(ilc, ["mv"], mask, LMAX, LMAX_L, BAND, n_splits=2)
     assert type(data.native).__name__ == "CarGeometry" and data.native.same_grid(band)
-    assert data.native.lmax == 179  # N − 1 (docs/sphere.md, the lmax rule)
-    assert type(data.geometry).__name__ == "CarGeometry" and data.geometry.lmax == 160  # need + band
+    assert data.native.lmax == 160  # lmax + L_max/2 + band (≤ N − 1 = 179; docs/sphere.md, the lmax rule)
+    assert type(data.geometry).__name__ == "CarGeometry" and data.geometry.lmax == 160
+    assert data.geometry.shape[0] < band.shape[0]  # the coarsest grid exact to ℓ = 160
+    # the native alms at 160 are the N − 1 alms cropped (same quadrature, same pixels)
+    full_g, m = map_reader.read_map(ilc / "mv" / "ilc_split0.fits")
+    assert full_g.lmax == 179
+    h = full_g.transfer_harm(full_g.map2harm(m), data.native)
+    assert np.allclose(data.native.map2harm(m), h, rtol=0, atol=1e-10 * np.abs(h).max())
     assert data.splits["mv"][0].shape == data.geometry.hshape and data.n_splits == 2
     assert 0.0 <= data.mask.min() and data.mask.max() <= 1.0
     # forcing the flat backend on the same files reads them as today's flat patch
@@ -140,9 +146,21 @@ def test_flat_tau_level_is_the_old_arithmetic():
     assert level == 0.2**2 * g.area / n_modes  # bit-identical to the expression before the port
 
 
-def test_fourier_mask_refused_on_car(tmp_path, band):
+def test_fourier_mask_refused_on_car(tmp_path, band, capsys):
+    import yaml
+
+    from ksztri_infer.cli import main
+
     ilc, mask = _ilc_dir(tmp_path, band, "car", n_splits=4)
     cfg = {"lmin": 20, "lmax": LMAX, "L_edges": [20, 60, 100], "band": BAND,
            "filter": {"maps_masked": True}}
     with pytest.raises(ConfigError, match=r"config key fourier_mask\.enabled.*CAR"):
         prepare(ilc, mask, cfg)
+    path = tmp_path / "measure.yaml"
+    path.write_text(yaml.safe_dump(cfg))
+    capsys.readouterr()
+    rc = main(["measure", "--maps", str(ilc), "--mask", str(mask), "--out", str(tmp_path / "o"),
+               "--config", str(path), "--quiet", "--no-plots"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1 and "fourier_mask.enabled" in err[0], err
+    assert not (tmp_path / "o" / "measurement.json").exists()

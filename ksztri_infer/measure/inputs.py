@@ -115,14 +115,16 @@ def read_leg_data(
     spectra_path = root / "ilc_spectra.npz"
     cl_tot = read_filter_spectra(spectra_path, variants, lmin, lmax, split_spectra)
     mask_path = Path(mask_path)
-    native, mask_native = read_map(mask_path, what="mask", kind=kind)
+    # CAR: alms only to the analysis band-limit (capped at N − 1); flat: the FFT grid
+    top = lmax + 0.5 * Lmax + band if np.isfinite(band) and band >= 0 else None  # else: analysis_grid
+    native, mask_native = read_map(mask_path, what="mask", kind=kind, lmax=top)
     if mask_native.min() < 0 or mask_native.max() > 1:
         raise InputError(f"mask {mask_path} must hold values in [0, 1]")
     if not np.any(mask_native > 0):
         raise InputError(f"mask {mask_path} is zero everywhere")
     for v in variants:  # every map's header before any map is read
         for p in files[v]:
-            _check_geometry(read_geometry(p, what="ILC map", kind=kind), native, p, mask_path)
+            _check_geometry(read_geometry(p, what="ILC map", kind=kind, lmax=top), native, p, mask_path)
     geom = analysis_grid(native, lmax, Lmax, band)
     splits = {}
     digest = hashlib.sha256()
@@ -131,7 +133,7 @@ def read_leg_data(
     for v in variants:
         splits[v] = []
         for p in files[v]:
-            g, data = read_map(p, what="ILC map", kind=kind)
+            g, data = read_map(p, what="ILC map", kind=kind, lmax=top)
             _check_geometry(g, native, p, mask_path)
             digest.update(file_checksum(p).encode())
             h = native.map2harm(data)

@@ -23,25 +23,26 @@ from ..readers import InputError, read_fits_hdu
 __all__ = ["read_geometry", "read_map"]
 
 
-def _geometry(header, path, what: str, kind: str):
+def _geometry(header, path, what: str, kind: str, lmax):
     if backend_of(header, path, kind) == "flat":
         return header_geometry(header, path, what)  # today's flat reader, unchanged
     if header.get("NAXIS") != 2:
         raise InputError(f"{what} {path}: expected a 2D map, the header has NAXIS = {header.get('NAXIS')}")
-    return header_map_geometry(header, path, "car")
+    return header_map_geometry(header, path, "car", lmax)
 
 
-def read_geometry(path, what: str = "map file", kind: str = "header"):
+def read_geometry(path, what: str = "map file", kind: str = "header", lmax: float | None = None):
     """The geometry of a 2D FITS map from its header alone (the data are not read; a file
-    shorter than its header says is refused)."""
+    shorter than its header says is refused). ``lmax``: a CAR geometry's band-limit (capped
+    at N − 1; None: N − 1); ignored for flat maps."""
     _, header = read_fits_hdu(path, 0, what, header_only=True)
-    return _geometry(header, path, what, kind)
+    return _geometry(header, path, what, kind, lmax)
 
 
-def read_map(path, what: str = "map file", kind: str = "header"):
+def read_map(path, what: str = "map file", kind: str = "header", lmax: float | None = None):
     """``(geometry, data)`` of a 2D FITS map, data float64 (ny, nx) in the file's units;
     the checks of :func:`ksztri_infer.flatsky.io.read_map` (2D, real, the header's shape,
-    no NaN or inf), each an InputError naming ``path``."""
+    no NaN or inf), each an InputError naming ``path``; ``lmax`` as in :func:`read_geometry`."""
     path = Path(path)
     data, header = read_fits_hdu(path, 0, what)
     if data is None or data.ndim != 2:
@@ -50,7 +51,7 @@ def read_map(path, what: str = "map file", kind: str = "header"):
     if data.dtype.kind not in "iuf":
         raise InputError(f"{what} {path}: expected real numbers, got data of type {data.dtype}")
     data = np.asarray(data, dtype=np.float64)
-    geometry = _geometry(header, path, what, kind)
+    geometry = _geometry(header, path, what, kind, lmax)
     if tuple(data.shape) != tuple(geometry.shape):
         raise InputError(f"{what} {path}: data of shape {data.shape}, the header says {geometry.shape}")
     if not np.isfinite(np.sum(data)):  # one pass; NaN/inf anywhere makes the sum non-finite
