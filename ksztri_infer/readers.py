@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 __all__ = ["InputError", "load_npz", "load_array", "read_fits_hdu", "read_fits_table", "require_finite",
-           "require_shape", "threads_from_env",
+           "require_shape", "threads_from_env", "read_map_hdu", "require_map_data",
            "require_positive_definite"]
 
 
@@ -103,6 +103,29 @@ def require_finite(a, what: str) -> np.ndarray:
         n = int(np.size(a) - np.count_nonzero(np.isfinite(a)))
         raise InputError(f"{what} has {n} non-finite value(s)")
     return a
+
+
+def read_map_hdu(path, hdu: int = 0, what: str = "map file"):
+    """``(data, header)`` of a 2D real FITS map, data float64 (InputError naming ``path``
+    if the HDU holds no 2D array of real numbers)."""
+    path = Path(path)
+    data, header = read_fits_hdu(path, hdu, what)
+    if data is None or data.ndim != 2:
+        shape = None if data is None else data.shape
+        raise InputError(f"{what} {path}: expected a 2D map, got data of shape {shape}")
+    if data.dtype.kind not in "iuf":
+        raise InputError(f"{what} {path}: expected real numbers, got data of type {data.dtype}")
+    return np.asarray(data, dtype=np.float64), header
+
+
+def require_map_data(data, shape, path, what: str = "map file") -> np.ndarray:
+    """``data`` if it has the header's ``shape`` and no NaN or inf, else InputError naming ``path``."""
+    if tuple(data.shape) != tuple(shape):
+        raise InputError(f"{what} {path}: data of shape {data.shape}, the header says {tuple(shape)}")
+    if not np.isfinite(np.sum(data)):  # one pass; NaN/inf anywhere makes the sum non-finite
+        n = int(data.size - np.count_nonzero(np.isfinite(data)))
+        raise InputError(f"{what} {path} contains NaN or inf ({n} pixel(s))")
+    return data
 
 
 def require_shape(a, shape, what: str, hint: str = "") -> np.ndarray:

@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from ..outputs import atomic_dir, atomic_path
-from ..readers import InputError, read_fits_hdu
+from ..readers import InputError, read_fits_hdu, read_map_hdu, require_map_data
 from .geometry import FlatSkyGeometry
 
 __all__ = ["read_map", "read_geometry", "write_map", "atomic_path", "atomic_dir"]
@@ -29,19 +29,9 @@ def read_map(path, hdu: int = 0, what: str = "map file") -> tuple[FlatSkyGeometr
     ``what`` names the file in error messages ("mask", "noise simulation" …).
     """
     path = Path(path)
-    data, header = read_fits_hdu(path, hdu, what)
-    if data is None or data.ndim != 2:
-        shape = None if data is None else data.shape
-        raise InputError(f"{what} {path}: expected a 2D map, got data of shape {shape}")
-    if data.dtype.kind not in "iuf":
-        raise InputError(f"{what} {path}: expected real numbers, got data of type {data.dtype}")
-    data = np.asarray(data, dtype=np.float64)
+    data, header = read_map_hdu(path, hdu, what)
     geometry = header_geometry(header, path, what)
-    if data.shape != geometry.shape:
-        raise InputError(f"{what} {path}: data of shape {data.shape}, the header says {geometry.shape}")
-    if not np.isfinite(np.sum(data)):  # one pass; NaN/inf anywhere makes the sum non-finite
-        n = int(data.size - np.count_nonzero(np.isfinite(data)))
-        raise InputError(f"{what} {path} contains NaN or inf ({n} pixel(s))")
+    require_map_data(data, geometry.shape, path, what)
     return geometry, data
 
 

@@ -14,11 +14,9 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import numpy as np
-
 from ..flatsky.io import header_geometry
 from ..maps_backend import backend_of, header_map_geometry
-from ..readers import InputError, read_fits_hdu
+from ..readers import InputError, read_fits_hdu, read_map_hdu, require_map_data
 
 __all__ = ["read_geometry", "read_map"]
 
@@ -44,17 +42,7 @@ def read_map(path, what: str = "map file", kind: str = "header", lmax: float | N
     the checks of :func:`ksztri_infer.flatsky.io.read_map` (2D, real, the header's shape,
     no NaN or inf), each an InputError naming ``path``; ``lmax`` as in :func:`read_geometry`."""
     path = Path(path)
-    data, header = read_fits_hdu(path, 0, what)
-    if data is None or data.ndim != 2:
-        shape = None if data is None else data.shape
-        raise InputError(f"{what} {path}: expected a 2D map, got data of shape {shape}")
-    if data.dtype.kind not in "iuf":
-        raise InputError(f"{what} {path}: expected real numbers, got data of type {data.dtype}")
-    data = np.asarray(data, dtype=np.float64)
+    data, header = read_map_hdu(path, 0, what)
     geometry = _geometry(header, path, what, kind, lmax)
-    if tuple(data.shape) != tuple(geometry.shape):
-        raise InputError(f"{what} {path}: data of shape {data.shape}, the header says {geometry.shape}")
-    if not np.isfinite(np.sum(data)):  # one pass; NaN/inf anywhere makes the sum non-finite
-        n = int(data.size - np.count_nonzero(np.isfinite(data)))
-        raise InputError(f"{what} {path} contains NaN or inf ({n} pixel(s))")
+    require_map_data(data, geometry.shape, path, what)
     return geometry, data
