@@ -11,7 +11,23 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["smooth_integer", "mix_fields", "binning_setup", "BinningMethods"]
+__all__ = ["smooth_integer", "mix_fields", "binning_setup", "BinningMethods", "dot_monomials"]
+
+#: one dot product in Casimirs, L·l₁ = (L² + λ₁ − λ₂)/2 and L·l₂ = (L² + λ₂ − λ₁)/2:
+#: (weight, power of L², power of λ₁, power of λ₂) per monomial
+_DOT = {0: ((0.5, 1, 0, 0), (0.5, 0, 1, 0), (-0.5, 0, 0, 1)),
+        1: ((0.5, 1, 0, 0), (0.5, 0, 0, 1), (-0.5, 0, 1, 0))}
+
+
+def dot_monomials(dot) -> list:
+    """(L·l₁)^a (L·l₂)^b, ``dot = (a, b)``, as Casimir monomials (weight, c, i, j) meaning
+    weight · (L²)^c λ₁^i λ₂^j (exact on the plane, and on the sphere with ℓ² → ℓ(ℓ+1))."""
+    monos = [(1.0, 0, 0, 0)]
+    for side, power in enumerate(dot):
+        for _ in range(int(power)):
+            monos = [(a * v, k + dk, i + di, j + dj)
+                     for (a, k, i, j) in monos for (v, dk, di, dj) in _DOT[side]]
+    return monos
 
 
 def smooth_integer(n: float, primes=(2, 3, 5), even: bool = False, tol: float = 0.0) -> int:

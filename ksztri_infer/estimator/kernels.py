@@ -25,6 +25,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..modes import dot_monomials
+
 __all__ = ["Factor", "Term", "ONE", "product", "swapped", "scaled", "expand_dots", "integrate", "apply",
            "leg_maps", "combine"]
 
@@ -118,17 +120,9 @@ def expand_dots(kernel, lam: Factor) -> tuple[Term, ...]:
     """The kernel with every (L·l₁)^a (L·l₂)^b written in Casimirs, exactly:
     L·l₁ = (L² + λ₁ − λ₂)/2, L·l₂ = (L² + λ₂ − λ₁)/2, with ``lam`` the factor λ(l) = l²
     (flat |l|², sphere ℓ(ℓ+1)). The result has ``dot = (0, 0)`` everywhere."""
-    # one dot product as its three Casimir monomials: (weight, L² power, λ₁ power, λ₂ power)
-    one = {0: ((0.5, 1, 0, 0), (0.5, 0, 1, 0), (-0.5, 0, 0, 1)),
-           1: ((0.5, 1, 0, 0), (0.5, 0, 0, 1), (-0.5, 0, 1, 0))}
     out = []
     for t in kernel:
-        monos = [(1.0, 0, 0, 0)]
-        for side, power in enumerate(t.dot):
-            for _ in range(power):
-                monos = [(w * v, c + dc, p + dp, q + dq) for (w, c, p, q) in monos
-                         for (v, dc, dp, dq) in one[side]]
-        for w, c, p, q in monos:
+        for w, c, p, q in dot_monomials(t.dot):
             left, right = t.left, t.right
             for _ in range(p):
                 left = left * lam

@@ -23,23 +23,14 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..modes import dot_monomials
 from . import quadrature as q
 
 __all__ = ["dot_kernel_integral_1d"]
 
-#: one dot product in Casimirs: (weight, Λ power, λ₁ power, λ₂ power) for L·ℓ₁ and L·ℓ₂
-_ONE = {0: ((0.5, 1, 0, 0), (0.5, 0, 1, 0), (-0.5, 0, 0, 1)),
-        1: ((0.5, 1, 0, 0), (0.5, 0, 0, 1), (-0.5, 0, 1, 0))}
-
-
 def _expand(w, c, dot, p, q_, lam):
     """Casimir expansion of a term of degree ≤ 1 (or 0): spin-0 terms (w, c, p, q)."""
-    monos = [(1.0, 0, 0, 0)]
-    for side, power in enumerate(dot):
-        for _ in range(power):
-            monos = [(a * v, k + dk, i + di, j + dj)
-                     for (a, k, i, j) in monos for (v, dk, di, dj) in _ONE[side]]
-    return [(w * a, c + k, p * lam**i, q_ * lam**j) for (a, k, i, j) in monos]
+    return [(w * a, c + k, p * lam**i, q_ * lam**j) for (a, k, i, j) in dot_monomials(dot)]
 
 
 def _degree2(terms, Lmax, lmax, nth):
