@@ -21,7 +21,7 @@ from .config import HARDENING, validate_measure_config
 from .inputs import LegData, read_leg_data
 from .kspectra import KPair
 from .noise_library import NoiseLibrary
-from .noise_modulation import estimate_noise_modulation
+from .noise_modulation import estimate_noise_modulation, noise_modulation_from_ivar, read_noise_ivars
 from .simsets import GaussianSimSet, measure_split_spectra, theory_split_spectra
 from .terms import MonteCarloN0, SemiAnalyticN0
 
@@ -85,6 +85,9 @@ def prepare(maps_dir, mask_path, config=None) -> Setup:
     w2, w4 = data.w(2), data.w(4)
     maps_masked = _maps_masked(cfg.filter.maps_masked, Path(maps_dir), w2)
     noise = _noise_library(cfg, data)
+    ivars = None  # sims.noise_ivar: every file read and checked now, before any work
+    if cfg.sims.noise_ivar:
+        ivars = read_noise_ivars(cfg.sims.noise_ivar, maps_dir, data.native, data.variants, data.n_splits)
     geom = data.geometry
     fm = cfg.fourier_mask
     if fm.enabled and getattr(geom, "kernel_form", "cartesian") == "casimir":
@@ -98,7 +101,7 @@ def prepare(maps_dir, mask_path, config=None) -> Setup:
         data.splits = {
             v: [g.map2harm(g.harm2map(h) * data.mask) for h in hs] for v, hs in data.splits.items()
         }
-    spectra, sims = _simulations(cfg, data, Path(maps_dir), fmask, w2, noise)
+    spectra, sims = _simulations(cfg, data, Path(maps_dir), fmask, w2, noise, ivars)
     return Setup(cfg, data, pair, sims, cl_pksz, fmask, w2, w4, spectra)
 
 
@@ -134,9 +137,11 @@ def _noise_library(cfg, data: LegData) -> NoiseLibrary | None:
     return lib
 
 
-def _simulations(cfg, data: LegData, maps_dir: Path, fmask, w2: float, noise: NoiseLibrary | None = None):
+def _simulations(cfg, data: LegData, maps_dir: Path, fmask, w2: float, noise: NoiseLibrary | None = None,
+                 ivars: dict | None = None):
     """(target split spectra, the Gaussian simulation set "gauss") of ``sims.*``; ``noise``:
-    the checked noise files (:func:`_noise_library`) or None."""
+    the checked noise files (:func:`_noise_library`) or None; ``ivars``: the ivar maps of
+    ``sims.noise_ivar`` (the inhomogeneous noise's rms) or None."""
     geom = data.geometry
     sc = cfg.sims
     if sc.kind == "theory":
@@ -146,7 +151,9 @@ def _simulations(cfg, data: LegData, maps_dir: Path, fmask, w2: float, noise: No
     else:
         spectra = measure_split_spectra(geom, data.splits, w2, sc.smooth_window, mode_mask=fmask)
     noise_rms = None
-    if sc.noise_model == "inhomogeneous":
+    if ivars is not None:
+        noise_rms = noise_modulation_from_ivar(data.native, geom, ivars, data.mask, sc.noise_fwhm_arcmin)
+    elif sc.noise_model == "inhomogeneous":
         noise_rms = estimate_noise_modulation(geom, data.splits, data.mask, sc.noise_fwhm_arcmin)
     sims = GaussianSimSet(
         "gauss", geom, data.mask, spectra, sc.seed, sc.n_calibration, sc.smooth_window, fmask,

@@ -37,7 +37,7 @@ from ..flatsky.io import atomic_dir, write_map
 from ..flatsky.spectra import gaussian_beam
 from ..instruments import get_instrument
 from ..maps_backend import band_limited, output_cards
-from ..outputs import pyplot, save_figure, write_json
+from ..outputs import write_json
 from ..readers import InputError, load_npz, require_finite
 from .ilc import (
     VARIANTS,
@@ -48,8 +48,11 @@ from .ilc import (
     fourier_kept_fraction,
     measure_cross_spectra,
 )
+from .ilc_coadd import coadd_pass
+from .ilc_plots import ilc_plots
 from .map_files import read_json, require_power
 from .splitmaps import find_split_maps
+from .survey import SURVEY_SCHEMA, with_survey
 
 __all__ = ["ILC_SCHEMA", "ILCResult", "load_ilc_config", "compute_ilc", "run_ilc", "load_ilc"]
 
@@ -84,6 +87,7 @@ ILC_SCHEMA = {
         "lx_cut": at_least(0, float, default=90.0),
         "ly_cut": at_least(0, float, default=50.0),
     },
+    "survey": SURVEY_SCHEMA,
 }
 
 
@@ -103,16 +107,18 @@ def _channel_meta(cfg, split_set):
         pre = preset.get(name)
         freq = cfg.band_centers_ghz.get(name, header.get("FREQ", getattr(pre, "freq_ghz", None)))
         fwhm = cfg.beams_fwhm_arcmin.get(name, header.get("FWHM", getattr(pre, "fwhm_arcmin", None)))
-        if freq is None or fwhm is None:
+        beam = split_set.beam(name, nell) if hasattr(split_set, "beam") else None  # survey.beam_files
+        if freq is None or (fwhm is None and beam is None):
             raise ValueError(
                 f"channel {name}: no band centre/beam in its FITS header, the preset "
                 f"{cfg.instrument!r} or config keys band_centers_ghz / beams_fwhm_arcmin"
             )
-        freq, fwhm = float(freq), float(fwhm)
+        freq = float(freq)
         if not (np.isfinite(freq) and freq > 0):
             raise ValueError(f"channel {name}: band centre must be > 0 GHz, got {freq}")
         shared = bool(getattr(pre, "shared_splits", False))
-        channels.append(ILCChannel(name, freq, gaussian_beam(fwhm, nell), shared))
+        beam = gaussian_beam(float(fwhm), nell) if beam is None else beam
+        channels.append(ILCChannel(name, freq, beam, shared))
     return channels
 
 
@@ -221,6 +227,7 @@ def compute_ilc(split_set, config: dict | None = None, keep_maps: bool = True,
             raise ValueError(f"channel(s) {missing} not found; found {sorted(split_set.channels)}")
         if hasattr(split_set, "select"):
             split_set = split_set.select(cfg.channels)
+    split_set = with_survey(split_set, cfg.survey)  # the split set itself without survey keys
     geometry = band_limited(split_set.geometry, cfg.lmax)  # CAR: alms to lmax; flat: itself
     if cfg.lmax > geometry.nyquist:
         raise ValueError(f"config key lmax = {cfg.lmax} exceeds the maps' Nyquist {geometry.nyquist:.0f}")
@@ -243,15 +250,7 @@ def compute_ilc(split_set, config: dict | None = None, keep_maps: bool = True,
     bar = tqdm(total=(2 if keep_maps else 1) * m, desc="ilc", unit="split", disable=not progress)
     try:
         # pass 1: spectra (streaming over splits)
-        coadd = [np.zeros(geometry.hshape, complex) for _ in channels]
-        cov_split = 0.0
-        for k in range(m):
-            harms = _split_harms(split_set, channels, k, mask, geometry, map_filter)
-            for c, h in zip(coadd, harms):
-                c += h / m
-            cov_split = cov_split + measure_cross_spectra(geometry, harms, **spec) / m
-            del harms
-            bar.update(1)
+        coadd, cov_split, coadd_ivar = coadd_pass(split_set, channels, mask, geometry, map_filter, spec, bar)
         _require_power(split_set, channels, coadd, geometry, cfg.lmax)
         cov_coadd = measure_cross_spectra(geometry, coadd, **spec)
         del coadd
@@ -263,6 +262,9 @@ def compute_ilc(split_set, config: dict | None = None, keep_maps: bool = True,
             noise_split = cov_split - cov_cross
         else:
             noise_split = np.zeros_like(cov_split)
+        if coadd_ivar is not None:  # survey.ivar: the inverse-variance weighted coadds' spectra
+            cov_coadd = deconvolve_spectra(measure_cross_spectra(geometry, coadd_ivar, **spec), beams,
+                                           cfg.beam_floor)
 
         ilc = _harmonic_ilc(cfg, channels, cov_coadd if cfg.weights_from == "coadd" else cov_split)
         weights = {v: ilc.weights(v) for v in cfg.variants}  # errors (singular C) here
@@ -330,8 +332,8 @@ def load_ilc(ilc_dir, maps_dir=None, variants=None) -> ILCResult:
         if missing:
             raise ValueError(f"{ilc_dir} has no ILC variant(s) {missing}; it has {list(cfg.variants)}")
         cfg = dataclasses.replace(cfg, variants=tuple(variants))
-    split_set = find_split_maps(maps_dir if maps_dir is not None else info["maps_dir"], cfg.channels,
-                                cfg.geometry.kind, cfg.lmax)
+    split_set = with_survey(find_split_maps(maps_dir if maps_dir is not None else info["maps_dir"],
+                                            cfg.channels, cfg.geometry.kind, cfg.lmax), cfg.survey)
     channels = _channel_meta(cfg, split_set)
     names = [c.name for c in channels]
     cov_key = "cov_coadd" if cfg.weights_from == "coadd" else "cov_split"
@@ -377,7 +379,8 @@ def run_ilc(maps_dir, out_dir, config: dict | None = None, plots: bool = False,
     passes through the splits.
     """
     cfg = load_ilc_config(config)
-    split_set = find_split_maps(maps_dir, cfg.channels, cfg.geometry.kind, cfg.lmax)
+    split_set = with_survey(find_split_maps(maps_dir, cfg.channels, cfg.geometry.kind, cfg.lmax),
+                            cfg.survey)
     res = compute_ilc(split_set, cfg, keep_maps=False, progress=progress)
     weights, spectra, ilc, channels, m = res.weights, res.spectra, res.ilc, res.channels, res.n_splits
     geometry = res.geometry
@@ -412,39 +415,6 @@ def run_ilc(maps_dir, out_dir, config: dict | None = None, plots: bool = False,
             "products": ["ilc_weights.npz", "ilc_spectra.npz"],
         }
         if plots:
-            summary["plots"] = _plots(tmp, ilc, weights, spectra, channels)
+            summary["plots"] = ilc_plots(tmp, ilc, weights, spectra, channels)
         write_json(tmp / "ilc.json", summary)
     return {"summary": summary, "weights": weights, "spectra": spectra, "ilc": ilc}
-
-
-def _plots(tmp, ilc, weights, spectra, channels):
-    plt = pyplot()
-    ell = ilc.ell
-    fig, axes = plt.subplots(1, len(weights), figsize=(4.2 * len(weights), 3.4), squeeze=False)
-    for ax, (v, w) in zip(axes[0], weights.items()):
-        for i, c in enumerate(channels):
-            ax.plot(ell[100:], w[i, 100:], label=c.name, lw=1)
-        ax.set_title(v)
-        ax.set_xlabel(r"$\ell$")
-        ax.axhline(0, color="k", lw=0.5)
-    axes[0][0].set_ylabel("ILC weight")
-    axes[0][0].legend(fontsize=7)
-    fig.tight_layout()
-    save_figure(fig, tmp / "ilc_weights.png", dpi=110)
-
-    fig, ax = plt.subplots(figsize=(5.5, 4))
-    d = ell * (ell + 1) / (2 * np.pi)
-    for i, c in enumerate(channels):
-        n = spectra["noise_split"][i, i]
-        if c.shared_splits or not np.any(n[100:] > 1e-6 * np.abs(spectra["cov_split"][i, i][100:]).max()):
-            continue  # one map in every split: its noise is not split noise
-        ax.semilogy(ell[100:], np.clip(d * n, 1e-3, None)[100:], lw=1, label=f"{c.name} (split)")
-    for v in weights:
-        ax.semilogy(ell[100:], np.clip(d * spectra[f"noise_split_{v}"], 1e-3, None)[100:], lw=2,
-                    label=f"ILC {v}")
-    ax.set_xlabel(r"$\ell$")
-    ax.set_ylabel(r"$D_\ell^{\rm noise}$ per split [$\mu$K$^2$], beam-deconvolved")
-    ax.legend(fontsize=7)
-    fig.tight_layout()
-    save_figure(fig, tmp / "ilc_noise.png", dpi=110)
-    return ["ilc_weights.png", "ilc_noise.png"]
