@@ -107,7 +107,7 @@ def _channel_meta(cfg, split_set):
         pre = preset.get(name)
         freq = cfg.band_centers_ghz.get(name, header.get("FREQ", getattr(pre, "freq_ghz", None)))
         fwhm = cfg.beams_fwhm_arcmin.get(name, header.get("FWHM", getattr(pre, "fwhm_arcmin", None)))
-        beam = split_set.beam(name, nell) if hasattr(split_set, "beam") else None  # survey.beam_files
+        beam = split_set.beam(name, nell + 1) if hasattr(split_set, "beam") else None  # survey.beam_files
         if freq is None or (fwhm is None and beam is None):
             raise ValueError(
                 f"channel {name}: no band centre/beam in its FITS header, the preset "

@@ -185,16 +185,27 @@ def map_unit_to_uk_cmb(unit: str, freq_ghz: float) -> float:
 
 
 def healpix_to_car_uk(path, geometry, freq_ghz: float, unit: str | None = None, field: int = 0,
-                      rot: str | None = "gal,equ", pixwin: bool = True) -> np.ndarray:
+                      rot: str | None = "gal,equ", pixwin_datapath=None) -> np.ndarray:
     """A HEALPix frequency map (Planck, Galactic coordinates) as a CAR map in μK_CMB on
     ``geometry``: column ``field`` read, its unit (``unit``, or the file's TUNITn card)
-    converted (:func:`map_unit_to_uk_cmb`), reprojected through alms with the HEALPix pixel
-    window divided out (:func:`ksztri_infer.sphere.survey.healpix_map_to_car`)."""
+    converted (:func:`map_unit_to_uk_cmb`), reprojected through alms
+    (:func:`ksztri_infer.sphere.survey.healpix_map_to_car`), the HEALPix pixel window of
+    healpy's table in ``pixwin_datapath`` (healpy-data's folder) divided out; None: kept
+    (then put it into the channel's beam file, ``survey.beam_files``)."""
     from ..readers import read_fits_hdu
     from ..sphere.healpix import read_healpix_map
     from ..sphere.survey import healpix_map_to_car
 
-    m, _ = read_healpix_map(path, field, "HEALPix map")
+    m, nside = read_healpix_map(path, field, "HEALPix map")
+    pixwin = None
+    if pixwin_datapath is not None:
+        import healpy
+
+        try:
+            pixwin = healpy.pixwin(nside, lmax=3 * nside - 1, datapath=str(pixwin_datapath))
+        except (OSError, ValueError) as exc:
+            raise InputError(f"HEALPix pixel window of nside {nside} in {pixwin_datapath}: "
+                             f"{' '.join(str(exc).split())[:160]}") from exc
     if unit is None:
         _, header = read_fits_hdu(path, 1, "HEALPix map", header_only=True)
         unit = header.get(f"TUNIT{field + 1}")

@@ -7,15 +7,17 @@ inputs on the sphere").
   grid that is the separable window W(k_y, k_x) = sinc(k_y) sinc(k_x) (k in cycles per
   pixel, ``np.sinc``), exact along the rings (a top-hat in RA multiplies the mode m by
   sinc(m Δα/2π)) and, in dec, for the rows' coordinate. It is **deconvolved from the data
-  maps when they are read** (pixell ``enmap.apply_window(m, pow=-1)``, what ACT does),
+  maps when they are read** (as pixell ``enmap.apply_window(m, pow=-1)``, what ACT does),
   not put into the beams: the window is not isotropic (a function of m and of the row
   frequency, not of ℓ alone), and the simulated maps of this package are point samples of
   band-limited fields (the backend's ``harm2map``) without a window, so deconvolving the
   data makes data and simulations agree.
-* **HEALPix → CAR**: alms by healpy (``niter`` Jacobi iterations) to min(lmax, 3 nside − 1),
-  the HEALPix pixel window divided out (optional), rotated Galactic → equatorial (ICRS;
-  healpy's ``Rotator(coord=["G", "C"])``) and synthesised on the CAR geometry; a scale
-  factor (units: the caller's) multiplies the map.
+* **HEALPix → CAR**: alms by healpy (``niter`` Jacobi iterations) to min(lmax, 3 nside − 1)
+  (HEALPix's quadrature: ~1e-6 in C_ℓ to ℓ ≈ 2 nside, ~0.3% close to 3 nside),
+  the HEALPix pixel window divided out (when given: healpy's tables are a download, not
+  part of healpy; without them fold the window into the channel's beam file), rotated
+  Galactic → equatorial (ICRS; healpy's ``Rotator(coord=["G", "C"])``) and synthesised on
+  the CAR geometry; a scale factor (units: the caller's) multiplies the map.
 * **Galactic mask**: the CAR pixel centres' Galactic coordinates (astropy, ICRS →
   Galactic) looked up in the HEALPix mask (nearest pixel; a binary mask thresholded at
   0.5), then a cosine taper w(d) = ½ (1 − cos(π d / r)) for d < r, 1 beyond, of the
@@ -44,19 +46,21 @@ def pixel_window_1d(n: int) -> np.ndarray:
 
 
 def deconvolve_pixel_window(m: np.ndarray, power: float = -1.0) -> np.ndarray:
-    """``m`` with the separable CAR pixel window applied to ``power`` (−1: deconvolved), by
-    pixell ``enmap.apply_window`` (a 2D FFT of the map's pixels); a new float64 array."""
-    from pixell import enmap
-
+    """``m`` with the separable CAR pixel window applied to ``power`` (−1: deconvolved): a 2D
+    FFT of the map's pixels times W_y^power W_x^power (:func:`pixel_window_1d`), what pixell
+    ``enmap.apply_window(m, pow=power)`` does; a new float64 array."""
     m = np.asarray(m, dtype=np.float64)
-    return np.asarray(enmap.apply_window(enmap.ndmap(m, None), pow=float(power)), dtype=np.float64)
+    wy, wx = pixel_window_1d(m.shape[-2]), pixel_window_1d(m.shape[-1])
+    f = np.fft.fft2(m) * (wy[:, None] ** float(power) * wx[None, :] ** float(power))
+    return np.ascontiguousarray(np.fft.ifft2(f).real)
 
 
 def healpix_map_to_car(m: np.ndarray, geometry, rot: str | None = "gal,equ", niter: int = 3,
-                       pixwin: bool = True, scale: float = 1.0) -> np.ndarray:
+                       pixwin=None, scale: float = 1.0) -> np.ndarray:
     """A RING HEALPix map ``m`` times ``scale`` on the CAR ``geometry`` (module doc): alms to
-    min(``geometry.lmax``, 3 nside − 1), divided by the HEALPix pixel window (``pixwin``),
-    rotated by ``rot`` (``"gal,equ"``, or None), synthesised by the backend."""
+    min(``geometry.lmax``, 3 nside − 1), divided by ``pixwin`` (the ℓ-indexed HEALPix pixel
+    window, e.g. ``healpy.pixwin(nside)``; None: not divided), rotated by ``rot``
+    (``"gal,equ"``, or None), synthesised by the backend."""
     import healpy
 
     m = np.asarray(m, dtype=np.float64)
@@ -64,8 +68,11 @@ def healpix_map_to_car(m: np.ndarray, geometry, rot: str | None = "gal,equ", nit
     lmax = int(geometry.lmax)
     lcut = min(lmax, 3 * nside - 1)
     alm = healpix_alm(m * float(scale), lcut, niter)
-    if pixwin:
-        alm = healpy.almxfl(alm, 1.0 / healpy.pixwin(nside, lmax=lcut))
+    if pixwin is not None:
+        pw = np.asarray(pixwin, dtype=np.float64)
+        if pw.size < lcut + 1 or not np.all(pw[: lcut + 1] > 0):
+            raise ValueError(f"the pixel window must be > 0 at ℓ ≤ {lcut}, got {pw.size} values")
+        alm = healpy.almxfl(alm, 1.0 / pw[: lcut + 1])
     if rot is not None:
         coords = [{"gal": "G", "equ": "C", "ecl": "E"}[c.strip()] for c in rot.split(",")]
         alm = healpy.Rotator(coord=coords).rotate_alm(alm)
