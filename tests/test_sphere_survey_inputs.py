@@ -304,3 +304,36 @@ def test_noise_modulation_from_ivar_is_one_over_sqrt_ivar():
     assert np.allclose(r[2], 1.0, atol=1e-12)
     with pytest.raises(ConfigError, match="config key sims.noise_ivar"):
         validate_measure_config({"sims": {"noise_ivar": "{variant}/ivar_split{split}.fits"}})
+
+
+def test_ilc_writes_its_maps_ivar_and_it_matches_monte_carlo(splits, tmp_path):
+    from ksztri_infer.preprocess.ilc_coadd import ilc_ivar_maps
+    from ksztri_infer.preprocess.ilc_maps import run_ilc
+
+    root, geom, truth = splits
+    cfg = {**BASE, "survey": {"ivar": {c: f"maps/{c}_split{{k}}_ivar.fits" for c in CHANNELS}}}
+    out = run_ilc(root, tmp_path / "ilc", cfg)
+    assert out["summary"]["ivar_maps"] == [f"mv/ivar_split{k}.fits" for k in range(3)]
+    ss = with_survey(find_split_maps(root), load_ilc_config(cfg).survey)
+    res = compute_ilc(ss, cfg, keep_maps=False)
+    iv = ilc_ivar_maps(res, ss, 1)["mv"]
+    from astropy.io import fits
+
+    assert np.allclose(fits.getdata(tmp_path / "ilc" / "mv" / "ivar_split1.fits"), iv, rtol=1e-12)
+    # noise-only channel maps of split 1's depth through the ILC filters: variance 1/ivar_ILC
+    rng = np.random.default_rng(11)
+    draws = np.array([res.combine_maps({c: rng.normal(size=geom.shape) / np.sqrt(truth[c][1][1])
+                                        for c in CHANNELS})["mv"] for _ in range(24)])
+    ratio = np.mean(draws**2, axis=0) * iv  # zero-mean noise; the depth varies slowly along x
+    assert abs(ratio.mean() - 1) < 0.03
+    cols = ratio.reshape(geom.shape).mean(axis=0)  # per column (depth varies along x)
+    assert np.all(np.abs(np.convolve(cols, np.ones(8) / 8, "valid") - 1) < 0.12)
+    # the measurement reads them (sims.noise_ivar), every file checked
+    from ksztri_infer.measure.map_reader import read_geometry
+    from ksztri_infer.measure.noise_modulation import read_noise_ivars
+
+    native = read_geometry(tmp_path / "ilc" / "mv" / "ilc_split0.fits")
+    got = read_noise_ivars("{variant}/ivar_split{split}.fits", tmp_path / "ilc", native, ["mv"], 3)
+    assert np.allclose(got["mv"][1], iv, rtol=1e-12)
+    with pytest.raises(InputError, match="ivar_split3.fits"):
+        read_noise_ivars("{variant}/ivar_split{split}.fits", tmp_path / "ilc", native, ["mv"], 4)

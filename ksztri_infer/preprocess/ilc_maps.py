@@ -48,7 +48,7 @@ from .ilc import (
     fourier_kept_fraction,
     measure_cross_spectra,
 )
-from .ilc_coadd import coadd_pass
+from .ilc_coadd import coadd_pass, ilc_ivar_maps
 from .ilc_plots import ilc_plots
 from .map_files import read_json, require_power
 from .splitmaps import find_split_maps
@@ -389,7 +389,7 @@ def run_ilc(maps_dir, out_dir, config: dict | None = None, plots: bool = False,
 
     with atomic_dir(out_dir) as tmp, tqdm(total=m, desc="ilc maps", unit="split",
                                           disable=not progress) as bar:
-        files = []
+        files, ivar_files = [], []
         # pass 2: ILC maps per split, written as they are made
         for k in range(m):
             for v, mp in res.split_maps(split_set, k).items():
@@ -397,6 +397,11 @@ def run_ilc(maps_dir, out_dir, config: dict | None = None, plots: bool = False,
                 write_map(tmp / rel, mp, geometry, wcs=wcs,
                           header_cards={"ILCVAR": v, "SPLIT": k, "LMAX": cfg.lmax, **cards})
                 files.append(rel)
+            for v, iv in (ilc_ivar_maps(res, split_set, k) if cfg.survey.ivar else {}).items():
+                rel = f"{v}/ivar_split{k}.fits"  # the ILC map's ivar (sims.noise_ivar of measure)
+                write_map(tmp / rel, iv, geometry, wcs=wcs, unit="1/uK^2",
+                          header_cards={"ILCVAR": v, "SPLIT": k, "LMAX": cfg.lmax, **cards})
+                ivar_files.append(rel)
             bar.update(1)
         np.savez(tmp / "ilc_weights.npz", ell=ilc.ell, channels=np.array([c.name for c in channels]),
                  freqs_ghz=ilc.freqs, **{f"weights_{v}": w for v, w in weights.items()})
@@ -414,6 +419,8 @@ def run_ilc(maps_dir, out_dir, config: dict | None = None, plots: bool = False,
             "maps": files,
             "products": ["ilc_weights.npz", "ilc_spectra.npz"],
         }
+        if ivar_files:
+            summary["ivar_maps"] = ivar_files
         if plots:
             summary["plots"] = ilc_plots(tmp, ilc, weights, spectra, channels)
         write_json(tmp / "ilc.json", summary)
