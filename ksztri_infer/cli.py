@@ -28,6 +28,7 @@ COMMANDS = {
     "simulate": ("simulate", "simulate an ACT-DR6-like multi-frequency sky in splits"),
     "ilc": ("ilc", "harmonic ILC of multi-frequency split maps"),
     "sources": ("sources", "matched-filter source and cluster finding and subtraction"),
+    "survey": ("survey", "survey inputs on CAR maps: Planck maps reprojected, the Galactic mask"),
     "measure": ("measure", "measure the debiased C_L^KK from maps"),
     "templates": ("templates", "tabulate theory C_L^KK templates"),
     "sample": ("sample", "MCMC over template amplitudes and reionization parameters"),

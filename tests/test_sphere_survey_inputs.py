@@ -263,7 +263,7 @@ def test_galactic_mask_rotated_and_cosine_apodized(tmp_path):
     from ksztri_infer.preprocess.survey import galactic_mask
     from ksztri_infer.sphere import CarGeometry
 
-    nside, bcut, apod = 512, 20.0, 3.0
+    nside, bcut, apod = 256, 20.0, 3.0
     _, lat = healpy.pix2ang(nside, np.arange(12 * nside**2), lonlat=True)
     healpy.write_map(tmp_path / "gal.fits", (np.abs(lat) > bcut).astype(float), nest=False, dtype=np.float32)
     # a patch across the Galactic plane near the anticentre, and the north Galactic pole
@@ -276,7 +276,7 @@ def test_galactic_mask_rotated_and_cosine_apodized(tmp_path):
     assert np.all(w[np.abs(b) > bcut + apod + 0.3] == 1)
     assert (np.abs(b) < bcut).sum() > 1000 and (np.abs(b) > bcut + apod + 0.3).sum() > 1000
     # the taper against ½(1 − cos(π d/r)), d = |b| − 20° the great-circle distance to the edge:
-    # inverted, d within a pixel (10′) plus the HEALPix edge (7′) of the truth
+    # inverted, d within a pixel (10′) plus the HEALPix edge (14′) of the truth
     taper = (w > 0) & (w < 1)
     d = apod / np.pi * np.arccos(1 - 2 * w[taper])
     assert taper.sum() > 500 and np.abs(d - (np.abs(b[taper]) - bcut)).max() < 0.3
@@ -337,3 +337,39 @@ def test_ilc_writes_its_maps_ivar_and_it_matches_monte_carlo(splits, tmp_path):
     assert np.allclose(got["mv"][1], iv, rtol=1e-12)
     with pytest.raises(InputError, match="ivar_split3.fits"):
         read_noise_ivars("{variant}/ivar_split{split}.fits", tmp_path / "ilc", native, ["mv"], 4)
+
+
+def test_cli_survey_planck_and_galmask(tmp_path, capsys):
+    import healpy
+    from astropy.io import fits
+
+    from ksztri_infer.maps_backend import output_cards
+    from ksztri_infer.preprocess.survey import galactic_mask
+    from ksztri_infer.sphere import CarGeometry
+
+    geom = CarGeometry.from_footprint(60.0, dec_range_deg=[-40, 40], ra_range_deg=[30, 150], lmax=60)
+    cards, wcs = output_cards(geom)
+    write_map(tmp_path / "like.fits", np.ones(geom.shape), geom, cards, wcs=wcs)
+    nside = 32
+    _, lat = healpy.pix2ang(nside, np.arange(12 * nside**2), lonlat=True)
+    healpy.write_map(tmp_path / "gal.fits", (np.abs(lat) > 20).astype(float), dtype=np.float64)
+    healpy.write_map(tmp_path / "p545.fits", 0.3 * np.sin(np.deg2rad(lat)), column_units="MJy/sr",
+                     dtype=np.float64)
+    common = ["--like", str(tmp_path / "like.fits"), "--quiet"]
+    assert main(["survey", "galmask", "--healpix", str(tmp_path / "gal.fits"), "--apod-deg", "5",
+                 "--out", str(tmp_path / "mask.fits"), *common]) == 0
+    with fits.open(tmp_path / "mask.fits") as h:
+        assert h[0].header["KSZBACK"] == "car"
+        assert np.array_equal(h[0].data, galactic_mask(tmp_path / "gal.fits", CarGeometry(geom.shape, wcs),
+                                                       5.0))
+    assert main(["survey", "planck", "--healpix", str(tmp_path / "p545.fits"), "--freq", "545",
+                 "--out", str(tmp_path / "p545_car.fits"), *common]) == 0
+    with fits.open(tmp_path / "p545_car.fits") as h:
+        assert h[0].header["FREQ"] == 545.0 and h[0].header["KSZBACK"] == "car"
+        assert np.isclose(np.abs(h[0].data).max(), 0.3 * map_unit_to_uk_cmb("MJy/sr", 545.0), rtol=0.05)
+    capsys.readouterr()
+    assert main(["survey", "planck", "--healpix", str(tmp_path / "p545.fits"), "--freq", "545",
+                 "--unit", "Jy", "--out", str(tmp_path / "bad.fits"), *common]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "p545.fits" in err[0] and "unknown map unit 'Jy'" in err[0]
+    assert not (tmp_path / "bad.fits").exists()

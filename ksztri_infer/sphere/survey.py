@@ -29,7 +29,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from .alm import nalm, transfer
 from .healpix import _nside, healpix_alm
 
 __all__ = ["pixel_window_1d", "deconvolve_pixel_window", "healpix_map_to_car", "galactic_lookup",
@@ -76,9 +75,8 @@ def healpix_map_to_car(m: np.ndarray, geometry, rot: str | None = "gal,equ", nit
     if rot is not None:
         coords = [{"gal": "G", "equ": "C", "ecl": "E"}[c.strip()] for c in rot.split(",")]
         alm = healpy.Rotator(coord=coords).rotate_alm(alm)
-    if lcut != lmax:
-        alm = transfer(alm, lcut, lmax)
-    assert alm.shape[-1] == nalm(lmax)
+    if lcut != lmax:  # the alms above lcut are 0: synthesise with band-limit lcut
+        geometry = type(geometry)(geometry.shape, geometry.wcs, lcut)
     return np.asarray(geometry.harm2map(alm))
 
 
