@@ -367,6 +367,10 @@ def test_cli_survey_planck_and_galmask(tmp_path, capsys):
     with fits.open(tmp_path / "p545_car.fits") as h:
         assert h[0].header["FREQ"] == 545.0 and h[0].header["KSZBACK"] == "car"
         assert np.isclose(np.abs(h[0].data).max(), 0.3 * map_unit_to_uk_cmb("MJy/sr", 545.0), rtol=0.05)
+    assert main(["survey", "planck", "--healpix", str(tmp_path / "p545.fits"), "--freq", "545",
+                 "--uk-per-unit", "2.0", "--out", str(tmp_path / "p2.fits"), *common]) == 0
+    assert np.allclose(fits.getdata(tmp_path / "p2.fits") * map_unit_to_uk_cmb("MJy/sr", 545.0) / 2.0,
+                       fits.getdata(tmp_path / "p545_car.fits"), rtol=1e-10, atol=1e-8)
     capsys.readouterr()
     assert main(["survey", "planck", "--healpix", str(tmp_path / "p545.fits"), "--freq", "545",
                  "--unit", "Jy", "--out", str(tmp_path / "bad.fits"), *common]) == 2

@@ -28,6 +28,9 @@ def add_arguments(parser) -> None:
         if name == "planck":
             p.add_argument("--freq", type=float, required=True, help="band reference frequency, GHz")
             p.add_argument("--unit", default=None, help="K_CMB, uK_CMB or MJy/sr (default: TUNIT card)")
+            p.add_argument("--uk-per-unit", type=float, default=None,
+                           help="μK_CMB per map unit, replacing the dB/dT conversion at --freq "
+                           "(e.g. a bandpass-integrated coefficient)")
             p.add_argument("--pixwin-datapath", default=None,
                            help="healpy-data folder with pixel_window_functions/ (default: not divided)")
         else:
@@ -61,7 +64,7 @@ def run(args) -> int:
         if not args.freq > 0:
             raise ValueError(f"--freq must be > 0 GHz, got {args.freq}")
         m = healpix_to_car_uk(args.healpix, geometry, args.freq, args.unit, args.field,
-                              pixwin_datapath=args.pixwin_datapath)
+                              pixwin_datapath=args.pixwin_datapath, uk_per_unit=args.uk_per_unit)
         write_map(args.out, m, geometry, {**cards, "FREQ": float(args.freq)}, wcs=wcs)
     else:
         m = galactic_mask(args.healpix, geometry, args.apod_deg, args.field)

@@ -185,13 +185,16 @@ def map_unit_to_uk_cmb(unit: str, freq_ghz: float) -> float:
 
 
 def healpix_to_car_uk(path, geometry, freq_ghz: float, unit: str | None = None, field: int = 0,
-                      rot: str | None = "gal,equ", pixwin_datapath=None) -> np.ndarray:
+                      rot: str | None = "gal,equ", pixwin_datapath=None,
+                      uk_per_unit: float | None = None) -> np.ndarray:
     """A HEALPix frequency map (Planck, Galactic coordinates) as a CAR map in μK_CMB on
     ``geometry``: column ``field`` read, its unit (``unit``, or the file's TUNITn card)
     converted (:func:`map_unit_to_uk_cmb`), reprojected through alms
     (:func:`ksztri_infer.sphere.survey.healpix_map_to_car`), the HEALPix pixel window of
     healpy's table in ``pixwin_datapath`` (healpy-data's folder) divided out; None: kept
-    (then put it into the channel's beam file, ``survey.beam_files``)."""
+    (then put it into the channel's beam file, ``survey.beam_files``). ``uk_per_unit``
+    replaces the unit conversion (e.g. a bandpass-integrated coefficient: the delta-bandpass
+    dB/dT at 857 GHz is far from Planck's, ``docs/sphere.md``)."""
     from ..readers import read_fits_hdu
     from ..sphere.healpix import read_healpix_map
     from ..sphere.survey import healpix_map_to_car
@@ -206,15 +209,20 @@ def healpix_to_car_uk(path, geometry, freq_ghz: float, unit: str | None = None, 
         except (OSError, ValueError) as exc:
             raise InputError(f"HEALPix pixel window of nside {nside} in {pixwin_datapath}: "
                              f"{' '.join(str(exc).split())[:160]}") from exc
-    if unit is None:
+    if unit is None and uk_per_unit is None:
         _, header = read_fits_hdu(path, 1, "HEALPix map", header_only=True)
         unit = header.get(f"TUNIT{field + 1}")
         if unit is None:
             raise InputError(f"HEALPix map {path}: no TUNIT{field + 1} card; give its unit")
-    try:
-        scale = map_unit_to_uk_cmb(str(unit), freq_ghz)
-    except ValueError as exc:
-        raise InputError(f"HEALPix map {path}: {exc}") from exc
+    if uk_per_unit is not None:
+        if not (np.isfinite(uk_per_unit) and uk_per_unit > 0):
+            raise ValueError(f"the unit conversion must be a number > 0 μK_CMB per unit, got {uk_per_unit}")
+        scale = float(uk_per_unit)
+    else:
+        try:
+            scale = map_unit_to_uk_cmb(str(unit), freq_ghz)
+        except ValueError as exc:
+            raise InputError(f"HEALPix map {path}: {exc}") from exc
     return healpix_map_to_car(m, geometry, rot=rot, pixwin=pixwin, scale=scale)
 
 
