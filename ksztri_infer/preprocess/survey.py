@@ -1,5 +1,6 @@
-"""Survey inputs as ACT DR6 ships them, for the ILC (``docs/preprocess.md``, "Survey
-inputs"; ``docs/sphere.md``, "Survey inputs on the sphere").
+"""Survey inputs as ACT DR6 ships them, for the ILC.
+
+Method: ``docs/sphere.md``, "Survey inputs on the sphere"; keys: ``docs/preprocess.md``, "Survey inputs".
 
 The ILC config's ``survey`` section (:data:`SURVEY_SCHEMA`), every path relative to the
 split-map folder unless absolute:

@@ -1,6 +1,7 @@
 """Survey inputs on the sphere: the CAR pixel window, HEALPix (Planck) maps reprojected to
-CAR, and a Galactic mask rotated to equatorial and apodized (``docs/sphere.md``, "Survey
-inputs on the sphere").
+CAR, and a Galactic mask rotated to equatorial and apodized.
+
+Method and tests: ``docs/sphere.md``, "Survey inputs on the sphere".
 
 * **Pixel window** (decision): a CAR map made by a map-maker holds pixel averages, the
   sky convolved with the pixel's top-hat in (RA, dec); in the Fourier space of the pixel
