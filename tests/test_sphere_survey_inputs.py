@@ -9,7 +9,6 @@ import numpy as np
 import pytest
 
 from ksztri_infer.cli import main
-from ksztri_infer.config import ConfigError
 from ksztri_infer.flatsky import FlatSkyGeometry, gaussian_beam, write_map
 from ksztri_infer.preprocess.ilc import deconvolve_spectra, measure_cross_spectra
 from ksztri_infer.preprocess.ilc_maps import compute_ilc, load_ilc_config
@@ -290,7 +289,6 @@ def test_galactic_mask_rotated_and_cosine_apodized(tmp_path):
 
 # ------------------------------------------------------------------ noise model
 def test_noise_modulation_from_ivar_is_one_over_sqrt_ivar():
-    from ksztri_infer.measure.config import validate_measure_config
     from ksztri_infer.measure.noise_modulation import noise_modulation_from_ivar
 
     geom = FlatSkyGeometry((128, 128), 2.0)
@@ -302,8 +300,6 @@ def test_noise_modulation_from_ivar_is_one_over_sqrt_ivar():
     want = sigma / np.sqrt(np.mean(sigma**2))  # ⟨r²⟩ = 1
     assert np.allclose(r[0], want, rtol=2e-3) and np.allclose(r[1], want, rtol=2e-3)
     assert np.allclose(r[2], 1.0, atol=1e-12)
-    with pytest.raises(ConfigError, match="config key sims.noise_ivar"):
-        validate_measure_config({"sims": {"noise_ivar": "{variant}/ivar_split{split}.fits"}})
 
 
 def test_ilc_writes_its_maps_ivar_and_it_matches_monte_carlo(splits, tmp_path):
@@ -328,15 +324,22 @@ def test_ilc_writes_its_maps_ivar_and_it_matches_monte_carlo(splits, tmp_path):
     assert abs(ratio.mean() - 1) < 0.03
     cols = ratio.reshape(geom.shape).mean(axis=0)  # per column (depth varies along x)
     assert np.all(np.abs(np.convolve(cols, np.ones(8) / 8, "valid") - 1) < 0.12)
-    # the measurement reads them (sims.noise_ivar), every file checked
+    # the measurement reads them (noise_model: inhomogeneous), every file checked
     from ksztri_infer.measure.map_reader import read_geometry
     from ksztri_infer.measure.noise_modulation import read_noise_ivars
+    from ksztri_infer.measure.preparation import _ilc_has_ivar
 
     native = read_geometry(tmp_path / "ilc" / "mv" / "ilc_split0.fits")
-    got = read_noise_ivars("{variant}/ivar_split{split}.fits", tmp_path / "ilc", native, ["mv"], 3)
+    assert _ilc_has_ivar(tmp_path / "ilc" / "ilc.json")
+    got = read_noise_ivars(tmp_path / "ilc", native, ["mv"], 3)
     assert np.allclose(got["mv"][1], iv, rtol=1e-12)
     with pytest.raises(InputError, match="ivar_split3.fits"):
-        read_noise_ivars("{variant}/ivar_split{split}.fits", tmp_path / "ilc", native, ["mv"], 4)
+        read_noise_ivars(tmp_path / "ilc", native, ["mv"], 4)
+    # without survey keys ilc.json records the config as before the section existed
+    plain = run_ilc(root, tmp_path / "plain", BASE)
+    assert "survey" not in plain["summary"]["config"] and "ivar_maps" not in plain["summary"]
+    assert not _ilc_has_ivar(tmp_path / "plain" / "ilc.json")
+    assert not list((tmp_path / "plain" / "mv").glob("ivar_*"))
 
 
 def test_cli_survey_planck_and_galmask(tmp_path, capsys):

@@ -65,13 +65,6 @@ MEASURE_SCHEMA = {
             doc="drawn noise stationary in the mask, or modulated by the rms map measured "
             "from the split differences",
         ),
-        "noise_ivar": Field(
-            str,
-            default=None,
-            nullable=True,
-            doc="path template with {split}, {variant} of the ILC maps' inverse-variance maps "
-            "(1/μK² per pixel, relative to the ILC folder): the inhomogeneous noise's rms 1/sqrt(ivar)",
-        ),
         "noise_fwhm_arcmin": positive(
             float, default=30.0, doc="smoothing of the measured noise-variance map (inhomogeneous noise)"
         ),
@@ -117,9 +110,6 @@ def validate_measure_config(cfg):
             "config key sims.noise_model: noise files carry their own inhomogeneity; "
             "use noise_model: isotropic with sims.noise_files"
         )
-    if out.sims.noise_ivar and out.sims.noise_model != "inhomogeneous":
-        raise ConfigError("config key sims.noise_ivar: the ivar maps set the inhomogeneous noise; "
-                          "use it with sims.noise_model: inhomogeneous")
     if out.covariance.n0 == "monte_carlo" and out.sims.n_rdn0_cov < 2:
         raise ConfigError(
             "config key sims.n_rdn0_cov: covariance.n0 monte_carlo needs ≥ 2 simulation pairs "

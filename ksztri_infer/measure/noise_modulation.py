@@ -14,8 +14,9 @@ solved for σ_i²(x) after Gaussian smoothing (``fwhm_arcmin``). The data are ma
 the smoothed d_i² is divided by the smoothed w², where that exceeds ``floor`` times its
 maximum; elsewhere (outside the mask, where nothing is measured) r_i = 1.
 
-With per-split inverse-variance maps (``sims.noise_ivar``: 1/μK² per pixel, ACT's
-``*_ivar.fits`` brought to the ILC maps) the local noise variance is given, not measured:
+With per-split inverse-variance maps of the ILC maps (``<variant>/ivar_split<k>.fits``,
+1/μK² per pixel, written by ``ksztri ilc`` from ACT's ``*_ivar.fits`` with ``survey.ivar``
+and listed in its ``ilc.json``) the local noise variance is given, not measured:
 σ_i²(x) = 1/ivar_i(x) (0 where ivar = 0), smoothed by the same Gaussian and normalised,
 clipped and set to 1 outside the mask as above (:func:`noise_modulation_from_ivar`).
 """
@@ -106,11 +107,11 @@ def noise_modulation_from_ivar(native: HarmonicBackend, geom: HarmonicBackend, i
     return out
 
 
-def read_noise_ivars(template: str, root, native: HarmonicBackend, variants, n_splits: int,
-                     kind: str = "header") -> dict:
-    """``{variant: [ivar map of split k]}`` of ``sims.noise_ivar`` (a template with
-    ``{split}``, ``{variant}``, relative to the ILC folder ``root``): every file a finite 2D
-    map ≥ 0 on the maps' grid ``native``, not zero everywhere; else one InputError naming it."""
+def read_noise_ivars(root, native: HarmonicBackend, variants, n_splits: int, kind: str = "header") -> dict:
+    """``{variant: [ivar map of split k]}`` of the ILC folder ``root``
+    (``<variant>/ivar_split<k>.fits``, written by ``ksztri ilc`` with ``survey.ivar``):
+    every file a finite 2D map ≥ 0 on the maps' grid ``native``, not zero everywhere;
+    else one InputError naming it."""
     from pathlib import Path
 
     from ..readers import InputError
@@ -120,16 +121,11 @@ def read_noise_ivars(template: str, root, native: HarmonicBackend, variants, n_s
     for v in variants:
         out[v] = []
         for k in range(n_splits):
-            try:
-                rel = template.format(split=k, variant=v)
-            except (KeyError, IndexError, ValueError) as exc:
-                raise InputError(f"config key sims.noise_ivar {template!r} may use only {{split}} and "
-                                 f"{{variant}}") from exc
-            path = Path(rel) if Path(rel).is_absolute() else Path(root) / rel
-            g, iv = read_map(path, "ivar map (sims.noise_ivar)", kind)
+            path = Path(root) / v / f"ivar_split{k}.fits"
+            g, iv = read_map(path, "ILC ivar map", kind)
             if not g.same_grid(native, rtol=1e-6):
-                raise InputError(f"ivar map {path} has geometry {g.shape}, the ILC maps {native.shape}")
+                raise InputError(f"ILC ivar map {path} has geometry {g.shape}, the ILC maps {native.shape}")
             if iv.min() < 0 or not np.any(iv > 0):
-                raise InputError(f"ivar map {path} must be ≥ 0 and not zero everywhere")
+                raise InputError(f"ILC ivar map {path} must be ≥ 0 and not zero everywhere")
             out[v].append(np.asarray(iv, dtype=float))
     return out

@@ -85,9 +85,9 @@ def prepare(maps_dir, mask_path, config=None) -> Setup:
     w2, w4 = data.w(2), data.w(4)
     maps_masked = _maps_masked(cfg.filter.maps_masked, Path(maps_dir), w2)
     noise = _noise_library(cfg, data)
-    ivars = None  # sims.noise_ivar: every file read and checked now, before any work
-    if cfg.sims.noise_ivar:
-        ivars = read_noise_ivars(cfg.sims.noise_ivar, maps_dir, data.native, data.variants, data.n_splits)
+    ivars = None  # the ILC maps' ivar maps (ilc.json: ivar_maps), read and checked before any work
+    if cfg.sims.noise_model == "inhomogeneous" and _ilc_has_ivar(Path(maps_dir) / "ilc.json"):
+        ivars = read_noise_ivars(maps_dir, data.native, data.variants, data.n_splits)
     geom = data.geometry
     fm = cfg.fourier_mask
     if fm.enabled and getattr(geom, "kernel_form", "cartesian") == "casimir":
@@ -140,8 +140,8 @@ def _noise_library(cfg, data: LegData) -> NoiseLibrary | None:
 def _simulations(cfg, data: LegData, maps_dir: Path, fmask, w2: float, noise: NoiseLibrary | None = None,
                  ivars: dict | None = None):
     """(target split spectra, the Gaussian simulation set "gauss") of ``sims.*``; ``noise``:
-    the checked noise files (:func:`_noise_library`) or None; ``ivars``: the ivar maps of
-    ``sims.noise_ivar`` (the inhomogeneous noise's rms) or None."""
+    the checked noise files (:func:`_noise_library`) or None; ``ivars``: the ILC maps' ivar
+    maps (the inhomogeneous noise's rms) or None."""
     geom = data.geometry
     sc = cfg.sims
     if sc.kind == "theory":
@@ -179,6 +179,17 @@ def _maps_masked(setting, maps_dir: Path, w2_mask: float) -> bool:
         return False
     raise ValueError(f"the ILC maps in {maps_dir} were masked with another mask (w2 {w2_ilc:.4f}, "
                      f"the given mask has w2 {w2_mask:.4f}); set filter.maps_masked to override")
+
+
+def _ilc_has_ivar(info: Path) -> bool:
+    """Whether ``ILC/ilc.json`` lists ivar maps of the ILC maps (``ksztri ilc`` with
+    ``survey.ivar``; ``docs/measurement.md``, "Inhomogeneous noise")."""
+    if not info.is_file():
+        return False
+    try:
+        return bool(json.loads(info.read_text()).get("ivar_maps"))
+    except (OSError, ValueError, AttributeError):
+        return False  # a damaged record is refused by _ilc_w2 with its own message
 
 
 def _ilc_w2(info: Path) -> float | None:

@@ -65,7 +65,7 @@ def coadd_pass(split_set, channels, mask, geometry, map_filter, spec, bar):
 def ilc_ivar_maps(result, split_set, k: int) -> dict:
     """``{variant: ivar of split k's ILC map}`` (1/μK² per pixel, the noise before the mask)
     from the channels' ivar maps (``survey.ivar``), for the measurement's noise model
-    (``sims.noise_ivar``): for white noise of pixel variance 1/ivar_i(x) in channel i the
+    (``noise_model: inhomogeneous``): for white noise of pixel variance 1/ivar_i(x) in channel i the
     ILC map Σ_i F_i ⋆ n_i (F_i = w_i/B_i, :meth:`~.ilc_maps.ILCResult.channel_filters`) has
     local variance Σ_i Ω(x) g_i / ivar_i(x), g_i = ∫ F_i² (the backend's ``integrate``:
     Σ_ℓ (2ℓ+1)/(4π) F_i² on the sphere), Ω(x) the pixel area. Slowly varying depth assumed;

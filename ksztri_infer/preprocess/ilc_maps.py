@@ -32,7 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from .. import __version__
-from ..config import ConfigError, Field, as_dict, at_least, positive, validate_config
+from ..config import ConfigError, Field, at_least, positive, validate_config
 from ..flatsky.io import atomic_dir, write_map
 from ..flatsky.spectra import gaussian_beam
 from ..instruments import get_instrument
@@ -52,7 +52,7 @@ from .ilc_coadd import coadd_pass, ilc_ivar_maps
 from .ilc_plots import ilc_plots
 from .map_files import read_json, require_power
 from .splitmaps import find_split_maps
-from .survey import SURVEY_SCHEMA, with_survey
+from .survey import SURVEY_SCHEMA, recorded_config, with_survey
 
 __all__ = ["ILC_SCHEMA", "ILCResult", "load_ilc_config", "compute_ilc", "run_ilc", "load_ilc"]
 
@@ -398,7 +398,7 @@ def run_ilc(maps_dir, out_dir, config: dict | None = None, plots: bool = False,
                           header_cards={"ILCVAR": v, "SPLIT": k, "LMAX": cfg.lmax, **cards})
                 files.append(rel)
             for v, iv in (ilc_ivar_maps(res, split_set, k) if cfg.survey.ivar else {}).items():
-                rel = f"{v}/ivar_split{k}.fits"  # the ILC map's ivar (sims.noise_ivar of measure)
+                rel = f"{v}/ivar_split{k}.fits"  # the ILC map's ivar (measure's inhomogeneous noise)
                 write_map(tmp / rel, iv, geometry, wcs=wcs, unit="1/uK^2",
                           header_cards={"ILCVAR": v, "SPLIT": k, "LMAX": cfg.lmax, **cards})
                 ivar_files.append(rel)
@@ -410,7 +410,7 @@ def run_ilc(maps_dir, out_dir, config: dict | None = None, plots: bool = False,
             shutil.copyfile(split_set.root / "mask.fits", tmp / "mask.fits")
         summary = {
             "version": __version__,
-            "config": as_dict(cfg),
+            "config": recorded_config(cfg),
             "maps_dir": str(Path(maps_dir)),
             "channels": [{"name": c.name, "freq_ghz": c.freq_ghz} for c in channels],
             "n_splits": m,

@@ -28,13 +28,13 @@ from pathlib import Path
 
 import numpy as np
 
-from ..config import ConfigError, Field
+from ..config import ConfigError, Field, as_dict
 from ..readers import InputError
 from ..seds import uk_per_jy_sr
 from .map_files import check_map_data, read_map_file
 
 __all__ = ["SURVEY_SCHEMA", "check_survey_config", "read_beam_file", "ivar_coadd", "SurveySplitMaps",
-           "with_survey", "map_unit_to_uk_cmb", "healpix_to_car_uk", "galactic_mask"]
+           "with_survey", "recorded_config", "map_unit_to_uk_cmb", "healpix_to_car_uk", "galactic_mask"]
 
 SURVEY_SCHEMA = {
     "ivar": Field(dict, default={}, doc="per-channel path template with {k} of per-split ivar maps"),
@@ -171,6 +171,16 @@ def with_survey(split_set, survey):
                                                       or survey.pixel_window):
         return split_set
     return SurveySplitMaps(split_set, survey)
+
+
+def recorded_config(cfg) -> dict:
+    """The ILC config as ``ilc.json`` records it: :func:`~ksztri_infer.config.as_dict`,
+    without the ``survey`` section when it is empty (records as before it existed; reading
+    one back fills the defaults)."""
+    out = as_dict(cfg)
+    if not any(out.get("survey", {}).values()):
+        out.pop("survey", None)
+    return out
 
 
 def map_unit_to_uk_cmb(unit: str, freq_ghz: float) -> float:
