@@ -380,3 +380,45 @@ def test_cli_survey_planck_and_galmask(tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "p545.fits" in err[0] and "unknown map unit 'Jy'" in err[0]
     assert not (tmp_path / "bad.fits").exists()
+
+
+def test_measurement_noise_model_reads_the_ilc_ivar(tmp_path):
+    """``noise_model: inhomogeneous`` with an ILC folder listing ``ivar_maps``: the rms comes
+    from 1/sqrt(ivar) (here the true depth pattern), not from the split differences."""
+    import json
+
+    from measure_helpers import make_ilc_dir, merged_config
+
+    from ksztri_infer.measure.noise_modulation import noise_modulation_from_ivar
+    from ksztri_infer.measure.pipeline import prepare
+
+    root = tmp_path / "ilc"
+
+    def hits(g):
+        y = np.arange(g.shape[0])[:, None] * np.ones(g.shape[1])[None, :]
+        return 1 + 0.8 * np.cos(2 * np.pi * 4 * y / g.shape[0])
+
+    g = make_ilc_dir(root, seed=5, shape=(96, 96), noise_uk=60.0, hits=hits)
+    for k in range(4):
+        write_map(root / "mv" / f"ivar_split{k}.fits", 0.01 * hits(g), g, unit="1/uK^2")
+    from astropy.io import fits
+
+    mask = fits.getdata(root / "mask.fits").astype(float)
+    (root / "ilc.json").write_text(json.dumps({"w2": g.wn(mask, 2),
+                                               "ivar_maps": [f"mv/ivar_split{k}.fits" for k in range(4)]}))
+    base = {"lmin": 1500, "lmax": 2500, "L_edges": [20, 100, 200], "transfer": {"enabled": False},
+            "fourier_mask": {"enabled": False}}
+    cfg = merged_config(base, sims={"n_rdn0": 2, "n_cov": 6, "n_transfer": 0, "n_n1": 0,
+                                    "noise_fwhm_arcmin": 6.0, "noise_model": "inhomogeneous"})
+    st = prepare(root, root / "mask.fits", cfg)
+    r = st.sims.noise_rms["mv"]
+    want = noise_modulation_from_ivar(st.data.native, st.data.geometry, {"mv": [0.01 * hits(g)] * 4},
+                                      st.data.mask, 6.0)["mv"]
+    assert np.array_equal(r, want)
+    w = st.data.mask
+    true = 1 / hits(st.data.geometry)
+    inside = w > 0.9
+    assert np.corrcoef(r[0][inside] ** 2, true[inside])[0, 1] > 0.99  # split differences: ≈ 0.8
+    (root / "mv" / "ivar_split2.fits").write_bytes(b"not a FITS file")
+    with pytest.raises(InputError, match="ivar_split2.fits"):
+        prepare(root, root / "mask.fits", cfg)
