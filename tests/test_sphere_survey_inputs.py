@@ -309,6 +309,9 @@ def test_ilc_writes_its_maps_ivar_and_it_matches_monte_carlo(splits, tmp_path):
     root, geom, truth = splits
     cfg = {**BASE, "survey": {"ivar": {c: f"maps/{c}_split{{k}}_ivar.fits" for c in CHANNELS}}}
     out = run_ilc(root, tmp_path / "ilc", cfg)
+    only = {"ivar": {"f090": cfg["survey"]["ivar"]["f090"]}}  # a channel subset keeps its inputs
+    one = run_ilc(root, tmp_path / "one", {**cfg, "channels": ["f090"], "survey": only})
+    assert one["summary"]["ivar_maps"] == [f"mv/ivar_split{k}.fits" for k in range(3)]
     assert out["summary"]["ivar_maps"] == [f"mv/ivar_split{k}.fits" for k in range(3)]
     ss = with_survey(find_split_maps(root), load_ilc_config(cfg).survey)
     res = compute_ilc(ss, cfg, keep_maps=False)

@@ -118,7 +118,10 @@ class SurveySplitMaps:
             read_beam_file(self._path(survey.beam_files[name]), 2)
 
     def __getattr__(self, name):  # geometry, channels, n_splits, headers, root, mask, describe
-        return getattr(self.base, name)
+        attr = getattr(self.base, name)  # AttributeError as the base's (hasattr: select)
+        if name == "select":  # the selected maps with the same survey inputs
+            return lambda channels: SurveySplitMaps(attr(channels), self.survey)
+        return attr
 
     def _path(self, p) -> Path:
         p = Path(p)
@@ -159,9 +162,6 @@ class SurveySplitMaps:
         if channel not in self.survey.beam_files:
             return None
         return read_beam_file(self._path(self.survey.beam_files[channel]), nell)
-
-    def select(self, channels):
-        return SurveySplitMaps(self.base.select(channels), self.survey)
 
 
 def with_survey(split_set, survey):
