@@ -368,8 +368,15 @@ def test_cli_survey_planck_and_galmask(tmp_path, capsys):
         assert h[0].header["KSZBACK"] == "car"
         assert np.array_equal(h[0].data, galactic_mask(tmp_path / "gal.fits", CarGeometry(geom.shape, wcs),
                                                        5.0))
+    healpy.write_map(tmp_path / "gal_nest.fits", healpy.reorder((np.abs(lat) > 20).astype(float), r2n=True),
+                     nest=True, dtype=np.float64)  # Planck's masks are NESTED
+    assert np.array_equal(galactic_mask(tmp_path / "gal_nest.fits", geom, 5.0),
+                          galactic_mask(tmp_path / "gal.fits", geom, 5.0))
     assert main(["survey", "planck", "--healpix", str(tmp_path / "p545.fits"), "--freq", "545",
-                 "--out", str(tmp_path / "p545_car.fits"), *common]) == 0
+                 "--out", str(tmp_path / "p545_car{k}.fits"), "--splits", "2", *common]) == 0
+    car0, car1 = (fits.getdata(tmp_path / f"p545_car{k}.fits") for k in (0, 1))
+    assert np.array_equal(car0, car1)
+    (tmp_path / "p545_car1.fits").rename(tmp_path / "p545_car.fits")
     with fits.open(tmp_path / "p545_car.fits") as h:
         assert h[0].header["FREQ"] == 545.0 and h[0].header["KSZBACK"] == "car"
         assert np.isclose(np.abs(h[0].data).max(), 0.3 * map_unit_to_uk_cmb("MJy/sr", 545.0), rtol=0.05)

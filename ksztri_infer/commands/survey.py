@@ -1,11 +1,12 @@
 """Survey inputs on CAR maps: Planck HEALPix maps reprojected, a Galactic mask rotated.
 
-``ksztri survey planck --healpix FILE --freq GHZ --like MAP --out OUT.fits`` reprojects a
+``ksztri survey planck --healpix FILE --freq GHZ --like MAP --out OUT.fits [--splits m]``
+reprojects a
 HEALPix frequency map (Planck, Galactic coordinates; unit K_CMB or MJy/sr from its TUNIT
 card or ``--unit``) to the CAR geometry of ``MAP`` in μK_CMB (``--pixwin-datapath``:
 healpy-data's folder, to divide out the HEALPix pixel window), with the cards KSZBACK =
-'car' and FREQ; name it ``maps/{channel}_split{k}.fits`` (the same file for every split,
-a ``shared_splits`` channel) for ``ksztri ilc``. ``ksztri survey galmask --healpix FILE
+'car' and FREQ; ``--out maps/p545_split{k}.fits --splits 4`` writes it once per split (a
+``shared_splits`` channel) for ``ksztri ilc``. ``ksztri survey galmask --healpix FILE
 [--field 2] --apod-deg 3 --like MAP --out mask.fits`` makes the apodized equatorial CAR
 mask of a HEALPix Galactic mask (Planck's GAL060 is field 2 of HFI_Mask_GalPlane).
 Method: docs/sphere.md ("Survey inputs on the sphere"). Bad input: one line, exit 2.
@@ -31,6 +32,8 @@ def add_arguments(parser) -> None:
             p.add_argument("--uk-per-unit", type=float, default=None,
                            help="μK_CMB per map unit, replacing the dB/dT conversion at --freq "
                            "(e.g. a bandpass-integrated coefficient)")
+            p.add_argument("--splits", type=int, default=None,
+                           help="write the map once per split: --out must hold {k} (k = 0 … splits − 1)")
             p.add_argument("--pixwin-datapath", default=None,
                            help="healpy-data folder with pixel_window_functions/ (default: not divided)")
         else:
@@ -48,6 +51,17 @@ def _car_geometry(path, lmax):
     return g
 
 
+def _split_outputs(out: str, splits) -> list:
+    """The output paths: ``out``, or with ``splits`` ``out.format(k=k)`` for every split."""
+    if splits is None:
+        if "{k}" in out:
+            raise ValueError(f"--out {out} holds {{k}}: give --splits")
+        return [out]
+    if splits < 1 or "{k}" not in out:
+        raise ValueError(f"--splits {splits}: needs ≥ 1 and an --out holding {{k}}, got {out}")
+    return [out.format(k=k) for k in range(splits)]
+
+
 def run(args) -> int:
     from ..flatsky.io import write_map
     from ..maps_backend import output_cards
@@ -57,15 +71,18 @@ def run(args) -> int:
     kind = getattr(args, "survey_command", None)
     if kind is None:
         raise ValueError("choose planck or galmask (see --help)")
-    check_writable(args.out, "file")
+    for out in _split_outputs(args.out, getattr(args, "splits", None)):
+        check_writable(out, "file")
     geometry = _car_geometry(args.like, args.lmax)  # every input checked before any work
     cards, wcs = output_cards(geometry)
     if kind == "planck":
         if not args.freq > 0:
             raise ValueError(f"--freq must be > 0 GHz, got {args.freq}")
+        outs = _split_outputs(args.out, args.splits)
         m = healpix_to_car_uk(args.healpix, geometry, args.freq, args.unit, args.field,
                               pixwin_datapath=args.pixwin_datapath, uk_per_unit=args.uk_per_unit)
-        write_map(args.out, m, geometry, {**cards, "FREQ": float(args.freq)}, wcs=wcs)
+        for out in outs:
+            write_map(out, m, geometry, {**cards, "FREQ": float(args.freq)}, wcs=wcs)
     else:
         m = galactic_mask(args.healpix, geometry, args.apod_deg, args.field)
         write_map(args.out, m, geometry, cards, unit="", wcs=wcs)
