@@ -432,3 +432,36 @@ def test_measurement_noise_model_reads_the_ilc_ivar(tmp_path):
     (root / "mv" / "ivar_split2.fits").write_bytes(b"not a FITS file")
     with pytest.raises(InputError, match="ivar_split2.fits"):
         prepare(root, root / "mask.fits", cfg)
+
+
+@pytest.mark.slow  # ≈ 2 s: the non-slow tests of this file stay within their 10 s
+def test_car_ilc_ivar_carries_the_pixel_area(tmp_path):
+    """On CAR maps of constant ivar per pixel the pixel area Ω ∝ cos δ sets the noise
+    power (σ² Ω): the ILC maps' ivar ∝ 1/cos δ, checked against noise-only draws per row."""
+    from ksztri_infer.maps_backend import output_cards
+    from ksztri_infer.preprocess.ilc_coadd import ilc_ivar_maps
+    from ksztri_infer.sphere import CarGeometry
+
+    rng = np.random.default_rng(0)
+    g = CarGeometry.from_footprint(30.0, dec_range_deg=[-60, 60], ra_range_deg=[300, 60])
+    cards, wcs = output_cards(g)
+    (tmp_path / "maps").mkdir()
+    cmb = 50 * rng.normal(size=g.shape)
+    for c, (f, b) in CHANNELS.items():
+        for k in range(3):
+            iv = np.full(g.shape, (k + 1) / 400.0)
+            x = cmb + rng.normal(size=g.shape) / np.sqrt(iv)
+            write_map(tmp_path / "maps" / f"{c}_split{k}.fits", x, g, {"FREQ": f, "FWHM": b, **cards}, wcs=wcs)
+            write_map(tmp_path / "maps" / f"{c}_split{k}_ivar.fits", iv, g, cards, wcs=wcs)
+    cfg = {"lmax": 150.0, "variants": ["mv"], "smoothing": {"window": 101},
+           "fourier_mask": {"enabled": False}, "survey": {"ivar": {c: f"maps/{c}_split{{k}}_ivar.fits" for c in CHANNELS},
+                      "pixel_window": list(CHANNELS)}}
+    ss = with_survey(find_split_maps(tmp_path, lmax=150.0), load_ilc_config(cfg).survey)
+    res = compute_ilc(ss, cfg, keep_maps=False)
+    iv = ilc_ivar_maps(res, ss, 0)["mv"]
+    dec = np.deg2rad(g.dec_ra()[0])
+    assert np.allclose(iv * np.cos(dec)[:, None], (iv * np.cos(dec)[:, None]).mean(), rtol=1e-3)
+    draws = np.array([res.combine_maps({c: 20.0 * rng.normal(size=g.shape) for c in CHANNELS})["mv"]
+                      for _ in range(24)])
+    rows = (np.mean(draws**2, axis=0) * iv).mean(axis=1)  # 1 within the MC error (≈ 2–3 % per row)
+    assert abs(rows.mean() - 1) < 0.04 and np.all(np.abs(rows[10:-10] - 1) < 0.1)
