@@ -451,10 +451,12 @@ def test_car_ilc_ivar_carries_the_pixel_area(tmp_path):
         for k in range(3):
             iv = np.full(g.shape, (k + 1) / 400.0)
             x = cmb + rng.normal(size=g.shape) / np.sqrt(iv)
-            write_map(tmp_path / "maps" / f"{c}_split{k}.fits", x, g, {"FREQ": f, "FWHM": b, **cards}, wcs=wcs)
+            write_map(tmp_path / "maps" / f"{c}_split{k}.fits", x, g, {"FREQ": f, "FWHM": b, **cards},
+                      wcs=wcs)
             write_map(tmp_path / "maps" / f"{c}_split{k}_ivar.fits", iv, g, cards, wcs=wcs)
     cfg = {"lmax": 150.0, "variants": ["mv"], "smoothing": {"window": 101},
-           "fourier_mask": {"enabled": False}, "survey": {"ivar": {c: f"maps/{c}_split{{k}}_ivar.fits" for c in CHANNELS},
+           "fourier_mask": {"enabled": False},
+           "survey": {"ivar": {c: f"maps/{c}_split{{k}}_ivar.fits" for c in CHANNELS},
                       "pixel_window": list(CHANNELS)}}
     ss = with_survey(find_split_maps(tmp_path, lmax=150.0), load_ilc_config(cfg).survey)
     res = compute_ilc(ss, cfg, keep_maps=False)
