@@ -52,7 +52,7 @@ from .ilc_coadd import coadd_pass, ilc_ivar_maps
 from .ilc_plots import ilc_plots
 from .map_files import read_json, require_power
 from .splitmaps import find_split_maps
-from .survey import SURVEY_SCHEMA, recorded_config, with_survey
+from .survey import SURVEY_SCHEMA, check_survey_config, recorded_config, with_survey
 
 __all__ = ["ILC_SCHEMA", "ILCResult", "load_ilc_config", "compute_ilc", "run_ilc", "load_ilc"]
 
@@ -202,6 +202,7 @@ def load_ilc_config(config=None):
     :data:`ILC_SCHEMA`: a frozen object read by attribute (``cfg.smoothing.window``;
     :func:`~ksztri_infer.config.as_dict` gives the mapping back)."""
     cfg = validate_config(config, ILC_SCHEMA, "ILCConfig")
+    check_survey_config(cfg.survey)  # survey.* (templates, paths, channel names): one line naming the key
     unknown = [v for v in cfg.variants if v not in VARIANTS]
     if unknown or not cfg.variants:
         raise ConfigError(f"config key variants: unknown {unknown}; choose from {list(VARIANTS)}")
