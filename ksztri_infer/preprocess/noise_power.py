@@ -15,7 +15,7 @@ import numpy as np
 from ..flatsky.spectra import smooth_binned
 from ..harmonic import HarmonicBackend
 
-__all__ = ["binned_power", "smooth_power_ell", "smooth_power_grid", "measure_noise_power"]
+__all__ = ["binned_power", "smooth_power_ell", "smooth_power_grid", "measure_noise_power", "noise_cls"]
 
 
 def binned_power(geometry: HarmonicBackend, ha, hb=None, bin_width: float | None = None,
@@ -72,6 +72,21 @@ def measure_noise_power(geometry: HarmonicBackend, harms, window: int = 301,
     (``docs/preprocess.md``, "Matched filter").
     """
     n = len(harms)
+    cls = noise_cls(geometry, harms, window, bin_width, lmin)
+    out = np.empty((n, n) + geometry.hshape)
+    for i in range(n):
+        for j in range(i, n):
+            out[i, j] = out[j, i] = geometry.spectrum_on_grid(cls[i, j], fill=None)
+    return out / weight_w2
+
+
+def noise_cls(geometry: HarmonicBackend, harms, window: int = 301, bin_width: float | None = None,
+              lmin: float = 0.0) -> np.ndarray:
+    """The ℓ-indexed part of :func:`measure_noise_power`: ``(n, n, nℓ)`` smoothed auto and
+    cross powers on integer ℓ (each ℓ's matrix made positive definite for n > 1), not yet
+    divided by w₂ nor spread on the grid — the isotropic filters of the sphere
+    (``docs/sphere.md``, "Sources on the sphere") use it as it is."""
+    n = len(harms)
     cls = None
     for i in range(n):
         for j in range(i, n):
@@ -85,8 +100,4 @@ def measure_noise_power(geometry: HarmonicBackend, harms, window: int = 301,
         w, v = np.linalg.eigh(mats)
         w = np.maximum(w, 1e-6 * w[:, -1:])
         cls = np.moveaxis(np.einsum("lik,lk,ljk->lij", v, w, v), 0, -1)
-    out = np.empty((n, n) + geometry.hshape)
-    for i in range(n):
-        for j in range(i, n):
-            out[i, j] = out[j, i] = geometry.spectrum_on_grid(cls[i, j], fill=None)
-    return out / weight_w2
+    return cls

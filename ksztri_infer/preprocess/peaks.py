@@ -22,7 +22,7 @@ from .field_eval import FieldEvaluator
 if TYPE_CHECKING:
     from .matched_filter import MatchedFilter
 
-__all__ = ["disc_footprint", "local_rms", "find_peaks", "fit_amplitudes"]
+__all__ = ["disc_footprint", "local_rms", "find_peaks", "fit_amplitudes", "joint_solve"]
 
 
 def disc_footprint(geometry: FlatSkyGeometry, radius_arcmin: float) -> np.ndarray:
@@ -152,6 +152,15 @@ def fit_amplitudes(geometry: FlatSkyGeometry, mf: MatchedFilter, fharm: np.ndarr
     ev = mf.kernel_evaluator
     k0 = ev.value(0.0, 0.0)[0]
     kij = ev.value(iy[pairs[:, 0]] - iy[pairs[:, 1]], ix[pairs[:, 0]] - ix[pairs[:, 1]]) / k0
+    return joint_solve(f, pairs, kij)
+
+
+def joint_solve(f: np.ndarray, pairs: np.ndarray, kij: np.ndarray):
+    """``(A, err_factor)`` of :func:`fit_amplitudes` from the filtered values ``f`` at the
+    objects, the close ``pairs`` (m, 2) and the normalised unit response ``kij`` (K(0) = 1)
+    between them: ``A = K⁻¹ f`` per connected group, err factor √diag K⁻¹ (≥ 1); groups
+    worse conditioned than :data:`MAX_BLEND_CONDITION` keep ``f`` (both backends)."""
+    n = f.size
     rows = np.concatenate([pairs[:, 0], pairs[:, 1], np.arange(n)])
     cols = np.concatenate([pairs[:, 1], pairs[:, 0], np.arange(n)])
     vals = np.concatenate([kij, kij, np.ones(n)])

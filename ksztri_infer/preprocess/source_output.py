@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from ..flatsky import ARCMIN, atomic_dir, write_map
+from ..maps_backend import output_cards
 from ..outputs import pyplot, save_figure, write_json
 from ..readers import InputError
 from .clusters import cluster_table
@@ -33,6 +34,7 @@ def write_sources(result, split_set, out_dir: Path, plots: bool, t0: float) -> N
     """
     geom, cfg = result.geometry, result.cfg
     h = cfg.holes
+    cards, wcs = output_cards(geom)  # CAR: KSZBACK = 'car' and its WCS; flat: as before
     with atomic_dir(out_dir) as tmp:
         (tmp / "maps").mkdir()
         # subtraction (and inpainting), one channel's splits at a time
@@ -42,16 +44,16 @@ def write_sources(result, split_set, out_dir: Path, plots: bool, t0: float) -> N
             spec = result.specs[c]
             for k, m in enumerate(out):
                 write_map(tmp / "maps" / f"{c}_split{k}.fits", m, geom,
-                          header_cards={"CHANNEL": c, "SPLIT": k, "FREQ": spec["freq_ghz"],
+                          header_cards={**cards, "CHANNEL": c, "SPLIT": k, "FREQ": spec["freq_ghz"],
                                         "FWHM": spec["fwhm_arcmin"], "SRCSUB": True,
-                                        "INPAINT": bool(h.enabled)})
+                                        "INPAINT": bool(h.enabled)}, wcs=wcs)
             del out
         cl_det = result.clusters
         _write_table(tmp / "point_sources.fits", result.tables, geom, "point")
         _write_table(tmp / "clusters.fits", [] if cl_det is None else [cluster_table(geom, cl_det)],
                      geom, "cluster")
         if result.hole_weight is not None:
-            write_map(tmp / "holes.fits", result.hole_weight, geom, unit="")
+            write_map(tmp / "holes.fits", result.hole_weight, geom, header_cards=cards, unit="", wcs=wcs)
         # the analysis mask travels with the maps (``ksztri ilc`` masks the splits with it)
         mask = Path(split_set.root) / "mask.fits" if getattr(split_set, "root", None) else None
         if mask is not None and mask.is_file():
@@ -185,6 +187,7 @@ def _write_table(path, tables, geom, kind):
         else:
             t = cluster_table(geom, empty)
     t = Table(t)
+    t.meta.update(output_cards(geom)[0])  # CAR: KSZBACK = 'car' in the table's header
     t.write(path, format="fits", overwrite=True)
 
 
@@ -194,7 +197,10 @@ def _plot(path, geom, snr_maps, src_dets, cl_det, cfg):
     ncol = min(3, n)
     nrow = int(np.ceil(n / ncol))
     fig, axes = plt.subplots(nrow, ncol, figsize=(5 * ncol, 4.6 * nrow), squeeze=False)
-    ry, rx = (r / ARCMIN for r in geom.res_yx)
+    if getattr(geom, "kernel_form", "cartesian") == "casimir":  # CAR: pixel-axis arcmin, as the tables
+        ry, rx = (abs(float(c)) * 60.0 for c in geom.wcs.wcs.cdelt[::-1])
+    else:
+        ry, rx = (r / ARCMIN for r in geom.res_yx)
     ext = [0, geom.shape[1] * rx, 0, geom.shape[0] * ry]
     for ax, (name, snr) in zip(axes.flat, snr_maps.items()):
         im = ax.imshow(snr, origin="lower", extent=ext, cmap="RdBu_r", vmin=-6, vmax=6)

@@ -355,6 +355,11 @@ def find_sources(split_set, cfg=None, window: np.ndarray | None = None) -> Sourc
     """
     cfg = load_sources_config(cfg)
     geom, n_splits = split_set.geometry, split_set.n_splits
+    if getattr(geom, "kernel_form", "cartesian") == "casimir":  # CAR maps: docs/sphere.md
+        from .sphere_pipeline import find_sources_car
+
+        _check_window(window, geom)
+        return find_sources_car(split_set, cfg, window)
     plan = _plan(cfg, split_set)
     valid, w2 = None, 1.0
     if window is not None:
@@ -390,6 +395,11 @@ def find_sources(split_set, cfg=None, window: np.ndarray | None = None) -> Sourc
                         summary)
 
 
+def _check_window(window, geom) -> None:
+    if window is not None and np.shape(window) != tuple(geom.shape):
+        raise ValueError(f"filter.mask_file has shape {np.shape(window)}, maps have {geom.shape}")
+
+
 def subtract_sources(split_set, cfg=None, window: np.ndarray | None = None):
     """:func:`find_sources`, then every channel's cleaned splits, all in memory.
 
@@ -408,13 +418,14 @@ def run_sources(cfg, maps_dir, out_dir, plots: bool = False) -> dict:
     """
     t0 = time.time()
     cfg = load_sources_config(cfg)
-    split_set = find_split_maps(maps_dir, kind="flat")  # flat until ported (docs/sphere.md)
-    window = None
     f = cfg.filter
+    # the backend from the maps' KSZBACK card (no card: flat, as before); CAR alms to filter.lmax
+    split_set = find_split_maps(maps_dir, kind="header", lmax=f.lmax)
+    window = None
     if f.mask_file is not None:
         mp = Path(f.mask_file)
         mp = mp if mp.is_absolute() else Path(maps_dir) / mp
-        mg, window, _ = read_map_file(mp, "filter.mask_file", kind="flat")
+        mg, window, _ = read_map_file(mp, "filter.mask_file")
         check_map_data(window, mp, "filter.mask_file", constant_ok=True)
         if mg.shape != split_set.geometry.shape:
             raise ValueError(f"filter.mask_file {mp} has shape {mg.shape}, maps have "

@@ -153,8 +153,12 @@ def dilate(geometry: FlatSkyGeometry, mask: np.ndarray, radius_arcmin: float) ->
 
 
 def snr_map(geometry: FlatSkyGeometry, mf: MatchedFilter, fmap: np.ndarray, threshold: float,
-            s: FilterSettings, exclude_arcmin: float, valid=None):
-    """(S/N map, noise map) of a filtered map: global σ or the local rms of non-detections."""
+            s: FilterSettings, exclude_arcmin: float, valid=None, local=None):
+    """(S/N map, noise map) of a filtered map: global σ or the local rms of non-detections.
+
+    ``local``: the local-rms function ``(fmap, exclude, scale_arcmin, valid)`` (default
+    :func:`.peaks.local_rms` on ``geometry``; CAR maps pass the sphere's, with ``geometry``
+    a :class:`~.sphere_filter.PixelScale`)."""
     if s.local_noise_arcmin is None:
         return fmap / mf.sigma, np.full(geometry.shape, mf.sigma)
     absf = np.abs(fmap)
@@ -165,7 +169,10 @@ def snr_map(geometry: FlatSkyGeometry, mf: MatchedFilter, fmap: np.ndarray, thre
             return fmap / mf.sigma, np.full(geometry.shape, mf.sigma)
         if previous is not None and np.array_equal(exclude, previous):
             break  # the same weights give the same local rms
-        rms = local_rms(geometry, fmap, exclude, s.local_noise_arcmin, valid)
+        if local is None:
+            rms = local_rms(geometry, fmap, exclude, s.local_noise_arcmin, valid)
+        else:
+            rms = local(fmap, exclude, s.local_noise_arcmin, valid)
         previous = exclude
     return fmap / rms, rms
 
@@ -340,8 +347,13 @@ def position_table(geometry: FlatSkyGeometry, det: Detections, leading: dict | N
     from astropy import units as u
     from astropy.table import Table
 
-    y, x = pixel_to_arcmin(geometry, det.iy, det.ix)
-    ra, dec = _radec(geometry, det.iy, det.ix)
+    if getattr(geometry, "kernel_form", "cartesian") == "casimir":  # CAR: docs/sphere.md
+        from .sphere_filter import car_positions
+
+        y, x, ra, dec = car_positions(geometry, det.iy, det.ix)
+    else:
+        y, x = pixel_to_arcmin(geometry, det.iy, det.ix)
+        ra, dec = _radec(geometry, det.iy, det.ix)
     t = Table()
     for name, col in (leading or {}).items():
         t[name] = col
