@@ -81,16 +81,19 @@ def measure_noise_power(geometry: HarmonicBackend, harms, window: int = 301,
 
 
 def noise_cls(geometry: HarmonicBackend, harms, window: int = 301, bin_width: float | None = None,
-              lmin: float = 0.0) -> np.ndarray:
+              lmin: float = 0.0, binned=None) -> np.ndarray:
     """The ℓ-indexed part of :func:`measure_noise_power`: ``(n, n, nℓ)`` smoothed auto and
     cross powers on integer ℓ (each ℓ's matrix made positive definite for n > 1), not yet
     divided by w₂ nor spread on the grid — the isotropic filters of the sphere
-    (``docs/sphere.md``, "Sources on the sphere") use it as it is."""
+    (``docs/sphere.md``, "Sources on the sphere") use it as it is. ``binned``: the binned
+    power ``(geometry, a, b, bin_width, lmin) → (centres, power)`` (default
+    :func:`binned_power`; the sphere passes its per-ℓ one, the same bins)."""
+    binned = binned_power if binned is None else binned
     n = len(harms)
     cls = None
     for i in range(n):
         for j in range(i, n):
-            c, p = binned_power(geometry, harms[i], harms[j], bin_width, lmin)
+            c, p = binned(geometry, harms[i], harms[j], bin_width, lmin)
             cl = smooth_power_ell(geometry, c, p, window, log=(n == 1))
             if cls is None:
                 cls = np.empty((n, n, cl.size))

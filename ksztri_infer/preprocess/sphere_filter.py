@@ -31,7 +31,8 @@ from ..flatsky import ARCMIN
 from .matched_filter import inverse_noise
 
 __all__ = ["PixelScale", "pixel_scale", "RadialProfile", "SphereFilter", "pixel_radec", "radec_pixel",
-           "angular_distance", "paint_profiles", "smooth_map", "local_rms_sphere", "refine_peaks",
+           "angular_distance", "paint_profiles", "smooth_map", "binned_power_alm", "local_rms_sphere",
+           "refine_peaks",
            "sidelobe_level_sphere", "car_positions"]
 
 
@@ -90,10 +91,10 @@ class RadialProfile:
     @classmethod
     def from_harm(cls, fl, rmax: float, step: float) -> RadialProfile:
         """The profile of the ℓ-indexed ``fl`` (ℓ = 0 … len − 1) to ``rmax`` (radians)."""
-        from pixell import curvedsky
+        from ..sphere.radial import harm2profile
 
         theta = np.arange(0.0, float(rmax) + 2 * step, float(step))
-        return cls(theta, np.asarray(curvedsky.harm2profile(np.asarray(fl, float), theta), float))
+        return cls(theta, harm2profile(fl, theta))
 
     def __call__(self, t):
         return np.interp(t, self.theta, self.values, right=0.0)
@@ -217,14 +218,47 @@ def paint_profiles(geometry, dec, ra, amps, profiles, ids=None, out=None, chunk:
 
 
 def smooth_map(geometry, m, fwhm_arcmin: float):
-    """``m`` convolved with a Gaussian of ``fwhm_arcmin`` on the sphere: harmonic, at the
-    band-limit where the Gaussian has fallen to e^{−24} (ℓσ = 7) or the maps' own."""
-    from ..maps_backend import band_limited
+    """``m`` convolved with a Gaussian of ``fwhm_arcmin`` in the local tangent plane of the
+    CAR pixels: along the rows σ/Δδ, then along each group of rows (cos δ within 1 %)
+    σ/(Δα cos δ) (scipy ``gaussian_filter1d``, the sky outside the footprint zero; RA wraps
+    on a map spanning 360°). Exact to O(σ²) for σ ≪ 1 rad; what the local rms needs (a
+    noise level over 30′), at no SHT: on the sphere a harmonic smoothing is an SHT pair."""
+    from scipy.ndimage import gaussian_filter1d
 
     sig = fwhm_arcmin * ARCMIN / np.sqrt(8 * np.log(2))
-    g = band_limited(geometry, min(float(geometry.lmax), 7.0 / sig))
-    h = g.map2harm(np.asarray(m, float))
-    return np.asarray(g.harm2map(g.filter_harm(h, lambda ell: np.exp(-0.5 * ell**2 * sig**2))))
+    ny, nx = geometry.shape
+    cdelt = np.abs(np.asarray(geometry.wcs.wcs.cdelt, float)) * np.pi / 180.0
+    out = gaussian_filter1d(np.asarray(m, float), sig / cdelt[1], axis=0, mode="constant", truncate=4.0)
+    cos = np.maximum(np.cos(pixel_radec(geometry, np.arange(ny), 0)[0]), 1e-3)
+    group = np.floor(np.log(cos) / np.log(1.01)).astype(np.int64)
+    mode = "wrap" if nx * cdelt[0] >= 2 * np.pi - 1e-9 else "constant"
+    for gid in np.unique(group):
+        rows = np.nonzero(group == gid)[0]
+        sx = sig / (cdelt[0] * float(np.mean(cos[rows])))
+        out[rows] = gaussian_filter1d(out[rows], sx, axis=1, mode=mode, truncate=4.0)
+    return out
+
+
+def binned_power_alm(geometry, ha, hb=None, bin_width: float | None = None, lmin: float = 0.0):
+    """:func:`.noise_power.binned_power` of alms (the same bins lmin + k·Δℓ, Δℓ = 2 by
+    default; the same multiplicity-weighted means and centres) from the per-ℓ sums, without
+    the general binner's per-alm set-up: ``(centres, power)`` of the non-empty bins."""
+    dl = 2.0 if bin_width is None else float(bin_width)
+    if not np.isfinite(dl) or dl <= 0:
+        raise ValueError(f"bin_width must be > 0, got {bin_width!r}")
+    from ..sphere.radial import alm_cross_sum
+
+    lmax = int(geometry.lmax)
+    per_l = alm_cross_sum(ha, hb)
+    ell = np.arange(lmax + 1, dtype=float)
+    nmodes = 2 * ell + 1
+    sel = ell >= lmin
+    idx = np.floor((ell[sel] - lmin) / dl).astype(np.int64)
+    counts = np.bincount(idx, weights=nmodes[sel])
+    keep = counts > 0
+    power = np.bincount(idx, weights=per_l[sel])[keep] / counts[keep]
+    centres = np.bincount(idx, weights=(nmodes * ell)[sel])[keep] / counts[keep]
+    return centres, power
 
 
 def local_rms_sphere(geometry, fmap, exclude, scale_arcmin: float, valid=None):

@@ -12,7 +12,8 @@ with the pixel covariance of an isotropic field, C_ij = ξ(θ_ij) + v δ_ij:
 (ℓ ≥ 2) at the great-circle separations, and v the pixel variance the alms do not hold
 (white noise on the pixels has power beyond the alms' triangle ℓ ≤ lmax: ξ(0) falls short
 of the pixel variance by ~1 − π/4 of the white level), v = max(var_pix − ξ(0), 0) with
-var_pix the area-weighted variance of the map. The row of a CAR pixel fixes its geometry
+var_pix the variance of the map weighted by a_i W_i² (the weights of the pseudo-spectrum
+of the windowed map W·m, ``CarSearch.window``). The row of a CAR pixel fixes its geometry
 (RA shifts are a symmetry), so the factorisations are cached per centre row (and border
 cut). Centres are pixels (rounded, as on the flat grid); holes are filled in order.
 """
@@ -105,11 +106,11 @@ def car_inpainter(search, m, fill_arcmin: float, context_arcmin: float) -> CarIn
     """The :class:`CarInpainter` of map ``m`` (its own smoothed pseudo-spectrum / w₂ from
     ℓ = 2, and the pixel variance beyond it; module doc)."""
     g = search.geometry
-    cl = np.array(search.noise([g.map2harm(m)])[0, 0], float)
+    cl = np.array(search.noise([search.harm(m)])[0, 0], float)
     cl[:2] = 0.0
-    area = np.asarray(g.pixel_areas())
-    mean = np.sum(area * m) / np.sum(area)
-    var = np.sum(area * (m - mean) ** 2) / np.sum(area)
+    aw2 = np.asarray(g.pixel_areas()) * search.window**2  # the weights of pseudo-C_ℓ / w₂
+    mean = np.sum(aw2 * m) / np.sum(aw2)
+    var = np.sum(aw2 * (m - mean) ** 2) / np.sum(aw2)
     xi0 = float(np.sum((2 * np.arange(cl.size) + 1) * cl) / (4 * np.pi))
     return CarInpainter(g, cl, var - xi0, fill_arcmin, context_arcmin)
 

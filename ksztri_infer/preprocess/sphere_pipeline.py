@@ -29,7 +29,7 @@ from .sphere_sources import (
     point_source_model_map,
 )
 
-__all__ = ["CarSourceResult", "find_sources_car"]
+__all__ = ["CarSourceResult", "find_sources_car", "analysis_window", "EDGE_TAPER_ARCMIN"]
 
 
 class CarSourceResult(SourceResult):
@@ -53,6 +53,40 @@ class CarSourceResult(SourceResult):
         return out, inp
 
 
+#: the cosine taper from the footprint's border (arcmin) of CAR maps that come with no
+#: window (no ``mask.fits``, no ``filter.mask_file``): a hard-edged footprint's step would
+#: ring through the filters and its leakage dominate the high-ℓ power
+EDGE_TAPER_ARCMIN = 30.0
+
+
+def analysis_window(split_set, window=None) -> np.ndarray:
+    """The window W of a CAR search: ``filter.mask_file``'s (``window``), else the folder's
+    ``mask.fits`` (the apodized analysis mask the simulator writes and ``ksztri ilc``
+    applies), else — a map of ones — a cosine taper over :data:`EDGE_TAPER_ARCMIN` from the
+    footprint's border (none in RA on a map spanning 360°)."""
+    if window is not None:
+        return np.clip(np.asarray(window, float), 0.0, 1.0)
+    w = np.asarray(split_set.mask(), float)
+    if not np.all(w == 1.0):
+        return w
+    from .sphere_filter import pixel_radec
+
+    g = split_set.geometry
+    ny, nx = g.shape
+    cdelt = np.abs(np.asarray(g.wcs.wcs.cdelt, float)) * 60.0
+    iy, ix = np.arange(ny), np.arange(nx)
+    dy = np.minimum(iy + 0.5, ny - iy - 0.5) * cdelt[1]
+    if g.fullsky or nx * cdelt[0] >= 360.0 * 60.0 - 1e-6:
+        d = np.broadcast_to(dy[:, None], (ny, nx))
+    else:
+        cos = np.cos(pixel_radec(g, iy, 0)[0])
+        dx = np.minimum(ix + 0.5, nx - ix - 0.5) * cdelt[0]
+        d = np.minimum(dy[:, None], cos[:, None] * dx[None, :])
+    if g.fullsky:
+        return np.ones((ny, nx))
+    return 0.5 * (1 - np.cos(np.pi * np.clip(d / EDGE_TAPER_ARCMIN, 0.0, 1.0)))
+
+
 def _coadd(split_set, channel: str) -> np.ndarray:
     acc = np.array(split_set.read(channel, 0), float)
     for k in range(1, split_set.n_splits):
@@ -66,8 +100,7 @@ def find_sources_car(split_set, cfg=None, window: np.ndarray | None = None) -> C
     cfg = load_sources_config(cfg)
     geom, n_splits = split_set.geometry, split_set.n_splits
     plan = _plan(cfg, split_set)
-    valid = None if window is None else np.asarray(window) >= cfg.filter.mask_min
-    search = car_search(geom, plan.settings, valid)
+    search = car_search(geom, plan.settings, analysis_window(split_set, window), cfg.filter.mask_min)
     specs = plan.specs
     coadds = {c: _coadd(split_set, c) for c in plan.names}
     models = {c: np.zeros(geom.shape) for c in plan.names}
@@ -76,7 +109,7 @@ def find_sources_car(split_set, cfg=None, window: np.ndarray | None = None) -> C
              f"{'Nyquist' if plan.settings.lmax is None else f'{plan.settings.lmax:g}'}")
     kept_alm = search.kept[geom.lmap_int]
     for c in plan.names:
-        harm = geom.map2harm(coadds[c])
+        harm = search.harm(coadds[c])
         require_power(split_set, c, harm, kept_alm, where)
         if cfg.sources.enabled and c in plan.src_names:
             u = float(uk_per_jy_sr(specs[c]["freq_ghz"]))

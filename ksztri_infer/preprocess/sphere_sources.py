@@ -34,6 +34,7 @@ from .sphere_filter import (
     RadialProfile,
     SphereFilter,
     angular_distance,
+    binned_power_alm,
     local_rms_sphere,
     paint_profiles,
     pixel_radec,
@@ -50,16 +51,23 @@ __all__ = ["CarSearch", "car_search", "find_point_sources_car", "point_source_mo
 class CarSearch:
     """What every search on one CAR geometry shares: the ``geometry`` (alms to the filter's
     band-limit), its :class:`~.sphere_filter.PixelScale` ``scale``, the filter ``settings``,
-    the ``valid`` pixels for detections, ``w2`` (footprint area / 4π) and the multipoles
-    ``kept`` (lmin ≤ ℓ ≤ lmax), the profile tables' θ ``step`` (1/64 pixel)."""
+    the analysis ``window`` W the maps are multiplied by before every ``map2harm``, the
+    ``valid`` pixels for detections (W ≥ ``filter.mask_min``, less the border), ``w2`` =
+    Σ a_i W_i²/(4π), the multipoles ``kept`` (lmin ≤ ℓ ≤ lmax) and the profile tables' θ
+    ``step`` (1/64 pixel)."""
 
     geometry: object
     scale: object
     settings: FilterSettings
+    window: np.ndarray
     valid: np.ndarray
     w2: float
     kept: np.ndarray
     step: float
+
+    def harm(self, m) -> np.ndarray:
+        """The alms of the windowed map W·m."""
+        return self.geometry.map2harm(self.window * m, overwrite=True)
 
     @property
     def ell(self) -> np.ndarray:
@@ -68,7 +76,8 @@ class CarSearch:
     def noise(self, harms, lmin: float = 0.0) -> np.ndarray:
         """(n, n, nℓ) smoothed power of the alms ``harms`` / w₂ (:func:`.noise_power.noise_cls`)."""
         s, nl = self.settings, self.geometry.lmax + 1
-        return noise_cls(self.geometry, harms, s.smooth_window, s.bin_width, lmin)[..., :nl] / self.w2
+        cls = noise_cls(self.geometry, harms, s.smooth_window, s.bin_width, lmin, binned_power_alm)
+        return cls[..., :nl] / self.w2
 
     def beam(self, fwhm_arcmin: float) -> np.ndarray:
         return gaussian_beam(fwhm_arcmin, self.geometry.lmax)
@@ -80,10 +89,11 @@ class CarSearch:
         return local_rms_sphere(self.geometry, fmap, exclude, scale_arcmin, valid)
 
 
-def car_search(geometry, settings: FilterSettings, valid=None) -> CarSearch:
-    """The :class:`CarSearch` of ``geometry``: on CAR maps ``periodic`` does not apply (the
-    border of ``edge_arcmin`` is always dropped) and ``fourier_mask`` is refused (a map
-    operation on the sphere, not a set of alms: ``CarGeometry.fourier_mask``)."""
+def car_search(geometry, settings: FilterSettings, window, mask_min: float = 0.5) -> CarSearch:
+    """The :class:`CarSearch` of ``geometry`` and the analysis ``window`` (values in [0, 1]):
+    on CAR maps ``periodic`` does not apply (the border of ``edge_arcmin`` is always
+    dropped) and ``fourier_mask`` is refused (a map operation on the sphere, not a set of
+    alms: ``CarGeometry.fourier_mask``)."""
     if settings.fourier_mask is not None:
         raise ValueError("config key filter.fourier_mask: not available on CAR maps (on the sphere the "
                          "Fourier-mode mask is a map operation, no set of alms); set it to null")
@@ -92,9 +102,11 @@ def car_search(geometry, settings: FilterSettings, valid=None) -> CarSearch:
     lmax = geometry.lmax if s.lmax is None else s.lmax
     ell = np.arange(geometry.lmax + 1, dtype=float)
     kept = (ell >= s.lmin) & (ell <= lmax)
-    w2 = geometry.wn(np.ones(geometry.shape), 2)
+    window = np.asarray(window, float)
+    w2 = geometry.wn(window, 2)
     res = abs(float(geometry.wcs.wcs.cdelt[1])) * np.pi / 180.0
-    return CarSearch(geometry, scale, s, _valid_region(scale, s, valid), w2, kept, res / 64.0)
+    valid = _valid_region(scale, s, window >= mask_min)
+    return CarSearch(geometry, scale, s, window, valid, w2, kept, res / 64.0)
 
 
 def _beam_profile(search: CarSearch, fwhm_arcmin: float) -> RadialProfile:
@@ -115,19 +127,22 @@ def _positions(search: CarSearch, det: Detections):
 
 def _detect(search: CarSearch, mf, fmap, kernel, threshold, deblend, joint=None):
     """S/N map, peaks, sub-pixel fit and (optionally joint) amplitudes: ``(Detections,
-    snr)``; ``extra["field"]`` is the filtered field's fitted peak value (before the joint
-    fit), what the joint fits start from."""
+    snr)``. The filtered map of W·m is W A K(θ) at an object (W smooth on the kernel's
+    scale), so amplitudes and noise are divided by W at the peak; ``extra["field"]`` is the
+    fitted peak value of the filtered field (before the joint fit) and ``extra["window"]``
+    that W."""
     s = search.settings
     snr, rms = snr_map(search.scale, mf, fmap, threshold, s, 2 * deblend, search.valid, local=search.rms)
     iy, ix = find_peaks(snr, threshold, disc_footprint(search.scale, deblend), search.valid, periodic=False)
-    noise = rms[iy, ix]
+    wpk = search.window[iy, ix]
+    noise = rms[iy, ix] / wpk
     y, x, val = refine_peaks(search.geometry, fmap, kernel, iy, ix)
-    amp, fac = (val, np.ones(val.size))
+    b, fac = (val, np.ones(val.size))
     if joint and iy.size > 1:
-        amp, fac = _joint(search, kernel, y, x, val, joint * ARCMIN)
-    err = noise * fac
-    det = Detections(y, x, amp, err, amp / noise,
-                     {"peak_snr": snr[iy, ix], "err_factor": fac, "field": val})
+        b, fac = _joint(search, kernel, y, x, val, joint * ARCMIN)
+    amp = b / wpk
+    det = Detections(y, x, amp, noise * fac, amp / noise,
+                     {"peak_snr": snr[iy, ix], "err_factor": fac, "field": val, "window": wpk})
     return det, snr
 
 
@@ -152,7 +167,8 @@ def _clean_sidelobes(search: CarSearch, mf, kernel, det, snr, fmap, threshold, d
         return det, snr
     b = det.select(bright)
     bdec, bra = _positions(search, b)
-    resid = fmap - paint_profiles(search.geometry, bdec, bra, b.amp, kernel)
+    bw = b.amp * b.extra["window"]
+    resid = fmap - paint_profiles(search.geometry, bdec, bra, bw, kernel)
     faint, snr_r = _detect(search, mf, resid, kernel, threshold, deblend)
     if len(faint):
         fdec, fra = _positions(search, faint)
@@ -160,17 +176,19 @@ def _clean_sidelobes(search: CarSearch, mf, kernel, det, snr, fmap, threshold, d
         near = np.any(t < deblend * ARCMIN, axis=1)
         faint = faint.select(~near)
         fdec, fra, t = fdec[~near], fra[~near], t[~near]
-        field_f = faint.extra["field"] + (kernel(t) * b.amp[None]).sum(axis=1)
+        field_f = faint.extra["field"] + (kernel(t) * bw[None]).sum(axis=1)
     else:
         field_f = np.zeros(0)
     iy, ix = np.concatenate([b.iy, faint.iy]), np.concatenate([b.ix, faint.ix])
     field = np.concatenate([b.extra["field"], field_f])
-    amp, fac = _joint(search, kernel, iy, ix, field, joint * ARCMIN)
+    wpk = np.concatenate([b.extra["window"], faint.extra["window"]])
+    bj, fac = _joint(search, kernel, iy, ix, field, joint * ARCMIN)
+    amp = bj / wpk
     raw = np.concatenate([b.err / np.maximum(b.extra["err_factor"], 1.0), faint.err])
     keep = amp / raw > threshold
     out = Detections(iy, ix, amp, raw * fac, amp / raw,
                      {"peak_snr": np.concatenate([b.extra["peak_snr"], faint.extra["peak_snr"]]),
-                      "err_factor": fac, "field": field})
+                      "err_factor": fac, "field": field, "window": wpk})
     order = np.argsort(-out.snr[keep], kind="stable")
     return out.select(np.nonzero(keep)[0][order]), snr_r
 
@@ -199,7 +217,7 @@ def find_point_sources_car(search: CarSearch, coadd: np.ndarray, harm: np.ndarra
         det, snr = _detect(search, mf, fmap, kernel, threshold, deblend, 3 * fwhm_arcmin)
         det, snr = _clean_sidelobes(search, mf, kernel, det, snr, fmap, threshold, deblend, 3 * fwhm_arcmin)
         if k + 1 < n_pass:  # the map minus this pass's models feeds the next noise estimate
-            current = g.map2harm(coadd - point_source_model_map(search, det, fwhm_arcmin, u))
+            current = search.harm(coadd - point_source_model_map(search, det, fwhm_arcmin, u))
     return det, snr, mf
 
 
@@ -229,7 +247,7 @@ def find_clusters_car(search: CarSearch, maps, freqs_ghz, fwhms_arcmin, theta500
     thetas = np.atleast_1d(np.asarray(theta500_arcmin, float))
     beams = [search.beam(f) for f in fwhms_arcmin]
     temps = [cluster_templates_car(search, freqs_ghz, beams, t) for t in thetas]
-    harms = [g.map2harm(m) for m in maps]
+    harms = [search.harm(m) for m in maps]
     current, det, best = harms, None, None
     for p in range(max(1, s.passes)):
         filters = _size_filters(search, harms, temps, current)
@@ -254,13 +272,14 @@ def find_clusters_car(search: CarSearch, maps, freqs_ghz, fwhms_arcmin, theta500
             sel = k == j
             kern = filters[j].kernel(6 * thetas[j] * ARCMIN + 10 * max(fwhms_arcmin) * ARCMIN, search.step)
             y[sel], x[sel], amp[sel] = refine_peaks(g, fmaps[j], kern, iy[sel], ix[sel])
-        err = best_rms[iy, ix]
+        wpk = search.window[iy, ix]
+        amp, err = amp / wpk, best_rms[iy, ix] / wpk
         det = Detections(y, x, amp, err, amp / err,
                          {"theta500": thetas[k], "size_index": k, "peak_snr": best[iy, ix]})
         del fmaps
         if p + 1 < max(1, s.passes):
             models = cluster_model_maps(search, det, freqs_ghz, fwhms_arcmin)
-            current = [g.map2harm(m - mod) for m, mod in zip(maps, models)]
+            current = [search.harm(m - mod) for m, mod in zip(maps, models)]
     return det, best
 
 
