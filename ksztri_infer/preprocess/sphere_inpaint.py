@@ -1,9 +1,9 @@
 """Constrained-Gaussian-realisation inpainting of spherical-cap holes on CAR maps.
 
-The flat method of :mod:`.inpaint` transferred to the sphere (``docs/sphere.md``, "Sources
-on the sphere"): the pixels H within ``radius`` (great-circle distance) of a hole's centre
-are replaced by a draw from the Gaussian conditional distribution given the pixels K of the
-ring out to ``radius + context``,
+The flat method of :mod:`.inpaint` transferred to the sphere
+(``docs/sphere.md``, "Sources on the sphere"): the pixels H within ``radius``
+(great-circle distance) of a hole's centre are replaced by a draw from the Gaussian
+conditional distribution given the pixels K of the ring out to ``radius + context``,
 
     x_H = C_HK C_KK⁻¹ x_K + L z,   L Lᵀ = C_HH − C_HK C_KK⁻¹ C_KH,
 
@@ -36,7 +36,7 @@ class CarInpainter:
     ``white`` (μK²) on a CAR ``geometry``."""
 
     def __init__(self, geometry, cl, white: float, fill_arcmin: float, context_arcmin: float,
-                 jitter: float = 1e-10):
+                 jitter: float = 1e-8):
         if fill_arcmin <= 0 or context_arcmin <= 0:
             raise ValueError(f"fill_arcmin and context_arcmin must be > 0, got {fill_arcmin}, "
                              f"{context_arcmin}")
@@ -79,8 +79,7 @@ class CarInpainter:
         sep = angular_distance(dec[pts][:, None], ra[pts][:, None], dec[pts][None], ra[pts][None])
         cov = self.xi(sep) + self.white * np.eye(pts.size)
         chh, chk, ckk = cov[:nh, :nh], cov[:nh, nh:], cov[nh:, nh:]
-        ckk = ckk + self.jitter * self.scale * np.eye(ckk.shape[0])
-        weights = linalg.cho_solve(linalg.cho_factor(ckk), chk.T).T
+        weights = linalg.cho_solve(_cho(ckk, self.jitter * self.scale), chk.T).T
         cond = chh - weights @ chk.T
         root = _sqrt_psd(0.5 * (cond + cond.T), self.jitter * self.scale)
         got = (dy[pts[:nh]], dx[pts[:nh]], dy[pts[nh:]], dx[pts[nh:]], weights, root)
@@ -100,6 +99,18 @@ class CarInpainter:
                 fill = fill + root @ rng.standard_normal(root.shape[1])
             out[y + hy, x + hx] = fill
         return out
+
+
+def _cho(ckk: np.ndarray, eps: float):
+    """Cholesky factor of ``ckk`` + eps·1, the ridge raised ×100 (to 10⁻² of the scale at
+    most) while it fails: the linearly interpolated ξ(θ) table is positive definite only to
+    its interpolation error."""
+    for k in range(5):
+        try:
+            return linalg.cho_factor(ckk + eps * 100.0**k * np.eye(ckk.shape[0]))
+        except linalg.LinAlgError:
+            continue
+    raise ValueError("inpainting: the ring's pixel covariance is not positive definite")
 
 
 def car_inpainter(search, m, fill_arcmin: float, context_arcmin: float) -> CarInpainter:
