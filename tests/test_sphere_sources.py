@@ -217,9 +217,9 @@ def test_simulate_sources_ilc_chain_on_car(tmp_path):
     from ksztri_infer.cli import main
 
     (tmp_path / "sky.yaml").write_text(
-        "geometry: {kind: car, res_arcmin: 2.0, dec_range_deg: [-2, 2], ra_range_deg: [0, 4]}\nlmax: 2500\n")
-    (tmp_path / "src.yaml").write_text("filter: {lmax: 2500}\n")
-    (tmp_path / "ilc.yaml").write_text("lmax: 2500\nfourier_mask: {enabled: false}\n")
+        "geometry: {kind: car, res_arcmin: 3.0, dec_range_deg: [-2, 2], ra_range_deg: [0, 4]}\nlmax: 2000\n")
+    (tmp_path / "src.yaml").write_text("filter: {lmax: 2000}\n")
+    (tmp_path / "ilc.yaml").write_text("lmax: 2000\nfourier_mask: {enabled: false}\n")
     assert main(["simulate", "--config", str(tmp_path / "sky.yaml"), "--out", str(tmp_path / "sky"),
                  "--seed", "0", "--quiet"]) in (0, None)
     assert main(["sources", "--config", str(tmp_path / "src.yaml"), "--maps", str(tmp_path / "sky"),
