@@ -212,6 +212,7 @@ def find_point_sources_car(search: CarSearch, coadd: np.ndarray, harm: np.ndarra
     n_pass = max(1, s.passes)
     for k in range(n_pass):
         mf = SphereFilter(template, search.noise([current]), search.kept)
+        current = None  # only its power was needed: one alm array fewer in memory
         kernel = _kernel(search, mf, fwhm_arcmin)
         fmap = np.asarray(g.harm2map(mf.filter_harm(g, [harm])))
         det, snr = _detect(search, mf, fmap, kernel, threshold, deblend, 3 * fwhm_arcmin)
@@ -251,6 +252,7 @@ def find_clusters_car(search: CarSearch, maps, freqs_ghz, fwhms_arcmin, theta500
     current, det, best = harms, None, None
     for p in range(max(1, s.passes)):
         filters = _size_filters(search, harms, temps, current)
+        current = None  # only its power was needed: fewer alm arrays in memory
         best = which = best_rms = None
         fmaps = []
         for j, (t, mf) in enumerate(zip(thetas, filters)):
