@@ -156,6 +156,38 @@ def test_hole_area_is_the_spherical_cap(apod):
         assert np.all(w[yc, xc] == 0) and w.max() == 1.0
 
 
+def test_inpainted_caps_draw_the_pixel_variance_of_white_noise():
+    from ksztri_infer.preprocess.sources import FilterSettings
+    from ksztri_infer.preprocess.sphere_inpaint import CarInpainter, car_inpainter
+    from ksztri_infer.preprocess.sphere_sources import car_search
+
+    geom = CarGeometry.from_footprint(3.0, [-2.5, 2.5], [0.0, 5.0])  # alms to N − 1 = 3599
+    rng = np.random.default_rng(4)
+    ell = np.arange(geom.lmax + 1.0)
+    cl = 2e-2 * np.exp(-((ell / 100.0) ** 2))  # a smooth field (34′ ≫ the 9′ caps) ...
+    cl[:2] = 0
+    smooth = np.asarray(geom.harm2map(geom.gaussian_harm(cl, rng)))
+    white = 1e-5 / np.asarray(geom.pixel_areas())  # ... plus white pixel noise of 1e-5 μK² sr
+    m = smooth + rng.standard_normal(geom.shape) * np.sqrt(white)
+    search = car_search(geom, FilterSettings(), np.ones(geom.shape))
+    c = np.arange(15, geom.shape[0] - 14, 15)
+    iy, ix = (v.ravel().astype(float) for v in np.meshgrid(c, c, indexing="ij"))
+    inp = car_inpainter(search, m, 9.0, 6.0)
+    bare = CarInpainter(geom, np.array(search.noise([search.harm(m)])[0, 0]), 0.0, 9.0, 6.0)  # ξ alone
+
+    def draw_variance(p):
+        mean = p.fill(m, iy, ix, None)
+        hole = mean != m
+        d = [(p.fill(m, iy, ix, np.random.default_rng(30 + k)) - mean)[hole] ** 2 / white[hole]
+             for k in range(3)]
+        return float(np.mean(d)), hole, mean
+
+    v, hole, mean = draw_variance(inp)
+    assert hole.sum() > 600 and 0.88 < v < 1.08  # the conditional variance: white noise's w/a_i
+    assert draw_variance(bare)[0] < 0.8  # the alms' ξ(0) alone holds ~π/4 of it
+    assert np.corrcoef(mean[hole], smooth[hole])[0, 1] > 0.8  # the smooth field is predicted
+
+
 def test_binned_power_of_alms_is_the_general_binner():
     g = CarGeometry.from_footprint(30.0, [-30, 30], [0, 60], lmax=200)
     rng = np.random.default_rng(1)

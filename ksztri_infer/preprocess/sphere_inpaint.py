@@ -9,11 +9,11 @@ conditional distribution given the pixels K of the ring out to ``radius + contex
 
 with the pixel covariance of an isotropic field, C_ij = ξ(θ_ij) + v δ_ij:
 ξ(θ) = Σ_ℓ (2ℓ+1)/(4π) C_ℓ P_ℓ(cos θ) from the map's own smoothed pseudo-spectrum / w₂
-(ℓ ≥ 2) at the great-circle separations, and v the pixel variance the alms do not hold
-(white noise on the pixels has power beyond the alms' triangle ℓ ≤ lmax: ξ(0) falls short
-of the pixel variance by ~1 − π/4 of the white level), v = max(var_pix − ξ(0), 0) with
-var_pix the variance of the map weighted by a_i W_i² (the weights of the pseudo-spectrum
-of the windowed map W·m, ``CarSearch.window``). The row of a CAR pixel fixes its geometry
+(ℓ ≥ 2) at the great-circle separations, and v_i the pixel variance the alms do not hold:
+white noise of level w (μK² sr) has the pixel variance w/a_i (a_i the pixel area), of
+which the alms to lmax hold w (lmax + 1)²/(4π) (~π/4 of it at the equator), so
+v_i = w [1/a_i − (lmax + 1)²/(4π)] (≥ 0), with w the spectrum's mean over the top 5 % of
+its multipoles (where white noise dominates beam-convolved maps). The row of a CAR pixel fixes its geometry
 (RA shifts are a symmetry), so the factorisations are cached per centre row (and border
 cut). Centres are pixels (rounded, as on the flat grid); holes are filled in order.
 """
@@ -37,6 +37,8 @@ class CarInpainter:
 
     def __init__(self, geometry, cl, white: float, fill_arcmin: float, context_arcmin: float,
                  jitter: float = 1e-8):
+        """``white``: the white-noise level w (μK² sr) whose pixel variance beyond the alms
+        is added on the diagonal (module doc)."""
         if fill_arcmin <= 0 or context_arcmin <= 0:
             raise ValueError(f"fill_arcmin and context_arcmin must be > 0, got {fill_arcmin}, "
                              f"{context_arcmin}")
@@ -45,7 +47,10 @@ class CarInpainter:
         cdelt = np.abs(np.asarray(geometry.wcs.wcs.cdelt, float)) * np.pi / 180.0
         self.xi = RadialProfile.from_harm(cl, 2.0 * self.out_r + 4 * cdelt[1], cdelt[1] / 16.0)
         self.white = max(float(white), 0.0)
-        self.scale = float(self.xi.values[0]) + self.white
+        band = (int(np.size(cl))) ** 2 / (4 * np.pi)  # (lmax + 1)²/(4π)
+        rows = np.asarray(geometry.pixel_areas())[:, 0]
+        self.row_excess = np.maximum(self.white * (1.0 / rows - band), 0.0)
+        self.scale = float(self.xi.values[0]) + float(np.max(self.row_excess, initial=0.0))
         if not self.scale > 0:
             raise ValueError("map power is zero: nothing to inpaint with")
         self.jitter = jitter
@@ -77,7 +82,7 @@ class CarInpainter:
         pts = np.concatenate([np.nonzero(hole)[0], np.nonzero(ring)[0]])
         nh = int(hole.sum())
         sep = angular_distance(dec[pts][:, None], ra[pts][:, None], dec[pts][None], ra[pts][None])
-        cov = self.xi(sep) + self.white * np.eye(pts.size)
+        cov = self.xi(sep) + np.diag(self.row_excess[row + dy[pts]])
         chh, chk, ckk = cov[:nh, :nh], cov[:nh, nh:], cov[nh:, nh:]
         weights = linalg.cho_solve(_cho(ckk, self.jitter * self.scale), chk.T).T
         cond = chh - weights @ chk.T
@@ -114,16 +119,12 @@ def _cho(ckk: np.ndarray, eps: float):
 
 
 def car_inpainter(search, m, fill_arcmin: float, context_arcmin: float) -> CarInpainter:
-    """The :class:`CarInpainter` of map ``m`` (its own smoothed pseudo-spectrum / w₂ from
-    ℓ = 2, and the pixel variance beyond it; module doc)."""
-    g = search.geometry
+    """The :class:`CarInpainter` of map ``m``: its own smoothed pseudo-spectrum of W·m / w₂
+    from ℓ = 2 and the white level of its top 5 % of multipoles (module doc)."""
     cl = np.array(search.noise([search.harm(m)])[0, 0], float)
     cl[:2] = 0.0
-    aw2 = np.asarray(g.pixel_areas()) * search.window**2  # the weights of pseudo-C_ℓ / w₂
-    mean = np.sum(aw2 * m) / np.sum(aw2)
-    var = np.sum(aw2 * (m - mean) ** 2) / np.sum(aw2)
-    xi0 = float(np.sum((2 * np.arange(cl.size) + 1) * cl) / (4 * np.pi))
-    return CarInpainter(g, cl, var - xi0, fill_arcmin, context_arcmin)
+    white = float(np.mean(cl[int(0.95 * (cl.size - 1)):]))
+    return CarInpainter(search.geometry, cl, white, fill_arcmin, context_arcmin)
 
 
 def inpaint_splits_car(search, splits, iy, ix, fill_arcmin: float, context_arcmin: float,
