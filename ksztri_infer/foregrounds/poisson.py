@@ -29,10 +29,9 @@ import numpy as np
 
 from ..estimator import kernels as kn
 from ..estimator.base import array_token
-from ..flatsky import spectrum_to_grid
 from ..seds import mbb_flux_ratio, uk_per_jy_sr
 
-__all__ = ["PoissonPopulation", "leg_responses", "channel_responses", "population_dclkk",
+__all__ = ["PoissonPopulation", "mask_moment_sr", "leg_responses", "channel_responses", "population_dclkk",
            "poisson_dclkk", "estimator_dclkk"]
 
 
@@ -54,15 +53,14 @@ class PoissonPopulation:
         return self.counts.moment(4, hi=s_cut_jy)
 
     @classmethod
-    def from_catalog(cls, sim, name: str, catalog, mask, area_sr: float) -> PoissonPopulation:
+    def from_catalog(cls, sim, name: str, catalog, mask, geometry) -> PoissonPopulation:
         """One drawn catalogue as a "population": nodes are its sources, with weights
-        m(x_k)⁴ S_k⁴ / (A w4), so that the prediction is the realised trispectrum of that
-        masked sky (divided by w4, as the simulated ΔC is)."""
-        from ..flatsky.masks import wn
-
+        m(x_k)⁴ S_k⁴ / ∫ m⁴ dΩ, so that the prediction is the realised trispectrum of that
+        masked sky (divided by w4, as the simulated ΔC is). ``geometry``: the catalogue's
+        map grid (either backend), :func:`mask_moment_sr` gives ∫ m⁴ dΩ."""
         pop = getattr(sim, name)
         m = np.asarray(mask, float).ravel()[catalog.pix]
-        w = (m**4) * catalog.s_ref**4 / (area_sr * wn(mask, 4))
+        w = (m**4) * catalog.s_ref**4 / mask_moment_sr(geometry, mask, 4)
 
         def fn(nu, p=pop, c=catalog):
             return p.flux(c, nu) / c.s_ref
@@ -101,6 +99,13 @@ class PoissonPopulation:
         raise ValueError(f"unknown population {name!r}; use 'radio' or 'dusty'")
 
 
+def mask_moment_sr(geometry, mask, n: int) -> float:
+    """∫ m(x)^n dΩ (sr) of a mask on ``geometry``: A · w_n on a flat patch of area A (w_n
+    the pixel mean), 4π · w_n on the sphere (w_n = Σ_i a_i m_i^n / 4π, ``docs/sphere.md``)."""
+    full = 4 * np.pi if geometry.kernel_form == "casimir" else geometry.area
+    return full * geometry.wn(mask, n)
+
+
 def leg_responses(ilc_weights: dict, freqs) -> dict:
     """a^X_ν(ℓ) = w^X_ν(ℓ) u_ν (μK_CMB per Jy/sr) per variant: shape (n_channels, n_ell)."""
     u = np.array([float(uk_per_jy_sr(f)) for f in freqs])
@@ -116,9 +121,11 @@ def channel_responses(est, work, a_a, a_b=None) -> np.ndarray:
     coupling f = a_ν(l) b_ν'(L−l), with a = ``a_a``, b = ``a_b`` (default a) the legs'
     per-channel responses (n_channels, n_ell) of :func:`leg_responses`; on ``work`` (the
     estimator's working grid), shape (n, n, *work.hshape)."""
-    lw = work.lmap
-    fa = [kn.Factor(f"s[{array_token(x)}]", spectrum_to_grid(x, lw)) for x in a_a]
-    fb = fa if a_b is None else [kn.Factor(f"s[{array_token(x)}]", spectrum_to_grid(x, lw)) for x in a_b]
+    def factor(x):  # the leg response on the factor grid (flat: every mode; sphere: per ℓ)
+        return kn.Factor(f"s[{array_token(x)}]", work.spectrum_on_factors(x))
+
+    fa = [factor(x) for x in a_a]
+    fb = fa if a_b is None else [factor(x) for x in a_b]
     n = len(fa)
     out = np.zeros((n, n) + work.hshape)
     for i in range(n):

@@ -49,7 +49,6 @@ from typing import Callable
 import numpy as np
 
 from ..config import as_dict
-from ..flatsky import spectrum_to_grid
 from ..preprocess import ArraySplitMaps, compute_ilc, find_sources
 from ..preprocess.map_files import read_json
 from ..preprocess.sources import beam_grid, point_source_model_harm
@@ -365,7 +364,7 @@ def residual_maps(sky: ForegroundSky, models: SubtractedModels, ilc, variants) -
     by_name = {ch.name: ch for ch in sky.channels}
     for i, ich in enumerate(ilc.channels):
         n = ich.name
-        b2d = spectrum_to_grid(sky.beams[n], g.lmap)
+        b2d = g.spectrum_on_grid(sky.beams[n])
         comps = sky.foregrounds(by_name[n])
         det = models.point_sources.get(n)
         attribute = det is not None and len(det) > 0

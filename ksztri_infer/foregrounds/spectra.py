@@ -85,7 +85,7 @@ class ComponentK:
         p, g = self.pair, self.pair.work
         vs = p.variants
         rng = stream(self.seed, "fg_meanfield", self.name, int(index), int(j))
-        white = [g.map2harm(rng.standard_normal(g.shape)) / np.sqrt(g.pixel_area) for _ in vs]
+        white = [_white_harm(g, rng) for _ in vs]
         # Cholesky per mode of the variant covariance (clipped at zero)
         n = len(vs)
         cov = np.empty((n, n) + g.hshape)
@@ -111,6 +111,15 @@ class ComponentK:
     @property
     def n(self) -> int:
         return len(self.k_ab)
+
+
+def _white_harm(g, rng) -> np.ndarray:
+    """A harmonic field of unit per-mode power (``power`` = 1): flat, the transform of a
+    unit-variance white map over √(pixel area); sphere, white alms (``gaussian_harm`` of
+    C_ℓ = 1, no monopole; ``docs/sphere.md``, "Foreground templates on the sphere")."""
+    if g.kernel_form == "casimir":
+        return g.gaussian_harm(np.ones(int(g.lmax) + 1), rng)
+    return g.map2harm(rng.standard_normal(g.shape)) / np.sqrt(g.pixel_area)
 
 
 def _n0(pair, d, s):

@@ -168,7 +168,7 @@ def poisson_inputs(cfg, skies: SkySet, residuals: ResidualSet) -> PoissonInputs:
     variants = list(residuals.weights[0])
     wmean = {v: np.mean([w[v] for w in residuals.weights], axis=0) for v in variants}
     native = skies.sim.written_geometry()
-    realised = {p.name: [PoissonPopulation.from_catalog(sim, p.name, ct[p.name], skies.mask, native.area)
+    realised = {p.name: [PoissonPopulation.from_catalog(sim, p.name, ct[p.name], skies.mask, native)
                          for ct in residuals.catalogs] for p in pops} if residuals.catalogs else {}
     return PoissonInputs(pops, freqs, leg_responses(wmean, list(freqs)), s_cut_mjy, realised)
 
