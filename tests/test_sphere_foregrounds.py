@@ -91,3 +91,77 @@ def test_full_sky_poisson_term_tends_to_the_flat_one_on_a_small_patch():
         pair = KPair(ab, ab, ["x", "y", "x", "y"], edges)
         out[name] = poisson_dclkk(pair, a_legs, FREQS, [pop])["p"]
     np.testing.assert_allclose(out["sphere"], out["flat"], rtol=0.02)
+
+
+def test_ksz_template_filter_integrals_are_the_full_sky_ones():
+    """``ksztri templates ksz``'s filter (theory.clkk.KFilter: flat-sky ∫ l dl/2π and the
+    polar 2D response) against the full-sky forms: the squeezed dK/dz ratio with
+    Σ (2ℓ+1)/4π, and the finite-L response N_L Σ (3j)² W W ½(S₁ + S₂) with the sphere's
+    N_L — equal within 3·10⁻⁴ in every default L bin (20 ≤ L ≤ 1000)."""
+    from ksztri_infer.sphere.normalisation import kernel_integral
+    from ksztri_infer.theory.templates import KSZTemplateModel
+
+    f = KSZTemplateModel().filter
+    lo, hi = f.lmin, f.lmax
+    ell = np.arange(hi + 1.0)
+    W, u = np.zeros(hi + 1), np.zeros(hi + 1)
+    W[lo:], u[lo:] = f.W, f.u[lo : hi + 1]
+    L = np.array([30, 85, 175, 350, 625, 1000])
+    n_inv = kernel_integral(((1.0, 0, u * W, u * W),), int(L[-1]), hi)[L]
+    modes = (2 * ell + 1) / (4 * np.pi)
+    for s in (u**2, u**2 * (ell / 3500.0) ** 1.5):  # separable, and a tilted dC/dz
+        squeezed_full = np.sum(modes * W**2 * s) / np.sum(modes * W**2 * u**2)
+        squeezed_flat = f.w2_integral(s[lo : hi + 1]) / f.n0_inv
+        assert abs(squeezed_full / squeezed_flat - 1) < 1e-5
+        num = kernel_integral(((0.5, 0, W * s, W), (0.5, 0, W, W * s)), int(L[-1]), hi)[L]
+        np.testing.assert_allclose(num / n_inv / squeezed_full, f.response_ratio(s, L), rtol=3e-4)
+
+
+def _taper(x, lo, hi, width):
+    """Smoothstep edge taper of a coordinate (1 inside, 0 at the edges, ``width`` wide)."""
+    t = np.clip(np.minimum(x - lo, hi - x) / width, 0, 1)
+    return t**2 * (3 - 2 * t)
+
+
+@pytest.mark.slow
+def test_poisson_sources_on_a_masked_car_sky_through_the_template_flow():
+    """Monte Carlo: 2000 sources (exponential fluxes) at random pixels of a 20° × 20° CAR
+    band, beamed per leg, masked (3° tapers); ΔC of component_spectra (per-sky Gaussian
+    mean field of alms, own-power N0 removed, / w4) against each sky's realised Poisson
+    term (from_catalog: m_k⁴ S_k⁴ / ∫ m⁴ dΩ through M4 R^AB R^CD): |z| < 4 per bin and
+    the pooled ratio within 30 % (the N0 removed is ≈ 12 % of the signal)."""
+    from ksztri_infer.foregrounds.spectra import ComponentK, component_spectra
+    from ksztri_infer.seeding import stream
+
+    lmin, lmax, lout, edges = 500, 1000, 200, [40.0, 80.0, 120.0, 160.0, 200.0]
+    g = CarGeometry.from_footprint(6.0, (-10, 10), (0, 20), lmax=1200)
+    dec, ra = g.dec_ra()
+    mask = _taper(dec, -10, 10, 3.0)[:, None] * _taper(ra, 0, 20, 3.0)[None, :]
+    ell = np.arange(g.lmax + 1.0)
+    beam = np.exp(-0.5 * ell * (ell + 1) * np.radians(2.0 / 60 / 2.355) ** 2)
+    a_legs = {"x": beam[None, :], "y": (0.7 * beam * (1 + ell / 2000))[None, :]}
+    pk, ct = flat_dl(3.0), cmb_like() + white(8.0)
+    pair = KPair(KEstimator(g, pk, ct, lmin, lmax, cl_tot_b=1.3 * ct, Lmax=lout),
+                 KEstimator(g, pk, ct, lmin, lmax, Lmax=lout), ["x", "y", "x", "x"], edges)
+    areas = np.asarray(g.pixel_areas()).ravel()
+    sim = type("Sim", (), {"x": type("Pop", (), {"nu_ref": 150.0,
+                                                 "flux": staticmethod(lambda c, nu: c.s_ref)})()})()
+    harms, realised, n_sky = [], [], 6
+    for i in range(n_sky):
+        rng = stream(3, "test", "sphere-poisson", i)
+        pix, s = rng.integers(0, mask.size, 2000), rng.exponential(1.0, 2000)
+        m = np.zeros(mask.size)
+        np.add.at(m, pix, s / areas[pix])  # δ-sources: Σ_i a_i Y*(n̂_i) T_i = S Y*(n̂_k)
+        alm = g.map2harm(m.reshape(g.shape))
+        harms.append({v: g.map2harm(g.harm2map(alm * g.spectrum_on_grid(r[0])) * mask)
+                      for v, r in a_legs.items()})
+        cat = type("Cat", (), {"pix": pix, "s_ref": s})()
+        pop = PoissonPopulation.from_catalog(sim, "x", cat, mask, g)
+        realised.append(poisson_dclkk(pair, a_legs, [150.0], [pop])["x"])
+    ck = ComponentK(pair, g.wn(mask, 2), g.wn(mask, 4), 2.0, mask=mask, n_mf=4, seed=3, name="x")
+    got = component_spectra(ck, harms, list(range(n_sky)))
+    diff = got["samples"] - np.array(realised)
+    z = diff.mean(0) / (diff.std(0, ddof=1) / np.sqrt(n_sky))
+    assert np.all(np.abs(z) < 4), z
+    assert got["samples"].sum() / np.sum(realised) == pytest.approx(1.0, abs=0.3)
+    assert np.all(got["n0"] > 0)

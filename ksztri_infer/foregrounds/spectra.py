@@ -36,6 +36,7 @@ import numpy as np
 
 from ..measure.semianalytic import data_power_2d
 from ..seeding import stream
+from . import curved
 
 __all__ = ["ComponentK", "dclkk_samples", "component_spectra", "cross_terms", "sem", "n0_bh_footnote",
            "delta_amplitude", "delta_amplitudes", "amplitude_weights", "sample_distribution"]
@@ -63,6 +64,8 @@ class ComponentK:
         if self.n_mf and (self.n_mf < 2 or mask is None):
             raise ValueError("a Gaussian mean field needs n_mf ≥ 2 and the mask")
         self.k_ab, self.k_cd, self.power, self.mf = [], [], [], []
+        #: the sphere backend: powers per ℓ, Gaussian draws as alms (:mod:`.curved`)
+        self.curved = pair.work.kernel_form == "casimir"
 
     def add(self, harms: dict, index: int = 0) -> None:
         """Add one realisation: ``harms[variant]`` harmonic residual on the analysis grid
@@ -71,12 +74,17 @@ class ComponentK:
         f = p.filter({v: [harms[v]] for v in p.variants}, "fg")
         self.k_ab.append(p.kcoadd("ab", f, f))
         self.k_cd.append(self.k_ab[-1] if p.same_cd else p.kcoadd("cd", f, f))
-        one = {v: [harms[v]] for v in p.variants}
-        pw = {k: data_power_2d(p.work, one, k[0], k[1], self.w2, False, self.smooth)
-              for k in self.pkeys}
+        if self.curved:  # per-ℓ powers and alm draws (:mod:`.curved`)
+            pw = curved.ell_powers(curved.input_grid(p), harms, self.pkeys, self.w2, self.smooth)
+            draw = self._gaussian_k_sphere
+        else:
+            one = {v: [harms[v]] for v in p.variants}
+            pw = {k: data_power_2d(p.work, one, k[0], k[1], self.w2, False, self.smooth)
+                  for k in self.pkeys}
+            draw = self._gaussian_k
         self.power.append(pw)
         if self.n_mf:
-            ks = [self._gaussian_k(pw, index, j) for j in range(self.n_mf)]
+            ks = [draw(pw, index, j) for j in range(self.n_mf)]
             h1, h2 = ks[0::2], ks[1::2]
             self.mf.append((np.mean([k[0] for k in h1], axis=0), np.mean([k[1] for k in h2], axis=0)))
 
@@ -85,7 +93,7 @@ class ComponentK:
         p, g = self.pair, self.pair.work
         vs = p.variants
         rng = stream(self.seed, "fg_meanfield", self.name, int(index), int(j))
-        white = [_white_harm(g, rng) for _ in vs]
+        white = [g.map2harm(rng.standard_normal(g.shape)) / np.sqrt(g.pixel_area) for _ in vs]
         # Cholesky per mode of the variant covariance (clipped at zero)
         n = len(vs)
         cov = np.empty((n, n) + g.hshape)
@@ -108,18 +116,20 @@ class ComponentK:
         kab = p.kcoadd("ab", f, f)
         return kab, (kab if p.same_cd else p.kcoadd("cd", f, f))
 
+    def _gaussian_k_sphere(self, pw, index, j):
+        """(K^AB, K^CD) of a masked Gaussian field with the per-ℓ (cross-)spectra ``pw``."""
+        p = self.pair
+        k = getattr(p.est["ab"], "primary", p.est["ab"])
+        rng = stream(self.seed, "fg_meanfield", self.name, int(index), int(j))
+        maps = curved.gaussian_harms(curved.input_grid(p), pw, p.variants,
+                                     (k.lmin - self.MF_BAND, k.lmax + self.MF_BAND), self.mask, rng)
+        f = p.filter(maps, "mf")
+        kab = p.kcoadd("ab", f, f)
+        return kab, (kab if p.same_cd else p.kcoadd("cd", f, f))
+
     @property
     def n(self) -> int:
         return len(self.k_ab)
-
-
-def _white_harm(g, rng) -> np.ndarray:
-    """A harmonic field of unit per-mode power (``power`` = 1): flat, the transform of a
-    unit-variance white map over √(pixel area); sphere, white alms (``gaussian_harm`` of
-    C_ℓ = 1, no monopole; ``docs/sphere.md``, "Foreground templates on the sphere")."""
-    if g.kernel_form == "casimir":
-        return g.gaussian_harm(np.ones(int(g.lmax) + 1), rng)
-    return g.map2harm(rng.standard_normal(g.shape)) / np.sqrt(g.pixel_area)
 
 
 def _n0(pair, d, s):
