@@ -1,5 +1,6 @@
-"""The curved-sky parts of a residual's ΔC_L^KK (``docs/sphere.md``, "Foreground templates
-on the sphere").
+"""The curved-sky parts of a residual's ΔC_L^KK.
+
+``docs/sphere.md``, "Foreground templates on the sphere".
 
 On the flat grid :class:`~.spectra.ComponentK` keeps each realisation's smoothed 2D power
 per half-plane mode (anisotropic: the scan's Fourier-mode mask and the patch's shape leave

@@ -276,7 +276,7 @@ class WrittenSky:
     def _check_matches(self) -> None:
         """The simulator's geometry and channels are those of the processed maps."""
         g, gi = self.sim.written_geometry(), self.ilc.geometry
-        if g.shape != gi.shape or not np.allclose(g.res_yx, gi.res_yx, rtol=1e-9):
+        if g.shape != gi.shape or not g.same_grid(gi, rtol=1e-9):  # either backend's pixels
             raise ValueError(f"{self.sky_dir}: the simulator's geometry {g.shape} is not that of the "
                              f"maps of {self.sources_dir} {gi.shape}")
         names = set(self.sim.instrument.channel_names)
@@ -328,7 +328,7 @@ class WrittenSky:
         iy, ix, _ = hole_centres(h, g, pts, s.clusters)
         if not iy.size:
             return None
-        split_set = find_split_maps(self.sky_dir, kind="flat")  # flat until ported (docs/sphere.md)
+        split_set = find_split_maps(self.sky_dir, lmax=g.lmax if g.kernel_form == "casimir" else None)
         models = s.models_harm(g)
         inps = {}
         for c in hole_channels(h, s.specs):
