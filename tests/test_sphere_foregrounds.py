@@ -165,3 +165,44 @@ def test_poisson_sources_on_a_masked_car_sky_through_the_template_flow():
     assert np.all(np.abs(z) < 4), z
     assert got["samples"].sum() / np.sum(realised) == pytest.approx(1.0, abs=0.3)
     assert np.all(got["n0"] > 0)
+
+
+@pytest.mark.slow
+def test_estimator_templates_on_car_gaussian_residuals_are_null():
+    """The template driver's per-estimator step (templates.estimator_pair and
+    estimator_templates: the measurement's builder, ΔC with per-sky alm mean field and
+    own-power N0, ΔA, cross terms, filter record) on a CAR analysis grid, MV and a
+    lensing-hardened estimator with a second leg variant: Gaussian masked residuals have
+    no connected four-point term, so every bin is consistent with 0 (|z| < 4)."""
+    from ksztri_infer.foregrounds import templates as tp
+    from ksztri_infer.foregrounds.config import validate_foreground_config
+    from ksztri_infer.foregrounds.inputs import AnalysisGrid, ResidualSet, SkySet, filter_inputs
+    from ksztri_infer.seeding import stream
+
+    cfg = validate_foreground_config({
+        "lmin": 500, "lmax": 1000, "L_edges": [40.0, 120.0, 200.0], "fourier_mask": {"enabled": False},
+        "subtract": False, "n_mf": 2,
+        "estimators": [{"name": "mv", "legs": ["mv"] * 4},
+                       {"name": "one_lh", "legs": ["mv", "nl", "mv", "mv"], "hardening": "lensing"}]})
+    g = CarGeometry.from_footprint(6.0, (-10, 10), (0, 20), lmax=1200)
+    dec, ra = g.dec_ra()
+    mask = _taper(dec, -10, 10, 3.0)[:, None] * _taper(ra, 0, 20, 3.0)[None, :]
+    grid = AnalysisGrid(g, g, mask, g.wn(mask, 2), g.wn(mask, 4), None)
+    ct = cmb_like() + white(8.0)
+    cl_tot = {"mv": ct[:3000], "nl": 1.3 * ct[:3000]}
+    res = ResidualSet(("total",))
+    for i in range(3):
+        rng = stream(5, "test", "sphere-fg-null", i)
+        h = {v: g.map2harm(g.harm2map(g.gaussian_harm(ct * (1 + 0.3 * j), rng)) * mask)
+             for j, v in enumerate(("mv", "nl"))}
+        res.harms.append({"total": h})
+    inputs = tp.TemplateInputs(cfg, SkySet(None, mask, (0, 1, 2), 0, None), grid,
+                               filter_inputs(cfg, grid, cl_tot), res, tp.PoissonInputs((), (), {}, {}, {}))
+    for entry in cfg.estimators:
+        pair = tp.estimator_pair(entry, inputs)
+        assert pair.work.kernel_form == "casimir"
+        rec = tp.estimator_templates(pair, entry, inputs)
+        d = rec["components"]["total"]
+        assert np.all(np.isfinite(d["dclkk"])) and np.all(d["dclkk_err"] > 0)
+        assert np.all(np.abs(d["dclkk"] / d["dclkk_err"]) < 4), (entry.name, d["dclkk"], d["dclkk_err"])
+        assert np.all(d["n0"] > 0) and rec["filter"]["lmax"] == 1000
