@@ -17,6 +17,10 @@ of the flux ratios r_ν = S_ν/S_ref, by Gauss–Hermite quadrature; the counts 
 computed once (n_channels² responses per estimator, :func:`channel_responses`) and
 contracted with the moments (:func:`population_dclkk`).
 
+Either backend: the responses are the estimators' ``response_work`` on their working
+grid, so on the sphere (CAR) R is the full-sky Wigner-3j sum and ΔC_L = M4 R^AB R^CD per
+steradian of sources holds as it is (``docs/sphere.md``, "Foreground templates on the sphere").
+
 This is the package's one Poisson trispectrum: the foreground templates call
 :func:`poisson_dclkk` (a measurement's estimator pair, binned by the pair's binner), the
 Fisher forecast :func:`estimator_dclkk` (one estimator's auto spectrum, unbinned on its
