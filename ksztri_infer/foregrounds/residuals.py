@@ -49,7 +49,6 @@ from typing import Callable
 import numpy as np
 
 from ..config import as_dict
-from ..flatsky import spectrum_to_grid
 from ..preprocess import ArraySplitMaps, compute_ilc, find_sources
 from ..preprocess.map_files import read_json
 from ..preprocess.sources import beam_grid, point_source_model_harm
@@ -277,7 +276,7 @@ class WrittenSky:
     def _check_matches(self) -> None:
         """The simulator's geometry and channels are those of the processed maps."""
         g, gi = self.sim.written_geometry(), self.ilc.geometry
-        if g.shape != gi.shape or not np.allclose(g.res_yx, gi.res_yx, rtol=1e-9):
+        if g.shape != gi.shape or not g.same_grid(gi, rtol=1e-9):  # either backend's pixels
             raise ValueError(f"{self.sky_dir}: the simulator's geometry {g.shape} is not that of the "
                              f"maps of {self.sources_dir} {gi.shape}")
         names = set(self.sim.instrument.channel_names)
@@ -329,7 +328,7 @@ class WrittenSky:
         iy, ix, _ = hole_centres(h, g, pts, s.clusters)
         if not iy.size:
             return None
-        split_set = find_split_maps(self.sky_dir, kind="flat")  # flat until ported (docs/sphere.md)
+        split_set = find_split_maps(self.sky_dir, lmax=g.lmax if g.kernel_form == "casimir" else None)
         models = s.models_harm(g)
         inps = {}
         for c in hole_channels(h, s.specs):
@@ -365,7 +364,7 @@ def residual_maps(sky: ForegroundSky, models: SubtractedModels, ilc, variants) -
     by_name = {ch.name: ch for ch in sky.channels}
     for i, ich in enumerate(ilc.channels):
         n = ich.name
-        b2d = spectrum_to_grid(sky.beams[n], g.lmap)
+        b2d = g.spectrum_on_grid(sky.beams[n])
         comps = sky.foregrounds(by_name[n])
         det = models.point_sources.get(n)
         attribute = det is not None and len(det) > 0
