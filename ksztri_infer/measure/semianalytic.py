@@ -11,11 +11,18 @@ Gaussian-smoothed on the grid) and C^s the simulations' model. For the cross-spl
 estimator both are cross-split (signal) spectra; for the coadd estimator, the coadd's
 power. The result is multiplied by w4 to compare with spectra of masked maps. Cost:
 three N0 evaluations, no simulations.
+
+On the sphere (``kernel_form == "casimir"``) the data power is isotropic: the m-average of
+the per-mode power at each ℓ (``ell_average``), its ratio to the model smoothed in ℓ by a
+Gaussian of ``sigma_pix × footprint_lmin`` multipoles (the same width in ℓ as
+``sigma_pix`` grid modes of a flat patch of that extent), an ℓ-indexed spectrum
+(``docs/sphere.md``, "Measurement on the sphere").
 """
 
 from __future__ import annotations
 
 import numpy as np
+from scipy.ndimage import gaussian_filter1d
 
 from .simsets import split_powers
 
@@ -34,6 +41,8 @@ def data_power_2d(
     """
     cross, coadd, _ = split_powers(geom, splits[a], splits[b], w2)
     p = cross if cross_only else coadd
+    if geom.kernel_form == "casimir":
+        return _isotropic_power(geom, p, sigma_pix, model)
     # the backend's smoothing over sigma_pix grid modes (flat: a 2D Gaussian, periodic in l_y)
     if model is None:
         return geom.smooth_power(p, sigma_pix)
@@ -42,6 +51,25 @@ def data_power_2d(
     ratio = np.ones_like(p)
     ratio[ok] = p[ok] / grid[ok]
     return grid * geom.smooth_power(ratio, sigma_pix)
+
+
+def _isotropic_power(geom, p: np.ndarray, sigma_pix: float, model=None) -> np.ndarray:
+    """The sphere's smoothed data power (module doc), ℓ-indexed up to ``geom.lmax``."""
+    if p.shape != tuple(geom.hshape):  # the analysis alms reach further than the working grid's
+        geom = geom.resampled(round((np.sqrt(1.0 + 8.0 * p.size) - 3.0) / 2.0))
+    sigma = float(sigma_pix) * geom.footprint_lmin
+    pl = geom.ell_average(p)
+    if sigma <= 0:
+        return pl
+    if model is None:
+        return gaussian_filter1d(pl, sigma, mode="nearest")
+    m = np.zeros(pl.size)
+    model = np.asarray(model, float)[: pl.size]
+    m[: model.size] = model
+    ok = m > 0
+    ratio = np.ones_like(pl)
+    ratio[ok] = pl[ok] / m[ok]
+    return m * gaussian_filter1d(ratio, sigma, mode="nearest")
 
 
 def semi_analytic_rdn0(

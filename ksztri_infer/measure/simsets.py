@@ -314,6 +314,20 @@ class GaussianSimSet:
                 out[v].append(g.map2harm(mp, check=False))
         return out
 
+    def _unmasked(self, factors, rng_key, ones) -> dict:
+        """The calibration's unmasked reference: the draws' own power. On the periodic flat
+        patch, the maps of mask 1 (their alms, through a round trip); on the sphere the
+        drawn full-sky alms themselves, since a band of mask 1 is not the whole sky."""
+        if getattr(self.geometry, "kernel_form", "cartesian") != "casimir":
+            return self._maps(factors, rng_key, mask=ones, inhomogeneous=False)
+        sig = factors[0].draw(stream(self.seed, *rng_key, "signal"))
+        out = {v: [] for v in self.variants}
+        for i in range(len(factors) - 1):
+            nz = factors[1 + i].draw(stream(self.seed, *rng_key, "noise", i))
+            for a, v in enumerate(self.variants):
+                out[v].append(sig[a] + nz[a])
+        return out
+
     def splits(self, idx: int, part: str = "a", sub: int | None = None) -> dict:
         """Harmonic masked split maps ``{variant: [m maps]}`` of simulation ``idx``.
 
@@ -356,7 +370,7 @@ class GaussianSimSet:
             unmasked = unmasked + total(
                 measure_split_spectra(
                     self.geometry,
-                    self._maps(factors, key, mask=ones, inhomogeneous=False),
+                    self._unmasked(factors, key, ones),
                     1.0,
                     self.window,
                     self.mode_mask,
