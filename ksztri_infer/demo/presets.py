@@ -8,7 +8,7 @@ A preset is a dict with the keys ``sky`` (overrides of the simulator config,
 
 from __future__ import annotations
 
-__all__ = ["DEFAULT", "FAST", "FG_PRIOR_SIGMA", "TAU_RMS"]
+__all__ = ["DEFAULT", "FAST", "CURVED", "CURVED_FAST", "preset_for", "FG_PRIOR_SIGMA", "TAU_RMS"]
 
 #: rms of the patchy-kSZ modulation τ of an injected sky (``docs/demo.md``, "Injection")
 TAU_RMS = 0.3
@@ -29,3 +29,32 @@ FAST = {
     "measure": {"sims": {"n_rdn0": 16, "n_cov": 40, "n_transfer": 4, "n_n1": 4}},
     "sample": {"walkers": 16, "max_steps": 100000, "limit_atol": {"A_fg": 0.02}},
 }
+
+#: ``--curved``: a 21°×20° equatorial CAR footprint (418 deg²) at 1′, the paper's ℓ range
+#: 3000–4000 and its L bins; 48 covariance simulations for the 8 bins (Hartlap factor
+#: (48 − 8 − 2)/47 = 0.81). The Fourier-mode mask is off: on CAR it is a map operation
+#: whose transfer function is not built (``docs/sphere.md``, "Measurement on the sphere").
+CURVED = {
+    "sky": {"geometry": {"kind": "car", "res_arcmin": 1.0, "dec_range_deg": [-10.5, 10.5],
+                         "ra_range_deg": [0, 20]}, "lmax": 6000},
+    "measure": {"fourier_mask": {"enabled": False},
+                "sims": {"n_rdn0": 16, "n_cov": 48, "n_transfer": 4, "n_n1": 4}},
+    "sample": {"walkers": 24, "max_steps": 100000, "limit_atol": {"A_fg": 0.02}},
+}
+#: ``--curved --fast`` (the CI smoke test): an 8°×8° CAR footprint at 2′, a reduced filter
+#: range ℓ 2000–3000 and 4 L bins, few simulations (Hartlap (24 − 4 − 2)/23 = 0.78)
+CURVED_FAST = {
+    "sky": {"geometry": {"kind": "car", "res_arcmin": 2.0, "dec_range_deg": [-4, 4], "ra_range_deg": [0, 8]},
+            "lmax": 5000},
+    "measure": {"lmin": 2000, "lmax": 3000, "L_edges": [40.0, 100.0, 160.0, 220.0, 300.0],
+                "fourier_mask": {"enabled": False},
+                "sims": {"n_rdn0": 8, "n_cov": 24, "n_transfer": 2, "n_n1": 2}},
+    "sample": {"walkers": 16, "max_steps": 100000, "limit_atol": {"A_fg": 0.02}},
+}
+
+
+def preset_for(fast: bool, curved: bool) -> dict:
+    """The preset of ``ksztri demo [--fast] [--curved]``."""
+    if curved:
+        return CURVED_FAST if fast else CURVED
+    return FAST if fast else DEFAULT

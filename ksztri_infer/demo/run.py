@@ -21,7 +21,7 @@ from pathlib import Path
 
 from ..outputs import write_json
 from .foreground import foreground_templates, overlay_foregrounds
-from .presets import DEFAULT, FAST, FG_PRIOR_SIGMA, TAU_RMS
+from .presets import DEFAULT, FAST, FG_PRIOR_SIGMA, TAU_RMS, preset_for
 from .steps import DemoRun, ksz_templates, measure, preprocess, sample_and_report, simulate_sky
 from .summary import demo_summary, format_summary
 
@@ -29,13 +29,13 @@ __all__ = ["run_demo", "format_summary", "FAST", "DEFAULT", "FG_PRIOR_SIGMA", "T
 
 
 def run_demo(out_dir, fast: bool = False, injection: float = 0.0, seed: int = 0, quiet: bool = False,
-             preset: dict | None = None) -> dict:
+             preset: dict | None = None, curved: bool = False) -> dict:
     """Run the demo (module doc) into ``out_dir``; returns the summary it prints (also
     written to ``demo_summary.json``). ``injection``: injected C^KK in units of the
-    fiducial template (0: none). ``preset``: another size than :data:`FAST` /
-    :data:`DEFAULT` (a dict with the same keys; the tests' tiny one)."""
+    fiducial template (0: none). ``curved``: the CAR sky of :data:`~.presets.CURVED`
+    (``_FAST``). ``preset``: another size (a dict with the same keys; the tests' tiny one)."""
     if preset is None:
-        preset = FAST if fast else DEFAULT
+        preset = preset_for(fast, curved)
     out = Path(out_dir).resolve()
     out.mkdir(parents=True, exist_ok=True)
     run = DemoRun(out, seed=seed, quiet=quiet)
@@ -46,7 +46,8 @@ def run_demo(out_dir, fast: bool = False, injection: float = 0.0, seed: int = 0,
     fg = foreground_templates(run, results)
     overlay_foregrounds(out, results, fg[0])
     sample_and_report(run, preset, grid, fg[0]["tables"]["baseline"])
-    flags = {"fast": fast, "injection": injection, "pksz_power_boost": boost}
+    flags = {"fast": fast, "curved": curved, "injection": injection, "pksz_power_boost": boost,
+             "sizes": {"sky": preset["sky"], "measure": preset["measure"]}}
     res = demo_summary(run, results["baseline"], grid, fg, flags)
     write_json(out / "demo_summary.json", res)
     return res

@@ -65,9 +65,11 @@ def demo_summary(run, m: dict, grid: Path, fg: tuple, flags: dict) -> dict:
     fg_base = read_table(fg_info["tables"]["baseline"], column="clkk")[1]
     fit = amplitude_fit(m, grid)
     fit_fg = amplitude_fit(m, grid, subtract=fg_base)
+    curved = {"curved": True, "sizes": flags["sizes"]} if flags.get("curved") else {}
     return {
         "out": str(out),
         "fast": flags["fast"],
+        **curved,
         "injection": flags["injection"],
         "pksz_power_boost": flags["pksz_power_boost"],
         "L_centers": m["L_centers"],
@@ -106,6 +108,22 @@ def _amber_summary(fit: dict, fit_fg: dict, amp: dict, m: dict) -> dict:
             "reference": "AMBER(8, 4) template of Raghunathan et al. 2024 (docs/theory.md §11)"}
 
 
+def _curved_sizes(sizes: dict) -> str:
+    """The curved demo's footprint, filter range and simulation counts, in one line."""
+    from ..filter_schema import DEFAULT_L_EDGES
+
+    g, m = sizes["sky"]["geometry"], sizes["measure"]
+    (d0, d1), (a0, a1) = g["dec_range_deg"], g["ra_range_deg"]
+    dsin = np.sin(np.radians(d1)) - np.sin(np.radians(d0))
+    area = np.degrees(np.degrees(np.radians((a1 - a0) % 360) * dsin))  # deg²
+    s = m["sims"]
+    nb = len(m.get("L_edges", DEFAULT_L_EDGES)) - 1
+    return (f"CAR footprint dec {d0:g}..{d1:g}°, RA {a0:g}..{a1:g}° ({area:.0f} deg²) "
+            f"at {g['res_arcmin']:g}′; "
+            f"filter ℓ {m.get('lmin', 3000)}–{m.get('lmax', 4000)}, {nb} L bins; simulations: "
+            f"{s['n_rdn0']} RDN0, {s['n_cov']} covariance, {s['n_transfer']} transfer, {s['n_n1']} N1")
+
+
 def _limit(value: float, mc_error) -> str:
     """A 95% limit with its Monte-Carlo error (``inference.precision.fmt_limit``); one decimal
     without one (summaries of chains run before the errors existed)."""
@@ -114,8 +132,10 @@ def _limit(value: float, mc_error) -> str:
 
 def format_summary(res: dict) -> str:
     """The lines ``ksztri demo`` prints for the summary dict ``res``."""
-    kind = "fast" if res["fast"] else "default"
+    kind = ("curved, " if res.get("curved") else "") + ("fast" if res["fast"] else "default")
     lines = [f"ksztri demo ({kind}) -> {res['out']}  [{res['elapsed_s']:.0f} s]"]
+    if res.get("curved"):
+        lines.append(_curved_sizes(res["sizes"]))
     lines.append("  L      C_L^KK        σ")
     for L, c, e in zip(res["L_centers"], res["clkk"], res["clkk_err"]):
         lines.append(f"  {L:6.1f} {c: .3e}  {e:.3e}")
