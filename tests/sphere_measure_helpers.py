@@ -39,10 +39,12 @@ def _write(path, data, g):
     write_map(path, np.asarray(data), g, header_cards={"KSZBACK": "car"}, wcs=g.wcs)
 
 
-def make_car_ilc_dir(root, seed, g=None, m=4, noise_uk=20.0, cl_sig=None, tau=None, lmax_sky=3000):
+def make_car_ilc_dir(root, seed, g=None, m=4, noise_uk=20.0, cl_sig=None, tau=None, lmax_sky=3000,
+                     keep: dict | None = None):
     """Write ROOT/mv/ilc_split<k>.fits, ilc_spectra.npz and mask.fits on the CAR band ``g``
     (default :func:`car_band`); returns the geometry. ``tau=(cl_pksz, cl_tautau)`` adds
-    g·sqrt(1+τ) to the signal (the modulated patchy-kSZ sky)."""
+    g·sqrt(1+τ) to the signal (the modulated patchy-kSZ sky); ``keep`` (a dict) receives
+    the τ map, the mask and the sky's geometry (key ``tau``, ``mask``, ``sky``)."""
     from ksztri_infer.sphere import CarGeometry
 
     g = car_band() if g is None else g
@@ -56,7 +58,10 @@ def make_car_ilc_dir(root, seed, g=None, m=4, noise_uk=20.0, cl_sig=None, tau=No
     sig = field(cl_sig, "signal")
     if tau is not None:
         cl_pksz, cl_tt = tau
-        sig = sig + field(cl_pksz, "pksz") * np.sqrt(np.clip(1 + field(cl_tt, "tau"), 0, None))
+        t = field(cl_tt, "tau")
+        sig = sig + field(cl_pksz, "pksz") * np.sqrt(np.clip(1 + t, 0, None))
+        if keep is not None:
+            keep.update(tau=t, mask=mask, sky=full)
     nl = noise_cl(noise_uk, lmax_sky)
     for k in range(m):
         _write(root / "mv" / f"ilc_split{k}.fits", (sig + field(nl, "noise", "mv", k)) * mask, g)
