@@ -14,6 +14,12 @@ timed in the same run. Operations, each the median of ``repeats`` after a warm-u
 * ``k_split_set_sht_units``: a 4-split K set and its cross-only spectrum as the
   measurement computes it: 4 leg maps, the 6 symmetric pair products, each one map2alm
   at L_max kept compact, and the binned C^× (target ≤ 10 units);
+* ``rdn0_simulation_sht_units``: one steady-state RDN0 simulation index of 4 splits as
+  ``ksztri measure`` runs it on CAR (:mod:`.curved_measure`: drawing, masking and
+  filtering s', every K of the mean field, MCN0 and RDN0 and their spectra) on the
+  measurement's analysis grid (Nyquist ≥ ℓ_max + L_max/2 + ``band``), in the same unit
+  (the faster of this run's unit timings; target ≤ 30 units); its transforms by kind
+  under ``rdn0_simulation``;
 * ``k_norm_seconds``: the normalisation and analytic N0 of one K at ``norm_lmax``
   (default 5000), through the package's K estimator (``build_k_estimator``) on a :class:`CarGeometry`
   (filters on the alm grid + Gauss–Legendre quadrature; target ≤ 1 s on 2 cores), and
@@ -101,11 +107,13 @@ def _norm_seconds(geom_for, spectra, lmin, lmax, Lmax, repeats):
 
 
 def run_curved_bench(lmin: float = 3000, lmax: float = 4000, Lmax: float | None = None, splits: int = 4,
-                     repeats: int = 3, footprint=DEFAULT_FOOTPRINT, norm_lmax: int = 5000, seed: int = 0):
+                     repeats: int = 3, footprint=DEFAULT_FOOTPRINT, norm_lmax: int = 5000, seed: int = 0,
+                     band: float = 500.0):
     """The curved-sky timings (module doc) as a JSON-ready dict."""
     from ksztri_infer.sphere.quadrature import sht_threads
 
     from .core import default_spectra
+    from .curved_measure import time_curved_rdn0_simulation
 
     lmax_i = int(np.floor(lmax))
     # default: the measurement's default last L edge (filter_schema.DEFAULT_L_EDGES)
@@ -128,6 +136,8 @@ def run_curved_bench(lmin: float = 3000, lmax: float = 4000, Lmax: float | None 
     split_set = _median_time(lambda: _compact_split_spectrum(k, maps[:4], modes, binner), repeats)
     norm_est, norm_1d = _norm_seconds(lambda lm: _geometry(lm, footprint), spectra, lmin, int(norm_lmax),
                                       min(Lmax, float(norm_lmax)), repeats)
+    sim = time_curved_rdn0_simulation(lmin, lmax, Lmax, band, footprint, splits, repeats=1)
+    unit_sim = min(unit, sim["sht_unit_seconds"])
     (dec, ra) = footprint
     return {
         "footprint_deg": {"dec": list(dec), "ra": list(ra)},
@@ -142,6 +152,9 @@ def run_curved_bench(lmin: float = 3000, lmax: float = 4000, Lmax: float | None 
         "k_recon_full_sht_units": recon_full / unit,
         "k_split_set_seconds": split_set,
         "k_split_set_sht_units": split_set / unit,
+        "rdn0_simulation_seconds": sim["seconds"],
+        "rdn0_simulation_sht_units": sim["seconds"] / unit_sim,
+        "rdn0_simulation": sim,
         "norm_lmax": int(norm_lmax),
         "norm_Lmax": min(Lmax, float(norm_lmax)),
         "k_norm_seconds": norm_est,

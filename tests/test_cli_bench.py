@@ -80,3 +80,13 @@ def test_bench_curved_json_keys(capsys, monkeypatch):
     assert cur["footprint_deg"] == {"dec": [-5.0, 5.0], "ra": [-5.0, 5.0]}
     assert cur["norm_lmax"] == 300 and cur["Lmax"] == 100
     assert cur["k_recon_sht_units"] == pytest.approx(cur["k_recon_seconds"] / cur["sht_unit_seconds"])
+    # one RDN0 index: 4 splits drawn (alm2map + map2alm each on the analysis grid), 4 leg maps,
+    # 33 K products at L_max (6 + 1 mean field, 12 + 1 MCN0, 12 + 1 RDN0)
+    sim = cur["rdn0_simulation"]
+    assert res["rdn0_simulation_sht_units"] == cur["rdn0_simulation_sht_units"] > 0
+    assert sim["transforms"] == 45
+    kinds = {}
+    for k, (n, _) in sim["by_kind"].items():  # "op NYxNX lmax=L"
+        op, lm = k.split(" ")[0], int(k.split("lmax=")[1])
+        kinds[(op, "K" if lm == 100 else "leg")] = kinds.get((op, "K" if lm == 100 else "leg"), 0) + n
+    assert kinds == {("alm2map", "leg"): 8, ("map2alm", "leg"): 4, ("map2alm", "K"): 33}

@@ -86,7 +86,8 @@ def run(args) -> int:
     return 0
 
 
-_CURVED_KEYS = ("sht_unit_seconds", "k_recon_sht_units", "k_split_set_sht_units", "k_norm_seconds")
+_CURVED_KEYS = ("sht_unit_seconds", "k_recon_sht_units", "k_split_set_sht_units", "k_norm_seconds",
+                "rdn0_simulation_sht_units")
 
 
 def _curved(args) -> dict:
@@ -112,3 +113,7 @@ def _print_curved(c: dict):
     print(f"  4-split K set + cross spectrum: {c['k_split_set_sht_units']:.2f} SHT units (target <= 10)")
     print(f"  K normalisation + N0 at lmax {c['norm_lmax']}, L <= {c['norm_Lmax']:.0f}: "
           f"{c['k_norm_seconds']:.3f} s via KEstimator, {c['k_norm_1d_seconds']:.3f} s 1D (target <= 1 s)")
+    r = c["rdn0_simulation"]
+    print(f"  one RDN0 simulation index ({r['splits']} splits, analysis grid {r['analysis_grid'][0]}x"
+          f"{r['analysis_grid'][1]} lmax {r['analysis_lmax']}): {c['rdn0_simulation_sht_units']:.1f} "
+          f"SHT units, {r['transforms']} transforms (target <= 30)")

@@ -31,6 +31,7 @@ from ..readers import require_shape
 from . import alm as almlib
 from . import footprint as fp
 from .backend import SphereHarmonicMethods, on_alms
+from .lowm import lowm_map2alm, use_lowm
 from .quadrature import sht_threads
 
 __all__ = ["CarGeometry", "friendly_rows"]
@@ -275,12 +276,16 @@ class CarGeometry(SphereHarmonicMethods):
         full sky, pixell's exact 2d transform (``quadrature``: the Fejer-1 quadrature
         projection, module doc); band footprint, Σ_i a_i Y*_ℓm(n̂_i) T_i (``overwrite``: ``m``
         is a float64 temporary that may be multiplied by the pixel areas in place, and the
-        sum is the adjoint synthesis of that product: one pass over the map fewer)."""
+        sum is the adjoint synthesis of that product: one pass over the map fewer); a band
+        footprint at a low ``lmax`` (``lowm.use_lowm``) takes the same sum by a matrix DFT
+        of its columns (:mod:`.lowm`)."""
         from pixell import curvedsky, enmap
 
         if check:
             m = self.check_map(m, "map")
         lmax = self.lmax if lmax is None else int(lmax)
+        if use_lowm(self, lmax):  # low band-limits (the K products): the matrix DFT, same sum
+            return lowm_map2alm(self, m, lmax)
         if overwrite and not self.fullsky and isinstance(m, np.ndarray) and m.dtype == np.float64:
             arr = np.asarray(m)
             arr *= self._row_areas()[:, None]
