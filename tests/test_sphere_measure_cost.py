@@ -51,3 +51,89 @@ def test_lowm_is_not_chosen_where_the_fft_is_cheaper():
     assert not use_lowm(CarGeometry.from_footprint(30.0), 30)  # the full sky: pixell's exact 2d
     wide = CarGeometry.from_footprint(30.0, (-30.0, 30.0), None)  # all RA: the padded FFT costs nothing
     assert not use_lowm(wide, 200)
+
+
+_DRIVER = """
+import json, sys
+import numpy as np
+from ksztri_infer.measure.library import MeasurementLibrary
+from ksztri_infer.measure.preparation import prepare
+import yaml
+
+maps, mask, cfg_path, out = sys.argv[1:5]
+setup = prepare(maps, mask, yaml.safe_load(open(cfg_path)))
+lib = MeasurementLibrary(setup, out + "/cache")
+rec = {"clkk": lib.clkk(), "rdn0": lib.rdn0()["cross"], "mcn0": lib.mcn0()["cross"],
+       "transfer": lib.transfer().values, "cov": lib.covariance().matrix,
+       "mf": lib.mean_field().halves[0]["abc"]}
+if setup.cfg.executor.kind != "mpi" or __import__("mpi4py.MPI").MPI.COMM_WORLD.Get_rank() == 0:
+    vals = {k: np.asarray(v).real.ravel().tolist() for k, v in rec.items()}
+    json.dump(vals, open(out + "/terms.json", "w"))
+"""
+
+
+def _car_ilc(root):
+    """4 CAR splits (20′ pixels, 32° × 32° across RA 0°), their spectra and an apodized mask."""
+    from astropy.io import fits
+
+    from ksztri_infer.sphere import CarGeometry
+    from ksztri_infer.sphere.simtools import analysis_mask
+
+    g = CarGeometry.from_footprint(20.0, (-16.0, 16.0), (344.0, 16.0))
+    ell = np.maximum(np.arange(2000.0), 2.0)
+    cl = 1e-4 * (1.0 + (ell / 300.0) ** -2)
+    rng = np.random.default_rng(5)
+    sig = g.harm2map(g.gaussian_harm(cl, rng))
+
+    def write(path, data):
+        h = g.wcs.to_header()
+        h["NAXIS"], h["NAXIS1"], h["NAXIS2"], h["KSZBACK"] = 2, g.shape[1], g.shape[0], "car"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fits.PrimaryHDU(np.asarray(data, np.float64), header=h).writeto(path)
+
+    for k in range(4):
+        write(root / "mv" / f"ilc_split{k}.fits", sig + g.harm2map(g.gaussian_harm(4 * cl, rng)))
+    np.savez(root / "ilc_spectra.npz", cl_tot_mv=5 * cl)
+    write(root / "mask.fits", analysis_mask(g.shape, g.wcs, apod_arcmin=120.0, edge_arcmin=20.0))
+    return root, root / "mask.fits"
+
+
+@pytest.mark.slow
+def test_two_rank_mpi_car_measurement_equals_serial(tmp_path):
+    """The mean field, MCN0, RDN0 (MC), transfer, covariance and C^KK of a CAR measurement
+    run by 2 MPI ranks (``executor.kind: mpi``) are the serial ones (each simulation's
+    streams are keyed by its index, so the split of indices between ranks changes nothing)."""
+    import json
+    import os
+    import subprocess
+    import sys
+
+    import yaml
+    from test_measure_mpi import _mpiexec
+
+    cmd, why = _mpiexec()
+    if cmd is None:
+        pytest.skip(why)
+    maps, mask = _car_ilc(tmp_path / "ilc")
+    driver = tmp_path / "driver.py"
+    driver.write_text(_DRIVER)
+    cfg = {"lmin": 150, "lmax": 450, "L_edges": [20.0, 60.0, 100.0], "filter": {"pksz": "flat"},
+           "fourier_mask": {"enabled": False},
+           "sims": {"n_rdn0": 4, "n_cov": 8, "n_transfer": 2, "n_n1": 0, "n_calibration": 1}}
+    env = dict(os.environ, KSZTRI_FFT_THREADS="1", KSZTRI_SHT_THREADS="1",
+               OMPI_MCA_rmaps_base_oversubscribe="1")
+    got = {}
+    for kind, prefix in (("serial", []), ("mpi", [*cmd, "-n", "2"])):
+        path = tmp_path / f"{kind}.yaml"
+        path.write_text(yaml.safe_dump(dict(cfg, executor={"kind": kind})))
+        out = tmp_path / kind
+        out.mkdir()
+        args = [*prefix, sys.executable, str(driver), str(maps), str(mask), str(path), str(out)]
+        proc = subprocess.run(args, capture_output=True, text=True, env=env, timeout=300)
+        assert proc.returncode == 0, proc.stderr[-2000:]
+        got[kind] = json.loads((out / "terms.json").read_text())
+        # each rank wrote its own share of the simulations: all 4 mean-field/RDN0 entries exist
+        assert len(list((out / "cache").glob("sims-*/*.npz"))) == 4
+    for key, ref in got["serial"].items():
+        assert np.all(np.isfinite(ref)) and np.any(np.asarray(ref) != 0), key
+        np.testing.assert_allclose(got["mpi"][key], ref, rtol=1e-10, atol=0, err_msg=key)
