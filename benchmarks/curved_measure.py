@@ -10,6 +10,9 @@ once beforehand. One index in its steady state (s = simulation idx was drawn by 
 previous index as its MCN0 partner): drawing, masking and filtering s' = idx + 1, every K
 of the mean field, MCN0 and RDN0 and their spectra. The unit is one alm2map at the
 filter's lmax onto the footprint of the estimator's working grid, timed in the same run.
+Times are the process's CPU seconds (``time.process_time``: on a shared machine wall
+time measures the neighbours; with one SHT thread the two agree on an idle one), the
+fastest of the repeats; ``wall_seconds`` is given too.
 :func:`count_shts` counts (and times) every ``CarGeometry`` transform of a block of code.
 """
 
@@ -28,7 +31,7 @@ __all__ = ["count_shts", "ShtLog", "curved_rdn0_objects", "time_curved_rdn0_simu
 @dataclass
 class ShtLog:
     """The transforms of a :func:`count_shts` block: ``calls`` is a list of
-    (op, grid rows, grid columns, lmax, seconds), op ``"alm2map"`` or ``"map2alm"``."""
+    (op, grid rows, grid columns, lmax, CPU seconds), op ``"alm2map"`` or ``"map2alm"``."""
 
     calls: list = field(default_factory=list)
 
@@ -58,16 +61,16 @@ def count_shts():
 
     def map2harm(self, m, *args, **kw):
         lmax = kw.get("lmax", args[1] if len(args) > 1 else None)
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         out = fwd(self, m, *args, **kw)
         log.calls.append(("map2alm", *self.shape, self.lmax if lmax is None else int(lmax),
-                          time.perf_counter() - t0))
+                          time.process_time() - t0))
         return out
 
     def harm2map(self, h, *args, **kw):
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         out = inv(self, h, *args, **kw)
-        log.calls.append(("alm2map", *self.shape, self.lmax, time.perf_counter() - t0))
+        log.calls.append(("alm2map", *self.shape, self.lmax, time.process_time() - t0))
         return out
 
     CarGeometry.map2harm, CarGeometry.harm2map = map2harm, harm2map
@@ -81,7 +84,7 @@ def curved_rdn0_objects(lmin, lmax, Lmax, band, footprint, splits=4, res_arcmin=
     """(pair, sims, filtered data, analysis grid) of the module doc's measurement."""
     from ksztri_infer.estimator import EstimatorSpec, build_estimator_pair
     from ksztri_infer.measure.inputs import analysis_grid
-    from ksztri_infer.measure.kspectra import KPair
+    from ksztri_infer.measure.kspectra import KPair, leg_dtype_for
     from ksztri_infer.measure.simsets import GaussianSimSet, SplitSpectra
     from ksztri_infer.sphere import CarGeometry
     from ksztri_infer.sphere.simtools import analysis_mask
@@ -100,7 +103,7 @@ def curved_rdn0_objects(lmin, lmax, Lmax, band, footprint, splits=4, res_arcmin=
     sims = GaussianSimSet("bench", geom, mask, sp, seed=seed, n_cal=0)
     spec = EstimatorSpec(lmin, lmax, Lmax, "none", crop=False)
     k, _ = build_estimator_pair(geom, spec, ("mv",) * 4, {"mv": ctot}, pksz, None)
-    pair = KPair(k, k, ("mv",) * 4, np.linspace(20.0, Lmax, 9))
+    pair = KPair(k, k, ("mv",) * 4, np.linspace(20.0, Lmax, 9), leg_dtype=leg_dtype_for(geom))
     data_sims = GaussianSimSet("bench-data", geom, mask, sp, seed=seed + 1, n_cal=0)
     data = pair.filter(data_sims.splits(0), "data")
     return pair, sims, data, geom
@@ -113,9 +116,9 @@ def _unit_seconds(pair, geom, repeats: int) -> float:
     k.work.harm2map(h, check=False)
     times = []
     for _ in range(max(int(repeats), 3)):
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         k.work.harm2map(h, check=False)
-        times.append(time.perf_counter() - t0)
+        times.append(time.process_time() - t0)
     return float(np.min(times))
 
 
@@ -129,20 +132,22 @@ def time_curved_rdn0_simulation(lmin=3000.0, lmax=4000.0, Lmax=300.0, band=500.0
 
     footprint = DEFAULT_FOOTPRINT if footprint is None else footprint
     pair, sims, data, geom = curved_rdn0_objects(lmin, lmax, Lmax, band, footprint, splits, res_arcmin)
-    times = []
+    times, wall = [], []
     unit0 = _unit_seconds(pair, geom, 3)
     with tempfile.TemporaryDirectory() as tmp:
         task = SimTerms(pair, sims, ResultCache(tmp, "bench", {}), data)
         task(0)  # warm-up: s' = simulation 1 kept for the next index
         for r in range(max(int(repeats), 1)):
             with count_shts() as log:
-                t0 = time.perf_counter()
+                t0, c0 = time.perf_counter(), time.process_time()
                 task(r + 1)
-                times.append(time.perf_counter() - t0)
+                times.append(time.process_time() - c0)
+                wall.append(time.perf_counter() - t0)
     unit = min(unit0, _unit_seconds(pair, geom, 3))  # timed before and after the index
     sec = float(np.min(times))  # the least contended of the repeats (a shared machine)
     return {
         "seconds": sec,
+        "wall_seconds": float(np.min(wall)),
         "sht_unit_seconds": unit,
         "sht_units": sec / unit,
         "sht_seconds": log.seconds,
@@ -152,4 +157,12 @@ def time_curved_rdn0_simulation(lmin=3000.0, lmax=4000.0, Lmax=300.0, band=500.0
         "analysis_lmax": int(geom.lmax),
         "work_grid": list(pair.work.shape),
         "splits": int(splits),
+        "peak_rss_gb": _peak_rss_gb(),
     }
+
+
+def _peak_rss_gb() -> float:
+    """The process's peak resident memory so far (``resource.getrusage``; Linux: kB), GB."""
+    import resource
+
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6

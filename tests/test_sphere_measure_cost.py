@@ -137,3 +137,61 @@ def test_two_rank_mpi_car_measurement_equals_serial(tmp_path):
     for key, ref in got["serial"].items():
         assert np.all(np.isfinite(ref)) and np.any(np.asarray(ref) != 0), key
         np.testing.assert_allclose(got["mpi"][key], ref, rtol=1e-10, atol=0, err_msg=key)
+
+
+def _kinds(log, analysis, work, Lmax):
+    """The counted transforms grouped as ``benchmarks.curved_cost.transforms_per_sim``."""
+    out = {}
+    for op, ny, nx, lmax, _ in log.calls:
+        if op == "alm2map":
+            key = "analysis_alm2map" if (ny, nx) == analysis.shape else "leg_alm2map"
+            assert (ny, nx) in (analysis.shape, work.shape)
+        else:
+            key = "k_map2alm" if (ny, nx, lmax) == (*work.shape, Lmax) else "analysis_map2alm"
+            assert key == "k_map2alm" or ((ny, nx), lmax) == (analysis.shape, analysis.lmax)
+        out[key] = out.get(key, 0) + 1
+    return out
+
+
+@pytest.fixture
+def bench(monkeypatch):
+    """``ksztri_infer.benchmarks.<name>`` from this checkout's benchmarks/ (an editable
+    install elsewhere maps the package to its own; as tests/test_cli_bench.py)."""
+    import importlib
+    from pathlib import Path
+
+    import ksztri_infer.benchmarks as pkg
+
+    monkeypatch.setattr(pkg, "__path__", [str(Path(__file__).parents[1] / "benchmarks"), *pkg.__path__])
+    return lambda name: importlib.import_module(f"ksztri_infer.benchmarks.{name}")
+
+
+def test_cost_model_counts_the_transforms_of_every_simulation(tmp_path, bench):
+    """The timing model's transform lists (benchmarks/curved_cost.py) are what an RDN0 index,
+    a covariance simulation and a transfer injection of the measurement call (counted)."""
+    transforms_per_sim = bench("curved_cost").transforms_per_sim
+    cm = bench("curved_measure")
+    count_shts, curved_rdn0_objects = cm.count_shts, cm.curved_rdn0_objects
+    from ksztri_infer.measure.cache import ResultCache
+    from ksztri_infer.measure.terms import MeanField, MeanFieldSubtractedSpectrum, SimTerms, TransferInjection
+
+    Lmax = 60
+    pair, sims, data, geom = curved_rdn0_objects(60.0, 120.0, Lmax, 20.0, ((-8.0, 8.0), (-8.0, 8.0)),
+                                                 res_arcmin=10.0)
+    work = pair.work
+    assert work.shape[0] > geom.shape[0]  # a working grid finer than the analysis grid
+    task = SimTerms(pair, sims, ResultCache(tmp_path, "s", {}), data)
+    task(0)
+    with count_shts() as log:
+        task(1)
+    assert _kinds(log, geom, work, Lmax) == transforms_per_sim("rdn0")
+    mf = MeanField(pair, [task.cache.load(i) for i in (0, 1)])
+    with count_shts() as log:
+        MeanFieldSubtractedSpectrum(mf, sims.with_ksz("cov", None, None), ResultCache(tmp_path, "c", {}))(0)
+    assert _kinds(log, geom, work, Lmax) == transforms_per_sim("cov")
+    cl_tt = np.full(geom.lmax + 1, 1e-6)
+    inj = TransferInjection(pair, geom, sims.mask, np.full(geom.lmax + 1, 1e-5), cl_tt, 0,
+                            ResultCache(tmp_path, "t", {}))
+    with count_shts() as log:
+        inj(0)
+    assert _kinds(log, geom, work, Lmax) == transforms_per_sim("transfer")

@@ -24,7 +24,13 @@ import numpy as np
 
 from ..estimator import SplitKSet, cross_split_power
 
-__all__ = ["KPair", "Filtered"]
+__all__ = ["KPair", "Filtered", "leg_dtype_for"]
+
+
+def leg_dtype_for(geometry):
+    """The leg-map dtype of a measurement on ``geometry``: float32 on the sphere (KPair
+    doc), None (the estimator's float64, bit-identical as before) on the flat grid."""
+    return np.float32 if getattr(geometry, "kernel_form", "cartesian") == "casimir" else None
 
 
 def _mean_maps(maps: list) -> dict:
@@ -50,9 +56,16 @@ class Filtered:
 
 
 class KPair:
-    """The AB and CD estimators of a measurement with their leg variants and binning."""
+    """The AB and CD estimators of a measurement with their leg variants and binning.
 
-    def __init__(self, est_ab, est_cd, legs, L_edges, mode_mask=None):
+    ``leg_dtype``: the dtype the filtered leg maps are kept in (None: as the estimator
+    makes them). The measurement on CAR keeps them in float32 (:func:`leg_dtype_for`):
+    the leg maps are the bulk of its memory — the data, s and s' legs of every split on
+    the working grid — and each product of two legs is then formed in float32 and
+    analysed in float64, a relative error ~1e-7 on every K, far below the Monte-Carlo
+    error of any bias term (``docs/sphere.md``, "Curved measurement cost")."""
+
+    def __init__(self, est_ab, est_cd, legs, L_edges, mode_mask=None, leg_dtype=None):
         legs = tuple(legs)
         if len(legs) != 4:
             raise ValueError(f"legs must name four map types (A, B, C, D), got {legs!r}")
@@ -69,6 +82,7 @@ class KPair:
         self.binner = est_ab.work.binner(np.asarray(L_edges, float), mode_mask)
         self.same_cd = est_cd is est_ab and legs[:2] == legs[2:]
         self.work = est_ab.work
+        self.leg_dtype = None if leg_dtype is None else np.dtype(leg_dtype)
         self.modes = self.work.compact_modes(float(np.asarray(L_edges)[-1]))
         # the binner's bins for compact vectors of those modes
         self._compact_binner = self.binner.on_modes(self.modes)
@@ -101,6 +115,9 @@ class KPair:
                 # share maps between legs of one estimator that see the same variant
                 cache = caches.setdefault((id(est), v, i), {})
                 out.append(est.filter_leg(maps[v][i], leg, f"{name}[{v}][{i}]", cache=cache))
+                if self.leg_dtype is not None:  # each new map at once: one float64 map at a time
+                    for k, mp in cache.items():
+                        cache[k] = np.asarray(mp, dtype=self.leg_dtype)
             legs[(e, leg)] = out
         # split averages, once per set of shared (by then complete) factor-map dicts
         coadd, done = {}, {}

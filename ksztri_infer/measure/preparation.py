@@ -19,7 +19,7 @@ from ..readers import InputError
 from ..theory.filters import filter_pksz
 from .config import HARDENING, validate_measure_config
 from .inputs import LegData, read_leg_data
-from .kspectra import KPair
+from .kspectra import KPair, leg_dtype_for
 from .noise_library import NoiseLibrary
 from .noise_modulation import estimate_noise_modulation
 from .simsets import GaussianSimSet, measure_split_spectra, theory_split_spectra
@@ -118,7 +118,7 @@ def _estimator_pair(cfg, data: LegData, cl_pksz, fmask) -> KPair:
     legs = tuple(cfg.legs)
     spec = EstimatorSpec(cfg.lmin, cfg.lmax, cfg.L_edges[-1], cfg.hardening, crop=False)
     est_ab, est_cd = build_estimator_pair(data.geometry, spec, legs, cl_tot, cl_pksz, fmask, cl_grad)
-    return KPair(est_ab, est_cd, legs, cfg.L_edges, mode_mask=None)
+    return KPair(est_ab, est_cd, legs, cfg.L_edges, mode_mask=None, leg_dtype=leg_dtype_for(data.geometry))
 
 
 def _noise_library(cfg, data: LegData) -> NoiseLibrary | None:

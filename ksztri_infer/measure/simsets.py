@@ -202,6 +202,12 @@ class GaussianSimSet:
         ]
 
     @property
+    def _analysis_kw(self) -> dict:
+        """On the sphere the masked map is a temporary that the analysis may weight in place
+        (``CarGeometry.map2harm(overwrite=True)``: no weighted copy); the flat call as before."""
+        return {"overwrite": True} if getattr(self.geometry, "kernel_form", "") == "casimir" else {}
+
+    @property
     def variants(self) -> list:
         return self.spectra.variants
 
@@ -311,7 +317,7 @@ class GaussianSimSet:
                 if extra is not None:
                     mp += extra
                 mp *= mask
-                out[v].append(g.map2harm(mp, check=False))
+                out[v].append(g.map2harm(mp, check=False, **self._analysis_kw))
         return out
 
     def splits(self, idx: int, part: str = "a", sub: int | None = None) -> dict:

@@ -82,7 +82,8 @@ def _groups(kernel, maps_a, maps_b) -> dict:
             raise ValueError(f"term with L-monomial {tuple(t.lmono)}: the sphere backend takes lmono (0, 0) "
                              "and Casimir powers (Term.lcasimir) only")
         c = int(getattr(t, "lcasimir", 0))
-        prod = maps_a[t.left.key] * maps_b[t.right.key]
+        # float64 products (legs may be stored in float32: measure.kspectra.KPair)
+        prod = np.multiply(maps_a[t.left.key], maps_b[t.right.key], dtype=np.float64)
         if t.weight != 1.0:
             prod *= t.weight
         if c in groups:

@@ -68,4 +68,7 @@ class CorrelatedAlmFactor:
     def draw(self, rng: np.random.Generator) -> list:
         """n alm arrays with the factor's cross-spectra."""
         whites = [white_alm(self.geometry.lmax, rng) for _ in self.coef]
+        if len(whites) == 1:  # one field: the product in place (the same numbers, no copy)
+            whites[0] *= self.coef[0][0]
+            return whites
         return mix_fields(self.coef, whites)
