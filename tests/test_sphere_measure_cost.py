@@ -195,3 +195,30 @@ def test_cost_model_counts_the_transforms_of_every_simulation(tmp_path, bench):
     with count_shts() as log:
         inj(0)
     assert _kinds(log, geom, work, Lmax) == transforms_per_sim("transfer")
+
+
+@pytest.mark.parametrize("flip", [False, True])
+def test_whole_ring_transforms_equal_pixell(flip):
+    """A footprint spanning all RA: map2harm / harm2map straight through ducc0
+    (``sphere.ringsht``) give pixell's cyl transforms (pixel-area ring weights), for RA
+    running either way along the columns."""
+    from pixell import curvedsky, enmap
+
+    from ksztri_infer.sphere import CarGeometry
+    from ksztri_infer.sphere.ringsht import whole_rings
+
+    g = CarGeometry.from_footprint(60.0, (-25.0, 35.0), None, lmax=120)
+    if flip:  # the same rings with RA increasing along the columns
+        w = g.wcs.deepcopy()
+        w.wcs.cdelt[0] *= -1
+        w.wcs.crpix[0] = g.shape[1] + 1 - w.wcs.crpix[0]
+        g = CarGeometry(g.shape, w, g.lmax)
+    assert whole_rings(g) and not whole_rings(CarGeometry.from_footprint(60.0, (-25.0, 35.0), (0.0, 90.0)))
+    m = np.random.default_rng(2).standard_normal(g.shape)
+    ref = _pixell_area_weighted(g, m, g.lmax)
+    got = g.map2harm(m, lmax=g.lmax)
+    assert np.max(np.abs(got - ref)) < 1e-12 * np.max(np.abs(ref))
+    assert np.array_equal(g.map2harm(m.copy(), overwrite=True), got)
+    h = g.gaussian_harm(np.ones(g.lmax + 1), np.random.default_rng(3))
+    ref_map = curvedsky.alm2map(h, enmap.zeros(g.shape, g.wcs), spin=0, method="cyl", nthread=1)
+    assert np.max(np.abs(g.harm2map(h) - ref_map)) < 1e-12 * np.max(np.abs(ref_map))

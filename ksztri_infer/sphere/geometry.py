@@ -33,6 +33,7 @@ from . import footprint as fp
 from .backend import SphereHarmonicMethods, on_alms
 from .lowm import lowm_map2alm, use_lowm
 from .quadrature import sht_threads
+from .ringsht import ring_adjoint, ring_synthesis, whole_rings
 
 __all__ = ["CarGeometry", "friendly_rows"]
 
@@ -278,7 +279,8 @@ class CarGeometry(SphereHarmonicMethods):
         is a float64 temporary that may be multiplied by the pixel areas in place, and the
         sum is the adjoint synthesis of that product: one pass over the map fewer); a band
         footprint at a low ``lmax`` (``lowm.use_lowm``) takes the same sum by a matrix DFT
-        of its columns (:mod:`.lowm`)."""
+        of its columns (:mod:`.lowm`), one spanning all RA goes to ducc0 directly
+        (:mod:`.ringsht`)."""
         from pixell import curvedsky, enmap
 
         if check:
@@ -286,6 +288,11 @@ class CarGeometry(SphereHarmonicMethods):
         lmax = self.lmax if lmax is None else int(lmax)
         if use_lowm(self, lmax):  # low band-limits (the K products): the matrix DFT, same sum
             return lowm_map2alm(self, m, lmax)
+        if whole_rings(self):  # all RA: ducc0 on the map itself (no buffer copies, :mod:`.ringsht`)
+            own = overwrite and isinstance(m, np.ndarray) and m.dtype == np.float64 and m.flags.c_contiguous
+            arr = np.asarray(m) if own else np.array(m, dtype=np.float64, order="C")
+            arr *= self._row_areas()[:, None]
+            return ring_adjoint(self, arr, lmax)
         if overwrite and not self.fullsky and isinstance(m, np.ndarray) and m.dtype == np.float64:
             arr = np.asarray(m)
             arr *= self._row_areas()[:, None]
@@ -307,6 +314,8 @@ class CarGeometry(SphereHarmonicMethods):
         if check:
             h = self.check_harm(h, "harmonic field")
         out = enmap.zeros(self.shape, self.wcs, dtype=np.float64)
+        if whole_rings(self):
+            return ring_synthesis(self, h, out)
         return curvedsky.alm2map(np.asarray(h, dtype=np.complex128), out, spin=0, nthread=sht_threads())
 
     def check_map(self, m, name: str = "map") -> np.ndarray:
