@@ -28,9 +28,9 @@ __all__ = ["transforms_per_sim", "CALIBRATION", "unit_seconds", "survey_seconds"
 #: SHT thread, ℓ_max 4000, L_max 300, band 500, a 20° × 20° equatorial footprint (960 working
 #: rings): the unit in CPU seconds and each kind of transform in units (docs/sphere.md)
 CALIBRATION = {
-    "lmax0": 4000, "dec_extent0_deg": 20.0, "unit0_seconds": 1.6,
-    "analysis_alm2map": 0.66, "analysis_map2alm": 0.60, "leg_alm2map": 1.0, "k_map2alm": 0.045,
-    "overhead_per_sim": 1.0,
+    "lmax0": 4000, "dec_extent0_deg": 20.0, "unit0_seconds": 1.25,
+    "analysis_alm2map": 0.75, "analysis_map2alm": 0.53, "leg_alm2map": 0.98, "k_map2alm": 0.03,
+    "overhead_per_sim": 2.4,
 }
 
 
@@ -72,10 +72,11 @@ def unit_seconds(dec_extent_deg: float, lmax: float = 4000.0, Lmax: float = 300.
 
 def survey_seconds(dec_extent_deg: float, ranks: int = 1, n_rdn0: int = 64, n_cov: int = 128,
                    n_transfer: int = 16, lmax: float = 4000.0, Lmax: float = 300.0, threads: int = 1,
-                   setup_units: float = 40.0, cal: dict = CALIBRATION) -> dict:
+                   setup_units: float = 100.0, cal: dict = CALIBRATION) -> dict:
     """Seconds of a full measurement on ``ranks`` MPI ranks (module doc): per loop the
     largest rank's block (⌈n/N⌉ simulations; the RDN0 block one cold draw more), plus
-    ``setup_units`` (reading and band-limiting the maps, calibration draws, the data's legs)."""
+    ``setup_units`` (reading and band-limiting 0.5′ maps, ≈ 15 units a split on an ACT-wide
+    band; the calibration draws; the data's legs: ≈ 100 units)."""
     u = unit_seconds(dec_extent_deg, lmax, Lmax, threads, cal=cal)
     n = int(ranks)
     draw = sim_units("cov", cal) - transforms_per_sim("cov")["k_map2alm"] * cal["k_map2alm"]

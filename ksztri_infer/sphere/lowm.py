@@ -1,5 +1,5 @@
-"""Low-band-limit analysis of a band footprint by a matrix DFT (``docs/sphere.md``, "Curved
-measurement cost").
+"""Low-band-limit analysis of a band footprint by a matrix DFT
+(``docs/sphere.md``, "Curved measurement cost").
 
 The K products of the measurement are projected on Y_LM only up to L_max (≈ 300) from
 maps of the working grid (N ≥ 2 ℓmax + L_max + 1 rows). pixell's ``map2alm`` pads every

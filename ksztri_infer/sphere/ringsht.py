@@ -1,5 +1,5 @@
-"""SHTs of band footprints whose rows are whole rings, straight through ducc0 (``docs/sphere.md``,
-"Curved measurement cost").
+"""SHTs of band footprints whose rows are whole rings, straight through ducc0
+(``docs/sphere.md``, "Curved measurement cost").
 
 A CAR footprint that spans all RA (an ACT- or SO-like band) has rows that are complete
 iso-latitude rings: ducc0 reads and writes them in place (``ringstart`` per row,
