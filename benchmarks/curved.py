@@ -17,9 +17,9 @@ timed in the same run. Operations, each the median of ``repeats`` after a warm-u
 * ``rdn0_simulation_sht_units``: one steady-state RDN0 simulation index of 4 splits as
   ``ksztri measure`` runs it on CAR (:mod:`.curved_measure`: drawing, masking and
   filtering s', every K of the mean field, MCN0 and RDN0 and their spectra) on the
-  measurement's analysis grid (Nyquist ≥ ℓ_max + L_max/2 + ``band``), in the same unit
-  (the faster of this run's unit timings; target ≤ 30 units); its transforms by kind
-  under ``rdn0_simulation``;
+  measurement's analysis grid (Nyquist ≥ ℓ_max + L_max/2 + ``band``), over the same unit
+  timed in CPU seconds before and after it (:mod:`.curved_measure`; target ≤ 30 units);
+  its transforms by kind under ``rdn0_simulation``;
 * ``k_norm_seconds``: the normalisation and analytic N0 of one K at ``norm_lmax``
   (default 5000), through the package's K estimator (``build_k_estimator``) on a :class:`CarGeometry`
   (filters on the alm grid + Gauss–Legendre quadrature; target ≤ 1 s on 2 cores), and
@@ -137,7 +137,6 @@ def run_curved_bench(lmin: float = 3000, lmax: float = 4000, Lmax: float | None 
     norm_est, norm_1d = _norm_seconds(lambda lm: _geometry(lm, footprint), spectra, lmin, int(norm_lmax),
                                       min(Lmax, float(norm_lmax)), repeats)
     sim = time_curved_rdn0_simulation(lmin, lmax, Lmax, band, footprint, splits, repeats=1)
-    unit_sim = min(unit, sim["sht_unit_seconds"])
     (dec, ra) = footprint
     return {
         "footprint_deg": {"dec": list(dec), "ra": list(ra)},
@@ -153,7 +152,7 @@ def run_curved_bench(lmin: float = 3000, lmax: float = 4000, Lmax: float | None 
         "k_split_set_seconds": split_set,
         "k_split_set_sht_units": split_set / unit,
         "rdn0_simulation_seconds": sim["seconds"],
-        "rdn0_simulation_sht_units": sim["seconds"] / unit_sim,
+        "rdn0_simulation_sht_units": sim["sht_units"],  # CPU seconds over its own CPU-timed unit
         "rdn0_simulation": sim,
         "norm_lmax": int(norm_lmax),
         "norm_Lmax": min(Lmax, float(norm_lmax)),
