@@ -103,6 +103,9 @@ def open_skies(cfg, variants) -> SkySet:
     if data.sky is not None:
         # the written sky itself: one realisation, its own models and ILC weights
         written = WrittenSky(data.sky, data.sources, data.ilc, variants)
+        native = written.sim.written_geometry()
+        if native.kernel_form == "casimir":  # CAR: residuals only to the analysis band-limit
+            written.analysis_lmax = analysis_grid(native, cfg.lmax, float(cfg.L_edges[-1]), cfg.band).lmax
         return SkySet(written.sim, written.mask, (written.seed,), written.seed, written)
     from ..config import ConfigError
     from ..sky import SkySimulator

@@ -242,8 +242,11 @@ class WrittenSky:
     and the seed); ``sources_dir``: the ``ksztri sources`` run on it (catalogues, summary,
     the cleaned maps' FITS cards and ``mask.fits``); ``ilc_dir``: the ``ksztri ilc`` run on
     that (weights rebuilt and checked, :func:`~ksztri_infer.preprocess.ilc_maps.load_ilc`).
-    Call :meth:`residuals` for the :class:`Residuals` (seed = the sky's).
+    Call :meth:`residuals` for the :class:`Residuals` (seed = the sky's). On CAR maps the
+    residual maps are band-limited to ``analysis_lmax`` (None: the simulator's ℓmax).
     """
+
+    analysis_lmax = None
 
     def __init__(self, sky_dir, sources_dir, ilc_dir, variants):
         from ..preprocess.ilc_maps import load_ilc
@@ -288,8 +291,12 @@ class WrittenSky:
 
     def residuals(self, seed: int | None = None) -> Residuals:
         """The residual maps of the written sky (its own models, its own ILC weights);
-        ``seed`` is ignored (the sky's own)."""
+        ``seed`` is ignored (the sky's own). CAR: :mod:`.sphere_written`, to ``analysis_lmax``."""
         sim = self.sim
+        if sim.written_geometry().kernel_form == "casimir":
+            from .sphere_written import car_written_residuals
+
+            return car_written_residuals(self, self.analysis_lmax)
         # only the foregrounds (the CMB, the patchy kSZ and the noise cancel from r), and
         # only their unbeamed harmonic maps per channel: the same named streams as the
         # written sky, without its (unused) total maps

@@ -162,13 +162,15 @@ class ILCResult:
         return {v: g.harm2map(self.ilc.combine_deconvolved(g, harms, v))
                 for v in cfg.variants}
 
-    def channel_filters(self, variant: str) -> list:
+    def channel_filters(self, variant: str, geometry=None) -> list:
         """Per channel the 2D filter F_i(l) = w_i(ℓ)/B_i(ℓ) (0 where B_i < ``beam_floor`` or
         |l| > ``lmax``), so that the ILC of masked channel maps T_i is Σ_i F_i FFT(mask·T_i)
-        (what :meth:`split_maps` computes, up to round-off); built once per variant."""
-        cache = self.__dict__.setdefault("_filters", {})
+        (what :meth:`split_maps` computes, up to round-off); built once per variant.
+        ``geometry``: on that harmonic grid instead (e.g. a CAR grid of lower band-limit;
+        not cached)."""
+        cache = {} if geometry is not None else self.__dict__.setdefault("_filters", {})
         if variant not in cache:
-            g, cfg = self.geometry, self.cfg
+            g, cfg = self.geometry if geometry is None else geometry, self.cfg
             w = self.ilc.weights(variant)
             out = []
             for i, c in enumerate(self.channels):
