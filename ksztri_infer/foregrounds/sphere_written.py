@@ -1,5 +1,5 @@
-"""The residual maps of a written, processed CAR sky (``docs/sphere.md``, "Foreground
-templates on the sphere"): :class:`~.residuals.WrittenSky` on the sphere.
+"""The residual maps of a written, processed CAR sky: :class:`~.residuals.WrittenSky` on
+the sphere (``docs/sphere.md``, "Foreground templates on the sphere").
 
 The same residual as on the flat grid (``docs/foregrounds.md``, "The residual map"):
 per channel and component r = B * fg − M (masked, holes filled as the data's were),
@@ -68,7 +68,7 @@ def car_models(sources, sky_dir) -> tuple:
     the alms to ``filter.lmax``, the window ``filter.mask_file`` or the folder's mask)."""
     from ..preprocess import find_split_maps
     from ..preprocess.map_files import read_map_file
-    from ..preprocess.source_pipeline import _plan
+    from ..preprocess.source_pipeline import filter_settings
     from ..preprocess.sphere_pipeline import analysis_window
     from ..preprocess.sphere_sources import car_search, cluster_model_maps
 
@@ -79,7 +79,7 @@ def car_models(sources, sky_dir) -> tuple:
     if f.mask_file is not None:
         mp = Path(f.mask_file)
         window = read_map_file(mp if mp.is_absolute() else Path(sky_dir) / mp, "filter.mask_file")[1]
-    search = car_search(split_set.geometry, _plan(cfg, split_set).settings,
+    search = car_search(split_set.geometry, filter_settings(cfg),
                         analysis_window(split_set, window), f.mask_min)
     names = list(sources.specs)
     cl = sources.clusters

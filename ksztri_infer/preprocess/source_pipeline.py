@@ -61,8 +61,8 @@ from .sources import (
 )
 from .splitmaps import find_split_maps
 
-__all__ = ["SCHEMA", "SourceResult", "load_sources_config", "find_sources", "subtract_sources",
-           "run_sources"]
+__all__ = ["SCHEMA", "SourceResult", "filter_settings", "load_sources_config", "find_sources",
+           "subtract_sources", "run_sources"]
 
 
 def _F(kind=float, default=None, **kw):
@@ -250,6 +250,16 @@ class _Plan:
     hole_names: list
 
 
+def filter_settings(cfg) -> FilterSettings:
+    """The :class:`~.sources.FilterSettings` of a validated config's ``filter`` section."""
+    f = cfg.filter
+    return FilterSettings(lmin=f.lmin, lmax=f.lmax,
+                          fourier_mask=None if f.fourier_mask is None else tuple(f.fourier_mask),
+                          smooth_window=f.smooth_window, bin_width=f.bin_width,
+                          local_noise_arcmin=f.local_noise_arcmin, periodic=f.periodic,
+                          edge_arcmin=f.edge_arcmin, passes=f.passes)
+
+
 def _plan(cfg, split_set) -> _Plan:
     """Validate the config against the maps: channels, their specs, the filter settings."""
     cards = {ch: {k: float(h[c]) for k, c in (("freq_ghz", "FREQ"), ("fwhm_arcmin", "FWHM"))
@@ -258,11 +268,7 @@ def _plan(cfg, split_set) -> _Plan:
     names = _select(sorted(split_set.channels), cfg.use_channels, "use_channels")
     specs = _channel_specs(cfg, names, cards)
     f = cfg.filter
-    settings = FilterSettings(lmin=f.lmin, lmax=f.lmax,
-                              fourier_mask=None if f.fourier_mask is None else tuple(f.fourier_mask),
-                              smooth_window=f.smooth_window, bin_width=f.bin_width,
-                              local_noise_arcmin=f.local_noise_arcmin, periodic=f.periodic,
-                              edge_arcmin=f.edge_arcmin, passes=f.passes)
+    settings = filter_settings(cfg)
     lmax = split_set.geometry.nyquist if f.lmax is None else f.lmax
     if not f.lmin < lmax:
         raise ConfigError(f"config key filter.lmin = {f.lmin:g} must be below filter.lmax = {lmax:g}"
