@@ -40,7 +40,7 @@ def run_demo(out_dir, fast: bool = False, injection: float = 0.0, seed: int = 0,
     out.mkdir(parents=True, exist_ok=True)
     run = DemoRun(out, seed=seed, quiet=quiet)
     boost = simulate_sky(run, preset, injection)
-    preprocess(run)
+    preprocess(run, preset)
     results = measure(run, preset)
     grid = ksz_templates(run, results["baseline"])
     fg = foreground_templates(run, results)

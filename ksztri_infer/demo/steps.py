@@ -85,11 +85,16 @@ def simulate_sky(run: DemoRun, preset: dict, injection: float):
     return boost
 
 
-def preprocess(run: DemoRun) -> None:
-    """Steps 2–3: ``ksztri sources`` (find and subtract) and ``ksztri ilc``."""
+def preprocess(run: DemoRun, preset: dict | None = None) -> None:
+    """Steps 2–3: ``ksztri sources`` (find and subtract) and ``ksztri ilc``. On a CAR sky
+    the source filters stop at the sky's ``lmax`` (``filter.lmax``): the maps hold no
+    signal above it, and a filter to the pixels' band-limit would lower every flux."""
     out = run.out
-    run.step("sources", out / "sources",
-             lambda: cli(["sources", "--maps", out / "sky", "--out", out / "sources"]))
+    argv = ["sources", "--maps", out / "sky", "--out", out / "sources"]
+    sky = (preset or {}).get("sky", {})
+    if sky.get("geometry", {}).get("kind") == "car":
+        argv += ["--config", run.write_config("sources.yaml", {"filter": {"lmax": int(sky["lmax"])}})]
+    run.step("sources", out / "sources", lambda: cli(argv))
     run.step("ilc", out / "ilc",
              lambda: cli(["ilc", "--maps", out / "sources", "--out", out / "ilc", *run.q]))
 
