@@ -88,15 +88,17 @@ def simulate_sky(run: DemoRun, preset: dict, injection: float):
 def preprocess(run: DemoRun, preset: dict | None = None) -> None:
     """Steps 2–3: ``ksztri sources`` (find and subtract) and ``ksztri ilc``. On a CAR sky
     the source filters stop at the sky's ``lmax`` (``filter.lmax``): the maps hold no
-    signal above it, and a filter to the pixels' band-limit would lower every flux."""
+    signal above it, and a filter to the pixels' band-limit would lower every flux; the
+    ILC's ``lmax`` is the sky's where that is below the default 6000."""
     out = run.out
     argv = ["sources", "--maps", out / "sky", "--out", out / "sources"]
+    ilc = ["ilc", "--maps", out / "sources", "--out", out / "ilc", *run.q]
     sky = (preset or {}).get("sky", {})
     if sky.get("geometry", {}).get("kind") == "car":
         argv += ["--config", run.write_config("sources.yaml", {"filter": {"lmax": int(sky["lmax"])}})]
+        ilc += ["--config", run.write_config("ilc.yaml", {"lmax": float(min(6000, sky["lmax"]))})]
     run.step("sources", out / "sources", lambda: cli(argv))
-    run.step("ilc", out / "ilc",
-             lambda: cli(["ilc", "--maps", out / "sources", "--out", out / "ilc", *run.q]))
+    run.step("ilc", out / "ilc", lambda: cli(ilc))
 
 
 def measure(run: DemoRun, preset: dict) -> dict:
