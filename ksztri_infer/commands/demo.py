@@ -18,7 +18,7 @@ def add_arguments(p):
     p.add_argument("--out", default="ksztri_demo", help="output directory (default ./ksztri_demo)")
     p.add_argument("--fast", action="store_true", help="smaller patch, fewer simulations")
     p.add_argument("--curved", action="store_true",
-                   help="the analysis on a CAR footprint (418 deg²; --fast: 64 deg², ℓ 2000–3000)")
+                   help="the analysis on a CAR footprint (418 deg²; --fast: 36 deg², ℓ 1500–2500)")
     p.add_argument("--injection", type=float, default=0.0,
                    help="injected C^KK in units of the fiducial template (default 0: none)")
     p.add_argument("--seed", type=int, default=0, help="sky and simulation seed (default 0)")

@@ -41,14 +41,15 @@ CURVED = {
                 "sims": {"n_rdn0": 16, "n_cov": 48, "n_transfer": 4, "n_n1": 4}},
     "sample": {"walkers": 24, "max_steps": 100000, "limit_atol": {"A_fg": 0.02}},
 }
-#: ``--curved --fast`` (the CI smoke test): an 8°×8° CAR footprint at 2′, a reduced filter
-#: range ℓ 2000–3000 and 4 L bins, few simulations (Hartlap (24 − 4 − 2)/23 = 0.78)
+#: ``--curved --fast`` (the CI smoke test): a 6°×6° CAR footprint at 2′ (sky ℓmax 4000), a
+#: reduced filter range ℓ 1500–2500 with band 300, 3 L bins, few simulations (Hartlap
+#: (16 − 3 − 2)/15 = 0.73)
 CURVED_FAST = {
-    "sky": {"geometry": {"kind": "car", "res_arcmin": 2.0, "dec_range_deg": [-4, 4], "ra_range_deg": [0, 8]},
-            "lmax": 5000},
-    "measure": {"lmin": 2000, "lmax": 3000, "L_edges": [40.0, 100.0, 160.0, 220.0, 300.0],
+    "sky": {"geometry": {"kind": "car", "res_arcmin": 2.0, "dec_range_deg": [-3, 3], "ra_range_deg": [0, 6]},
+            "lmax": 4000},
+    "measure": {"lmin": 1500, "lmax": 2500, "band": 300.0, "L_edges": [60.0, 140.0, 220.0, 300.0],
                 "fourier_mask": {"enabled": False},
-                "sims": {"n_rdn0": 8, "n_cov": 24, "n_transfer": 2, "n_n1": 2}},
+                "sims": {"n_rdn0": 6, "n_cov": 16, "n_transfer": 2, "n_n1": 2}},
     "sample": {"walkers": 16, "max_steps": 100000, "limit_atol": {"A_fg": 0.02}},
 }
 
