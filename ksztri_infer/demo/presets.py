@@ -30,12 +30,12 @@ FAST = {
     "sample": {"walkers": 16, "max_steps": 100000, "limit_atol": {"A_fg": 0.02}},
 }
 
-#: ``--curved``: a 21°×20° equatorial CAR footprint (418 deg²) at 1′, the paper's ℓ range
+#: ``--curved``: a 21°×20° equatorial CAR footprint (418 deg²) at 1.5′, the paper's ℓ range
 #: 3000–4000 and its L bins; 48 covariance simulations for the 8 bins (Hartlap factor
 #: (48 − 8 − 2)/47 = 0.81). The Fourier-mode mask is off: on CAR it is a map operation
 #: whose transfer function is not built (``docs/sphere.md``, "Measurement on the sphere").
 CURVED = {
-    "sky": {"geometry": {"kind": "car", "res_arcmin": 1.0, "dec_range_deg": [-10.5, 10.5],
+    "sky": {"geometry": {"kind": "car", "res_arcmin": 1.5, "dec_range_deg": [-10.5, 10.5],
                          "ra_range_deg": [0, 20]}, "lmax": 6000},
     "measure": {"fourier_mask": {"enabled": False},
                 "sims": {"n_rdn0": 16, "n_cov": 48, "n_transfer": 4, "n_n1": 4}},
