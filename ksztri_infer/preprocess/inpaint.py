@@ -32,7 +32,8 @@ from scipy import linalg, ndimage
 from ..flatsky import ARCMIN, FlatSkyGeometry, apodize
 from .noise_power import binned_power, smooth_power_grid
 
-__all__ = ["hole_weight", "ConstrainedInpainter", "inpaint_map", "inpaint_splits", "mean_inpainter"]
+__all__ = ["hole_weight", "ConstrainedInpainter", "inpaint_map", "inpaint_splits", "mean_inpainter",
+           "fill_mean_and_differences"]
 
 
 def _centres(geometry: FlatSkyGeometry, iy, ix):
@@ -188,13 +189,22 @@ def inpaint_splits(geometry: FlatSkyGeometry, splits, iy, ix, radius_arcmin: flo
     mean = np.mean(splits, axis=0)
     inp = ConstrainedInpainter(geometry, _power2d(geometry, mean, window), radius_arcmin,
                                context_arcmin)
-    mean_f = inp.fill(mean, iy, ix, rng)
+    out = fill_mean_and_differences(
+        splits, mean, inp.fill(mean, iy, ix, rng),
+        lambda d: inpaint_map(geometry, d, iy, ix, radius_arcmin, context_arcmin, rng, window))
+    return (out, inp) if return_inpainter else out
+
+
+def fill_mean_and_differences(splits: list, mean: np.ndarray, mean_filled: np.ndarray,
+                              fill_difference) -> list:
+    """The splits rebuilt as the filled split mean plus each split's filled difference from
+    it (``fill_difference(d)``, called in split order); a split equal to the mean (a shared
+    channel) gets the filled mean itself. Both backends' inpainting of split maps."""
     out = []
     for s in splits:
         d = s - mean
         if np.max(np.abs(d)) <= 1e-12 * (np.max(np.abs(s)) + 1e-300):
-            out.append(mean_f.copy())
+            out.append(mean_filled.copy())
         else:
-            out.append(mean_f + inpaint_map(geometry, d, iy, ix, radius_arcmin, context_arcmin,
-                                            rng, window))
-    return (out, inp) if return_inpainter else out
+            out.append(mean_filled + fill_difference(d))
+    return out

@@ -24,7 +24,7 @@ import numpy as np
 from scipy import linalg
 
 from ..flatsky import ARCMIN
-from .inpaint import _sqrt_psd
+from .inpaint import _sqrt_psd, fill_mean_and_differences
 from .sphere_filter import RadialProfile, angular_distance, pixel_radec
 
 __all__ = ["CarInpainter", "car_inpainter", "inpaint_splits_car"]
@@ -137,12 +137,7 @@ def inpaint_splits_car(search, splits, iy, ix, fill_arcmin: float, context_arcmi
         return [s.copy() for s in splits], None
     mean = np.mean(splits, axis=0)
     inp = car_inpainter(search, mean, fill_arcmin, context_arcmin)
-    mean_f = inp.fill(mean, iy, ix, rng)
-    out = []
-    for s in splits:
-        d = s - mean
-        if np.max(np.abs(d)) <= 1e-12 * (np.max(np.abs(s)) + 1e-300):
-            out.append(mean_f.copy())
-        else:
-            out.append(mean_f + car_inpainter(search, d, fill_arcmin, context_arcmin).fill(d, iy, ix, rng))
+    out = fill_mean_and_differences(
+        splits, mean, inp.fill(mean, iy, ix, rng),
+        lambda d: car_inpainter(search, d, fill_arcmin, context_arcmin).fill(d, iy, ix, rng))
     return out, inp
