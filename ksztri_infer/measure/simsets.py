@@ -421,10 +421,16 @@ class LensingPairSet:
         )
 
     def _lensed(self, t_harm, phi_harm) -> np.ndarray:
+        g = self.geometry
+        if getattr(g, "kernel_form", "cartesian") == "casimir":
+            # the sphere: pixell's geodesic remapping, T̃ by a non-uniform SHT (docs/sphere.md)
+            from ..sphere.simtools import lens_map as lens_car
+
+            return g.map2harm(lens_car(g.shape, g.wcs, t_harm, phi_harm) * self.mask)
         from ..sky.cmb import lens_map
 
-        mp = lens_map(self.geometry, t_harm, phi_harm, upsample=self.upsample)
-        return self.geometry.map2harm(mp * self.mask)
+        mp = lens_map(g, t_harm, phi_harm, upsample=self.upsample)
+        return g.map2harm(mp * self.mask)
 
     def splits(self, idx: int, part: str = "1") -> dict:
         if part not in ("1", "2", "2'"):
