@@ -157,3 +157,25 @@ def test_tiny_demo_resumes(tiny):
     assert steps.pop("templates (foreground)") == "ran" and set(steps.values()) == {"reused"}
     assert (fg / "foreground.npz").stat().st_mtime_ns == npz_time  # the template is reused
     assert (fg / "dclkk_baseline.csv").read_text() == before
+
+
+def test_curved_presets_and_their_summary_line():
+    """``--curved [--fast]`` run on CAR skies with the Fourier-mode mask off (refused on CAR),
+    the default on ≥ 400 deg² at the paper's ℓ range with Hartlap ≥ 0.8; the summary's sizes
+    line gives the footprint's area (against 2πΔα/360 (sin δ₁ − sin δ₀) in deg²)."""
+    from ksztri_infer.demo.presets import CURVED, CURVED_FAST, DEFAULT, FAST, preset_for
+    from ksztri_infer.demo.summary import _curved_sizes
+
+    assert preset_for(False, False) is DEFAULT and preset_for(True, False) is FAST
+    assert preset_for(False, True) is CURVED and preset_for(True, True) is CURVED_FAST
+    for p in (CURVED, CURVED_FAST):
+        assert p["sky"]["geometry"]["kind"] == "car"
+        assert p["measure"]["fourier_mask"]["enabled"] is False
+    g = CURVED["sky"]["geometry"]
+    area = np.degrees(np.radians(20.0)) * np.degrees(np.sin(np.radians(10.5)) * 2)
+    assert area >= 400
+    n, nb = CURVED["measure"]["sims"]["n_cov"], 8  # the default L bins
+    assert (n - nb - 2) / (n - 1) >= 0.8
+    line = _curved_sizes(CURVED)
+    assert f"({area:.0f} deg²)" in line and "ℓ 3000–4000" in line and g["dec_range_deg"] == [-10.5, 10.5]
+    assert "(36 deg²)" in _curved_sizes(CURVED_FAST) and "3 L bins" in _curved_sizes(CURVED_FAST)

@@ -3,7 +3,9 @@
 A preset is a dict with the keys ``sky`` (overrides of the simulator config,
 ``docs/simulator.md``), ``measure`` (overrides of the measurement config,
 ``docs/measurement.md``) and ``sample`` (``walkers``, ``max_steps`` and the optional
-``limit_atol`` of the sampler; ``docs/inference.md``, "Precision of limits").
+``limit_atol`` of the sampler; ``docs/inference.md``, "Precision of limits"); optionally
+``measurements``, the names of :data:`ksztri_infer.demo.steps.MEASUREMENTS` to run
+(default: all; ``baseline`` is always among them).
 """
 
 from __future__ import annotations
@@ -42,15 +44,16 @@ CURVED = {
     "sample": {"walkers": 24, "max_steps": 100000, "limit_atol": {"A_fg": 0.02}},
 }
 #: ``--curved --fast`` (the CI smoke test): a 6°×6° CAR footprint at 2′ (sky ℓmax 4000), a
-#: reduced filter range ℓ 1500–2500 with band 300, 3 L bins, few simulations (Hartlap
-#: (16 − 3 − 2)/15 = 0.73)
+#: reduced filter range ℓ 1500–2500 with band 300, 3 L bins, the baseline measurement
+#: only, few simulations (Hartlap (12 − 3 − 2)/11 = 0.64) and chains of ≤ 20000 steps
 CURVED_FAST = {
     "sky": {"geometry": {"kind": "car", "res_arcmin": 2.0, "dec_range_deg": [-3, 3], "ra_range_deg": [0, 6]},
             "lmax": 4000},
     "measure": {"lmin": 1500, "lmax": 2500, "band": 300.0, "L_edges": [60.0, 140.0, 220.0, 300.0],
                 "fourier_mask": {"enabled": False},
-                "sims": {"n_rdn0": 6, "n_cov": 16, "n_transfer": 2, "n_n1": 2}},
-    "sample": {"walkers": 16, "max_steps": 100000, "limit_atol": {"A_fg": 0.02}},
+                "sims": {"n_rdn0": 4, "n_cov": 12, "n_transfer": 2, "n_n1": 0}},
+    "measurements": ["baseline"],
+    "sample": {"walkers": 16, "max_steps": 20000, "limit_atol": {"A_fg": 0.02}},
 }
 
 

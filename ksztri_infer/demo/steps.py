@@ -108,7 +108,8 @@ def measure(run: DemoRun, preset: dict) -> dict:
 
     out = run.out
     results = {}
-    for name, extra in MEASUREMENTS:
+    names = preset.get("measurements", [n for n, _ in MEASUREMENTS])
+    for name, extra in (m for m in MEASUREMENTS if m[0] in names):
         cfg = merge({"executor": {"kind": "processes", "processes": 2}}, merge(preset["measure"], extra))
         path = run.write_config(f"measure_{name}.yaml", cfg)
         mdir = out / f"measure_{name}"
