@@ -136,7 +136,9 @@ def read_leg_data(
             g, data = read_map(p, what="ILC map", kind=kind, lmax=top)
             _check_geometry(g, native, p, mask_path)
             digest.update(file_checksum(p).encode())
-            h = native.map2harm(data)
+            # on CAR the reader's own float64 copy is weighted in place (8 B per pixel saved)
+            car = getattr(native, "kernel_form", "cartesian") == "casimir"
+            h = native.map2harm(data, overwrite=True) if car else native.map2harm(data)
             _check_power(native, h, lmin, lmax, p)
             splits[v].append(native.transfer_harm(h, geom))
     mask = _crop_map(native, mask_native, geom)
