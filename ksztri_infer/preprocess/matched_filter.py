@@ -91,22 +91,8 @@ class MatchedFilter:
         if f.shape[1:] != g.hshape or nn.shape != (n, n) + g.hshape:
             raise ValueError(f"templates {f.shape} / noise {nn.shape} do not fit {n} channel(s) "
                              f"on the half plane {g.hshape}")
-        kept = np.asarray(self.kept, bool)
-        diag = np.einsum("ii...->i...", nn)
-        bad = kept & ~np.all(diag > 0, axis=0)
-        kept = kept & ~bad
-        if n == 1:
-            ninv_f = np.where(kept, f[0] / np.where(kept, diag[0], 1.0), 0.0)[None]
-        else:
-            if self.noise_inv is None:
-                self.noise_inv = inverse_noise(nn, kept, self.regularisation)
-            ninv_f = np.einsum("ij...,j...->i...", self.noise_inv, f)
-        inv_var = g.integrate(np.sum(f * ninv_f, axis=0))
-        if not np.isfinite(inv_var) or inv_var <= 0:
-            raise ValueError("matched filter has no signal-to-noise: the template vanishes on the "
-                             "modes kept (check the ℓ range, beam and SED)")
-        self.sigma = float(1.0 / np.sqrt(inv_var))
-        self.psi = ninv_f * self.sigma**2
+        kept, ninv_f, self.noise_inv = noise_weighted(f, nn, self.kept, self.regularisation, self.noise_inv)
+        self.sigma, self.psi = filter_weights(f, ninv_f, g.integrate(np.sum(f * ninv_f, axis=0)), "modes")
         self.kernel_harm = np.sum(self.psi * f, axis=0)
         self.kept = kept
         self.templates = f
@@ -139,6 +125,30 @@ class MatchedFilter:
     def filtered_map(self, harms) -> np.ndarray:
         """Filtered map A(x) in amplitude units (Jy for sources, sr of Y for clusters)."""
         return self.geometry.harm2map(self.filter_harm(harms))
+
+
+def noise_weighted(f: np.ndarray, nn: np.ndarray, kept, regularisation: float, noise_inv=None):
+    """``(kept, N⁻¹F, N⁻¹)`` of templates ``f`` (n, …) against noise ``nn`` (n, n, …) on any
+    mode array (the flat half plane or the sphere's ℓ): the modes ``kept`` where every
+    channel's noise is positive; one channel divides, several invert N per mode
+    (:func:`inverse_noise`, or the given ``noise_inv``; None is returned for one channel)."""
+    diag = np.einsum("ii...->i...", nn)
+    kept = np.asarray(kept, bool) & np.all(diag > 0, axis=0)
+    if f.shape[0] == 1:
+        return kept, np.where(kept, f[0] / np.where(kept, diag[0], 1.0), 0.0)[None], noise_inv
+    if noise_inv is None:
+        noise_inv = inverse_noise(nn, kept, regularisation)
+    return kept, np.einsum("ij...,j...->i...", noise_inv, f), noise_inv
+
+
+def filter_weights(f: np.ndarray, ninv_f: np.ndarray, inv_var: float, modes: str) -> tuple:
+    """``(σ, ψ)`` of the matched filter from its inverse variance FᵀN⁻¹F integrated over the
+    modes (``modes`` names them in the error): σ = (FᵀN⁻¹F)^−½, ψ = σ² N⁻¹F."""
+    if not np.isfinite(inv_var) or inv_var <= 0:
+        raise ValueError("matched filter has no signal-to-noise: the template vanishes on the "
+                         f"{modes} kept (check the ℓ range, beam and SED)")
+    sigma = float(1.0 / np.sqrt(inv_var))
+    return sigma, ninv_f * sigma**2
 
 
 def inverse_noise(noise: np.ndarray, kept: np.ndarray, regularisation: float = 1e-8):

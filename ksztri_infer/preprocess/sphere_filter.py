@@ -28,7 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..flatsky import ARCMIN
-from .matched_filter import inverse_noise
+from .matched_filter import filter_weights, noise_weighted
 
 __all__ = ["PixelScale", "pixel_scale", "RadialProfile", "SphereFilter", "pixel_radec", "radec_pixel",
            "angular_distance", "paint_profiles", "smooth_map", "binned_power_alm", "local_rms_sphere",
@@ -137,21 +137,10 @@ class SphereFilter:
         nn = np.asarray(self.noise, float)
         if nn.shape != (n, n, nl):
             raise ValueError(f"templates {f.shape} / noise {nn.shape} do not fit {n} channel(s) of {nl} ℓ")
-        diag = np.einsum("ii...->i...", nn)
-        kept = np.asarray(self.kept, bool) & np.all(diag > 0, axis=0)
-        if n == 1:
-            ninv_f = np.where(kept, f[0] / np.where(kept, diag[0], 1.0), 0.0)[None]
-        else:
-            if self.noise_inv is None:
-                self.noise_inv = inverse_noise(nn, kept, self.regularisation)
-            ninv_f = np.einsum("ij...,j...->i...", self.noise_inv, f)
+        kept, ninv_f, self.noise_inv = noise_weighted(f, nn, self.kept, self.regularisation, self.noise_inv)
         mult = (2.0 * np.arange(nl) + 1.0) / (4 * np.pi)
         inv_var = float(np.sum(mult * np.sum(f * ninv_f, axis=0)))
-        if not np.isfinite(inv_var) or inv_var <= 0:
-            raise ValueError("matched filter has no signal-to-noise: the template vanishes on the "
-                             "multipoles kept (check the ℓ range, beam and SED)")
-        self.sigma = float(1.0 / np.sqrt(inv_var))
-        self.psi = ninv_f * self.sigma**2
+        self.sigma, self.psi = filter_weights(f, ninv_f, inv_var, "multipoles")
         self.kernel_l = np.sum(self.psi * f, axis=0)
         self.kept, self.templates, self.noise = kept, f, nn
 
