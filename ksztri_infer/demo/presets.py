@@ -43,17 +43,18 @@ CURVED = {
                 "sims": {"n_rdn0": 16, "n_cov": 48, "n_transfer": 4, "n_n1": 4}},
     "sample": {"walkers": 24, "max_steps": 100000, "limit_atol": {"A_fg": 0.02}},
 }
-#: ``--curved --fast`` (the CI smoke test): a 6°×6° CAR footprint at 2′ (sky ℓmax 4000), a
-#: reduced filter range ℓ 1500–2500 with band 300, 3 L bins, the baseline measurement
-#: only, few simulations (Hartlap (12 − 3 − 2)/11 = 0.64) and chains of ≤ 20000 steps
+#: ``--curved --fast`` (the CI smoke test): a 6°×6° CAR footprint at 3′ (sky ℓmax 3000), a
+#: reduced filter range ℓ 1500–2500 with band 300 (analysis band-limit 2950), 3 L bins,
+#: the baseline measurement only, few simulations (Hartlap (12 − 3 − 2)/11 = 0.64) and
+#: chains of ≤ 8000 steps
 CURVED_FAST = {
-    "sky": {"geometry": {"kind": "car", "res_arcmin": 2.0, "dec_range_deg": [-3, 3], "ra_range_deg": [0, 6]},
-            "lmax": 4000},
+    "sky": {"geometry": {"kind": "car", "res_arcmin": 3.0, "dec_range_deg": [-3, 3], "ra_range_deg": [0, 6]},
+            "lmax": 3000},
     "measure": {"lmin": 1500, "lmax": 2500, "band": 300.0, "L_edges": [60.0, 140.0, 220.0, 300.0],
                 "fourier_mask": {"enabled": False},
                 "sims": {"n_rdn0": 4, "n_cov": 12, "n_transfer": 2, "n_n1": 0}},
     "measurements": ["baseline"],
-    "sample": {"walkers": 16, "max_steps": 20000, "limit_atol": {"A_fg": 0.02}},
+    "sample": {"walkers": 16, "max_steps": 8000, "limit_atol": {"A_fg": 0.02}},
 }
 
 
