@@ -283,7 +283,7 @@ class GaussianSimSet:
         ``inhomogeneous``."""
         g = self.geometry
         mask = self.mask if mask is None else mask
-        sig = factors[0].draw(stream(self.seed, *rng_key, "signal"))
+        sig = self._draw(factors, rng_key, None)
         extra = None
         if self.cl_pksz is not None:
             gk = g.harm2map(g.gaussian_harm(self.cl_pksz, stream(self.seed, *rng_key, "pksz_g"), "cl_pksz"))
@@ -303,7 +303,7 @@ class GaussianSimSet:
             sig_maps = [g.harm2map(h, check=False) for h in sig]
         for i in range(len(factors) - 1):
             if lib is None:
-                nz = factors[1 + i].draw(stream(self.seed, *rng_key, "noise", i))
+                nz = self._draw(factors, rng_key, i)
             else:
                 nz = [lib.read(sim, i, v) for v in self.variants]
             for a, v in enumerate(self.variants):
@@ -320,19 +320,21 @@ class GaussianSimSet:
                 out[v].append(g.map2harm(mp, check=False, **self._analysis_kw))
         return out
 
+    def _draw(self, factors, rng_key, split: int | None) -> list:
+        """The signal's draw (``split`` None) or split ``split``'s noise, from its named stream."""
+        if split is None:
+            return factors[0].draw(stream(self.seed, *rng_key, "signal"))
+        return factors[1 + split].draw(stream(self.seed, *rng_key, "noise", split))
+
     def _unmasked(self, factors, rng_key, ones) -> dict:
         """The calibration's unmasked reference: the draws' own power. On the periodic flat
         patch, the maps of mask 1 (their alms, through a round trip); on the sphere the
         drawn full-sky alms themselves, since a band of mask 1 is not the whole sky."""
         if getattr(self.geometry, "kernel_form", "cartesian") != "casimir":
             return self._maps(factors, rng_key, mask=ones, inhomogeneous=False)
-        sig = factors[0].draw(stream(self.seed, *rng_key, "signal"))
-        out = {v: [] for v in self.variants}
-        for i in range(len(factors) - 1):
-            nz = factors[1 + i].draw(stream(self.seed, *rng_key, "noise", i))
-            for a, v in enumerate(self.variants):
-                out[v].append(sig[a] + nz[a])
-        return out
+        sig = self._draw(factors, rng_key, None)
+        noise = [self._draw(factors, rng_key, i) for i in range(len(factors) - 1)]
+        return {v: [sig[a] + nz[a] for nz in noise] for a, v in enumerate(self.variants)}
 
     def splits(self, idx: int, part: str = "a", sub: int | None = None) -> dict:
         """Harmonic masked split maps ``{variant: [m maps]}`` of simulation ``idx``.
