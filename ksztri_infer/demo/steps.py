@@ -113,7 +113,7 @@ def measure(run: DemoRun, preset: dict) -> dict:
         cfg = merge({"executor": {"kind": "processes", "processes": 2}}, merge(preset["measure"], extra))
         path = run.write_config(f"measure_{name}.yaml", cfg)
         mdir = out / f"measure_{name}"
-        argv = ["measure", "--maps", out / "ilc", "--mask", out / "sky" / "mask.fits", "--out", mdir,
+        argv = ["measure", "--maps", out / "ilc", "--mask", out / "ilc" / "mask.fits", "--out", mdir,
                 "--config", path, *run.q]
         run.step(f"measure ({name})", mdir / "measurement.json", lambda argv=argv: cli(argv))
         results[name] = json.loads((mdir / "measurement.json").read_text())

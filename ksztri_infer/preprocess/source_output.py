@@ -21,6 +21,7 @@ from ..outputs import pyplot, save_figure, write_json
 from ..readers import InputError
 from .clusters import cluster_table
 from .map_files import read_json, read_table
+from .search_mask import restricted_mask
 from .sources import Detections, source_table
 
 __all__ = ["write_sources", "read_sources", "WrittenSources"]
@@ -54,14 +55,28 @@ def write_sources(result, split_set, out_dir: Path, plots: bool, t0: float) -> N
                      geom, "cluster")
         if result.hole_weight is not None:
             write_map(tmp / "holes.fits", result.hole_weight, geom, header_cards=cards, unit="", wcs=wcs)
-        # the analysis mask travels with the maps (``ksztri ilc`` masks the splits with it)
-        mask = Path(split_set.root) / "mask.fits" if getattr(split_set, "root", None) else None
-        if mask is not None and mask.is_file():
-            shutil.copyfile(mask, tmp / "mask.fits")
+        _write_mask(result, split_set, tmp, cards, wcs)
         if plots:
             _plot(tmp / "sources_snr.png", geom, result.snr_maps, result.point_sources, cl_det, cfg)
         result.summary["elapsed_s"] = round(time.time() - t0, 3)
         write_json(tmp / "sources_summary.json", result.summary)
+
+
+def _write_mask(result, split_set, tmp: Path, cards: dict, wcs) -> None:
+    """The analysis mask travels with the maps (``ksztri ilc`` masks the splits with it):
+    the folder's ``mask.fits`` copied, or — where some pixels were not searched — that
+    mask zeroed there with a taper (:mod:`.search_mask`; summary key ``mask_restricted``)."""
+    mask = Path(split_set.root) / "mask.fits" if getattr(split_set, "root", None) else None
+    has_mask = mask is not None and mask.is_file()
+    out = restricted_mask(result.geometry, split_set.mask() if has_mask else None, result.searched,
+                          result.cfg.filter.mask_apod_arcmin)
+    if out is not None:
+        write_map(tmp / "mask.fits", out, result.geometry, header_cards=cards, unit="", wcs=wcs)
+        result.summary["mask_restricted"] = {
+            "apod_arcmin": result.cfg.filter.mask_apod_arcmin,
+            "searched_fraction": round(float(np.mean(result.searched)), 6)}
+    elif has_mask:
+        shutil.copyfile(mask, tmp / "mask.fits")
 
 
 @dataclass

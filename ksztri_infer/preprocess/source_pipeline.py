@@ -53,6 +53,7 @@ from .map_files import check_map_data, read_map_file, require_power
 from .source_output import write_sources
 from .sources import (
     FilterSettings,
+    _valid_region,
     beam_grid,
     find_point_sources,
     kept_modes,
@@ -94,6 +95,8 @@ SCHEMA = {
         "mask_file": _F(str, None, nullable=True,
                         doc="window FITS (relative to --maps): detections only where it is ≥ mask_min"),
         "mask_min": _F(float, 0.5, check=lambda v: 0 <= v <= 1, why="must be in [0, 1]"),
+        "mask_apod_arcmin": at_least(0, float, default=30.0,
+                                     doc="taper of the written mask.fits inside the searched pixels"),
     },
     "sources": {
         "enabled": _F(bool, True),
@@ -191,7 +194,8 @@ class SourceResult:
     clusters ``None`` when cluster finding is off); ``tables``: the point-source tables
     per channel; ``snr_maps``: S/N maps per channel (and ``clusters``); ``sigma_mjy``: the
     point-source flux noise per channel; ``holes``: the hole centres (pixels, y and x);
-    ``hole_weight``: the apodized hole weight (``None`` without holes); ``summary``: what
+    ``hole_weight``: the apodized hole weight (``None`` without holes); ``searched``: the
+    pixels searched for detections (bool, None = all; :mod:`.search_mask`); ``summary``: what
     ``sources_summary.json`` holds (less ``elapsed_s``); ``cfg``: the validated config
     object (:func:`load_sources_config`).
     """
@@ -210,6 +214,7 @@ class SourceResult:
     holes: tuple
     hole_weight: np.ndarray | None
     summary: dict = field(default_factory=dict)
+    searched: np.ndarray | None = None
 
     def cleaned(self, split_set, channel: str) -> list:
         """The splits of ``channel`` with the models subtracted (and the holes inpainted,
@@ -398,7 +403,7 @@ def find_sources(split_set, cfg=None, window: np.ndarray | None = None) -> Sourc
     }
     return SourceResult(geom, n_splits, cfg, plan.names, plan.specs, found.models, found.dets,
                         found.clusters, found.tables, found.snr_maps, found.sigmas, (hy, hx), weight,
-                        summary)
+                        summary, _valid_region(geom, plan.settings, valid))
 
 
 def _check_window(window, geom) -> None:

@@ -147,7 +147,7 @@ def find_sources_car(split_set, cfg=None, window: np.ndarray | None = None) -> C
         "elapsed_s": None,
     }
     out = CarSourceResult(geom, n_splits, cfg, plan.names, specs, models, dets, clusters, tables,
-                          snr_maps, sigmas, (hy, hx), weight, summary)
+                          snr_maps, sigmas, (hy, hx), weight, summary, search.valid)
     out.search = search
     return out
 
