@@ -8,7 +8,7 @@ import pytest
 
 from ksztri_infer.foregrounds.residuals import FOREGROUNDS, ResidualBuilder
 from ksztri_infer.preprocess import ArraySplitMaps, compute_ilc, subtract_sources
-from ksztri_infer.preprocess.inpaint import ConstrainedInpainter, _power2d
+from ksztri_infer.preprocess.inpaint import ConstrainedInpainter, _power2d, fill_mean_and_differences
 from ksztri_infer.seeding import stream
 from ksztri_infer.sky import SkySimulator
 
@@ -47,14 +47,14 @@ def _inpainted_like(res, splits, other):
         rng = stream(h.seed, "inpaint", c)
         mean, mean_pre = np.mean(sp, axis=0), np.mean(pre, axis=0)
         mean_f = inp.fill(mean, hy, hx, rng)
-        out[c] = []
-        for s, p in zip(sp, pre):
-            if np.max(np.abs(s - mean)) <= 1e-12 * np.max(np.abs(s)):
-                out[c].append(mean_f.copy())
-                continue
-            d_inp = ConstrainedInpainter(g, _power2d(g, p - mean_pre, res.cfg.filter.smooth_window),
-                                         h.radius_arcmin, h.context_arcmin)
-            out[c].append(mean_f + d_inp.fill(s - mean, hy, hx, rng))
+        d_inps = iter([ConstrainedInpainter(g, _power2d(g, p - mean_pre, res.cfg.filter.smooth_window),
+                                            h.radius_arcmin, h.context_arcmin) for p in pre])
+
+        def both_fills(d, d_inps=d_inps, rng=rng):
+            d_inp = next(d_inps)
+            return d_inp.fill(d, hy, hx, None), d_inp.fill(d, hy, hx, rng)
+
+        out[c] = fill_mean_and_differences(sp, mean, mean_f, both_fills)
     return out
 
 

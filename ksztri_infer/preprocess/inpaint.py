@@ -189,22 +189,49 @@ def inpaint_splits(geometry: FlatSkyGeometry, splits, iy, ix, radius_arcmin: flo
     mean = np.mean(splits, axis=0)
     inp = ConstrainedInpainter(geometry, _power2d(geometry, mean, window), radius_arcmin,
                                context_arcmin)
-    out = fill_mean_and_differences(
-        splits, mean, inp.fill(mean, iy, ix, rng),
-        lambda d: inpaint_map(geometry, d, iy, ix, radius_arcmin, context_arcmin, rng, window))
+    def both_fills(d):
+        d_inp = ConstrainedInpainter(geometry, _power2d(geometry, d, window), radius_arcmin, context_arcmin)
+        return d_inp.fill(d, iy, ix, None), d_inp.fill(d, iy, ix, rng)
+
+    out = fill_mean_and_differences(splits, mean, inp.fill(mean, iy, ix, rng), both_fills)
     return (out, inp) if return_inpainter else out
 
 
 def fill_mean_and_differences(splits: list, mean: np.ndarray, mean_filled: np.ndarray,
                               fill_difference) -> list:
     """The splits rebuilt as the filled split mean plus each split's filled difference from
-    it (``fill_difference(d)``, called in split order); a split equal to the mean (a shared
-    channel) gets the filled mean itself. Both backends' inpainting of split maps."""
-    out = []
+    it, with the differences' noise correlations kept; both backends' inpainting of split
+    maps (``docs/preprocess.md``, "Subtraction and inpainting").
+
+    ``fill_difference(d)`` returns ``(μ, f)``: d with its holes filled by the conditional
+    mean only and by a draw (called in split order). The differences d_i = n_i − n̄ of m
+    splits are anti-correlated, ⟨d_i d_j⟩ = N(δ_ij − 1/m), and sum to zero; independent
+    draws would lose the −N/m, putting N/m of noise power into every cross-split product
+    inside the holes (cross-split power S + N/m there instead of S). So in the hole pixels
+    split i gets  μ_i − μ̄ + √(m/(m−1)) (r_i − r̄),  r_i = f_i − μ_i: the draws' covariance
+    becomes N(δ_ij − 1/m). Outside the holes every split is ``mean_filled + d_i`` as
+    before; splits all equal to the mean (a shared channel) get the filled mean itself.
+    Memory: the hole pixels only, beyond the output maps."""
+    if all(np.max(np.abs(s - mean)) <= 1e-12 * (np.max(np.abs(s)) + 1e-300) for s in splits):
+        return [mean_filled.copy() for _ in splits]
+    m = len(splits)
+    parts = []
     for s in splits:
         d = s - mean
-        if np.max(np.abs(d)) <= 1e-12 * (np.max(np.abs(s)) + 1e-300):
-            out.append(mean_filled.copy())
-        else:
-            out.append(mean_filled + fill_difference(d))
+        mu, f = fill_difference(d)
+        idx = np.flatnonzero((mu != d) | (f != d))
+        parts.append((idx, mu.ravel()[idx], f.ravel()[idx]))
+        del d, mu, f
+    holes = np.unique(np.concatenate([p[0] for p in parts]))
+    mus, rs = np.empty((m, holes.size)), np.zeros((m, holes.size))
+    for i, (s, (idx, mu_v, f_v)) in enumerate(zip(splits, parts)):
+        at = np.searchsorted(holes, idx)
+        mus[i] = s.ravel()[holes] - mean.ravel()[holes]
+        mus[i, at], rs[i, at] = mu_v, f_v - mu_v
+    filled = (mus - mus.mean(axis=0)) + np.sqrt(m / (m - 1.0)) * (rs - rs.mean(axis=0))
+    out = []
+    for i, s in enumerate(splits):
+        o = mean_filled + (s - mean)
+        np.put(o, holes, mean_filled.ravel()[holes] + filled[i])
+        out.append(o)
     return out
