@@ -34,13 +34,16 @@ FAST = {
 
 #: ``--curved``: a 21°×20° equatorial CAR footprint (418 deg²) at 1.5′, the paper's ℓ range
 #: 3000–4000 and its L bins; 48 covariance simulations for the 8 bins (Hartlap factor
-#: (48 − 8 − 2)/47 = 0.81). The Fourier-mode mask is off: on CAR it is a map operation
-#: whose transfer function is not built (``docs/sphere.md``, "Measurement on the sphere").
+#: (48 − 8 − 2)/47 = 0.81); the baseline measurement only (a second, lensing-hardened one
+#: costs as much again: ≈ 20 min on 2 cores, beyond the demo's hour). The Fourier-mode mask
+#: is off: on CAR it is a map operation whose transfer function is not built
+#: (``docs/sphere.md``, "Measurement on the sphere").
 CURVED = {
     "sky": {"geometry": {"kind": "car", "res_arcmin": 1.5, "dec_range_deg": [-10.5, 10.5],
                          "ra_range_deg": [0, 20]}, "lmax": 6000},
     "measure": {"fourier_mask": {"enabled": False},
                 "sims": {"n_rdn0": 16, "n_cov": 48, "n_transfer": 4, "n_n1": 4}},
+    "measurements": ["baseline"],
     "sample": {"walkers": 24, "max_steps": 100000, "limit_atol": {"A_fg": 0.02}},
 }
 #: ``--curved --fast`` (the CI smoke test): a 6°×6° CAR footprint at 3′ (sky ℓmax 3000), a
