@@ -14,7 +14,9 @@ compared with :func:`.curved_cost.survey_seconds` for the same counts and ranks.
 
 Prints one JSON record (also ``DIR/curved_large.json``): footprint, area, sizes, seconds
 (sky, measurement, model), peak resident memory of the main process and of the largest
-worker (``getrusage``), and the measured C^KK / σ (a Gaussian sky: consistent with zero).
+worker (``getrusage``), and the measured C^KK / σ with its χ² (the measurement's own
+covariance, Hartlap-corrected) and PTE (a Gaussian sky: consistent with zero). A rerun on
+the same ``--out`` reuses the measurement's cache (its seconds are then not the cost).
 """
 
 from __future__ import annotations
@@ -70,6 +72,8 @@ def run_large_measurement(out: Path, dec=(-10.0, 10.0), ra=(0.0, 102.0), res: fl
                           sims=(16, 48, 4), processes: int = 2, noise: float = 25.0,
                           taper: float = 1.0, seed: int = 0) -> dict:
     """Write the sky, run the measurement, return the record of the module doc."""
+    from scipy.stats import chi2 as chi2_dist
+
     from ksztri_infer.measure.pipeline import run_measurement
     from ksztri_infer.sphere import CarGeometry
 
@@ -90,7 +94,10 @@ def run_large_measurement(out: Path, dec=(-10.0, 10.0), ra=(0.0, 102.0), res: fl
     model = survey_seconds(dec[1] - dec[0], ranks=processes, n_rdn0=n_rdn0, n_cov=n_cov,
                            n_transfer=n_transfer)
     gb = 1024.0**2  # ru_maxrss is in kB on Linux
-    z = np.array(m["clkk"]) / np.array(m["clkk_err"])
+    c, cov = np.array(m["clkk"]), np.array(m["cov"])
+    z = c / np.array(m["clkk_err"])
+    hartlap = (n_cov - c.size - 2) / (n_cov - 1.0)
+    chi2 = float(c @ np.linalg.solve(cov, c)) * hartlap
     return {
         "footprint_deg": {"dec": list(dec), "ra": list(ra)}, "res_arcmin": res,
         "area_deg2": round(float(np.sum(np.asarray(g.pixel_areas()))) * (180 / np.pi) ** 2, 1),
@@ -100,7 +107,9 @@ def run_large_measurement(out: Path, dec=(-10.0, 10.0), ra=(0.0, 102.0), res: fl
         "model_seconds": round(model["total"], 1),
         "peak_rss_gb": {"main": round(_maxrss(resource.RUSAGE_SELF) / gb, 2),
                         "largest_worker": round(_maxrss(resource.RUSAGE_CHILDREN) / gb, 2)},
-        "clkk_over_sigma": [round(float(v), 2) for v in z], "chi2": round(float(np.sum(z**2)), 2),
+        "clkk_over_sigma": [round(float(v), 2) for v in z],
+        "chi2": round(chi2, 2), "hartlap": round(hartlap, 3),
+        "pte": round(float(chi2_dist.sf(chi2, c.size)), 3),
     }
 
 
