@@ -22,7 +22,6 @@ the same ``--out`` reuses the measurement's cache (its seconds are then not the 
 from __future__ import annotations
 
 import argparse
-import json
 import resource
 import time
 from pathlib import Path
@@ -126,10 +125,12 @@ def main(argv=None) -> None:
     p.add_argument("--sims", nargs=3, type=int, default=(16, 48, 4), help="RDN0, covariance, transfer")
     p.add_argument("--processes", type=int, default=2)
     p.add_argument("--noise", type=float, default=25.0, help="μK·arcmin per split")
+    from ksztri_infer.outputs import write_json
+
     a = p.parse_args(argv)
     rec = run_large_measurement(a.out, a.dec, a.ra, a.res, a.sims, a.processes, a.noise)
-    (a.out / "curved_large.json").write_text(json.dumps(rec, indent=1))
-    print(json.dumps(rec, indent=1))
+    write_json(a.out / "curved_large.json", rec)
+    print((a.out / "curved_large.json").read_text())
 
 
 if __name__ == "__main__":
