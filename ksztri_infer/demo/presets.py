@@ -35,10 +35,9 @@ FAST = {
 #: ``--curved``: a 21°×20° equatorial CAR footprint (418 deg²) at 1.5′, the paper's ℓ range
 #: 3000–4000 and its L bins; 48 covariance simulations for the 8 bins (Hartlap factor
 #: (48 − 8 − 2)/47 = 0.81); the baseline measurement only (the whole demo: 23 min on 2 cores;
-#: a lensing-hardened measurement would add ≈ 14 min and its foreground template ≈ 3 min, not
-#: timed together, so left out). The Fourier-mode mask is off: on CAR it is a map operation
-#: whose transfer function is not built
-#: (``docs/sphere.md``, "Measurement on the sphere").
+#: a lensing-hardened measurement took more than 18 min on top in a trial, so it is left
+#: out). The Fourier-mode mask is off: on CAR it is a map operation whose transfer function
+#: is not built (``docs/sphere.md``, "Measurement on the sphere").
 CURVED = {
     "sky": {"geometry": {"kind": "car", "res_arcmin": 1.5, "dec_range_deg": [-10.5, 10.5],
                          "ra_range_deg": [0, 20]}, "lmax": 6000},
