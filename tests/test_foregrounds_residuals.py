@@ -49,12 +49,9 @@ def _inpainted_like(res, splits, other):
         mean_f = inp.fill(mean, hy, hx, rng)
         d_inps = iter([ConstrainedInpainter(g, _power2d(g, p - mean_pre, res.cfg.filter.smooth_window),
                                             h.radius_arcmin, h.context_arcmin) for p in pre])
-
-        def both_fills(d, d_inps=d_inps, rng=rng):
-            d_inp = next(d_inps)
-            return d_inp.fill(d, hy, hx, None), d_inp.fill(d, hy, hx, rng)
-
-        out[c] = fill_mean_and_differences(sp, mean, mean_f, both_fills)
+        # the filled sky's difference inpainters, in split order
+        out[c] = fill_mean_and_differences(sp, mean, mean_f, (hy, hx), rng,
+                                           lambda d, d_inps=d_inps: next(d_inps))
     return out
 
 

@@ -189,22 +189,22 @@ def inpaint_splits(geometry: FlatSkyGeometry, splits, iy, ix, radius_arcmin: flo
     mean = np.mean(splits, axis=0)
     inp = ConstrainedInpainter(geometry, _power2d(geometry, mean, window), radius_arcmin,
                                context_arcmin)
-    def both_fills(d):
-        d_inp = ConstrainedInpainter(geometry, _power2d(geometry, d, window), radius_arcmin, context_arcmin)
-        return d_inp.fill(d, iy, ix, None), d_inp.fill(d, iy, ix, rng)
-
-    out = fill_mean_and_differences(splits, mean, inp.fill(mean, iy, ix, rng), both_fills)
+    out = fill_mean_and_differences(
+        splits, mean, inp.fill(mean, iy, ix, rng), (iy, ix), rng,
+        lambda d: ConstrainedInpainter(geometry, _power2d(geometry, d, window), radius_arcmin,
+                                       context_arcmin))
     return (out, inp) if return_inpainter else out
 
 
-def fill_mean_and_differences(splits: list, mean: np.ndarray, mean_filled: np.ndarray,
-                              fill_difference) -> list:
+def fill_mean_and_differences(splits: list, mean: np.ndarray, mean_filled: np.ndarray, holes_yx,
+                              rng: np.random.Generator, inpainter_of) -> list:
     """The splits rebuilt as the filled split mean plus each split's filled difference from
     it, with the differences' noise correlations kept; both backends' inpainting of split
     maps (``docs/preprocess.md``, "Subtraction and inpainting").
 
-    ``fill_difference(d)`` returns ``(μ, f)``: d with its holes filled by the conditional
-    mean only and by a draw (called in split order). The differences d_i = n_i − n̄ of m
+    ``inpainter_of(d)`` builds the inpainter of a difference d (called in split order); its
+    ``fill`` at the hole centres ``holes_yx`` gives μ (``rng=None``: the conditional mean)
+    and f (a draw from ``rng``). The differences d_i = n_i − n̄ of m
     splits are anti-correlated, ⟨d_i d_j⟩ = N(δ_ij − 1/m), and sum to zero; independent
     draws would lose the −N/m, putting N/m of noise power into every cross-split product
     inside the holes (cross-split power S + N/m there instead of S). So in the hole pixels
@@ -218,10 +218,11 @@ def fill_mean_and_differences(splits: list, mean: np.ndarray, mean_filled: np.nd
     parts = []
     for s in splits:
         d = s - mean
-        mu, f = fill_difference(d)
+        d_inp = inpainter_of(d)
+        mu, f = d_inp.fill(d, *holes_yx, None), d_inp.fill(d, *holes_yx, rng)
         idx = np.flatnonzero((mu != d) | (f != d))
         parts.append((idx, mu.ravel()[idx], f.ravel()[idx]))
-        del d, mu, f
+        del d, mu, f, d_inp
     holes = np.unique(np.concatenate([p[0] for p in parts]))
     mus, rs = np.empty((m, holes.size)), np.zeros((m, holes.size))
     for i, (s, (idx, mu_v, f_v)) in enumerate(zip(splits, parts)):

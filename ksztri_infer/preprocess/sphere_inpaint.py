@@ -137,9 +137,6 @@ def inpaint_splits_car(search, splits, iy, ix, fill_arcmin: float, context_arcmi
         return [s.copy() for s in splits], None
     mean = np.mean(splits, axis=0)
     inp = car_inpainter(search, mean, fill_arcmin, context_arcmin)
-    def both_fills(d):
-        d_inp = car_inpainter(search, d, fill_arcmin, context_arcmin)
-        return d_inp.fill(d, iy, ix, None), d_inp.fill(d, iy, ix, rng)
-
-    out = fill_mean_and_differences(splits, mean, inp.fill(mean, iy, ix, rng), both_fills)
+    out = fill_mean_and_differences(splits, mean, inp.fill(mean, iy, ix, rng), (iy, ix), rng,
+                                    lambda d: car_inpainter(search, d, fill_arcmin, context_arcmin))
     return out, inp
